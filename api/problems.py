@@ -1,0 +1,77 @@
+"""RFC 9457 problem details for every error the API returns."""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel, Field
+from starlette.exceptions import HTTPException
+
+__all__ = ["FieldError", "Problem", "install_handlers", "problem_response"]
+
+MEDIA_TYPE = "application/problem+json"
+log = logging.getLogger("tuner.api")
+
+
+class FieldError(BaseModel):
+    path: str = Field(description="where in the request, e.g. body.system.tau")
+    message: str
+    type: str
+
+
+class Problem(BaseModel):
+    """An error, as RFC 9457 problem details."""
+
+    type: str = "about:blank"
+    title: str
+    status: int
+    detail: str
+    errors: list[FieldError] | None = None
+
+
+def problem_response(status: int, title: str, detail: str, errors: list[FieldError] | None = None) -> JSONResponse:
+    body = Problem(title=title, status=status, detail=detail, errors=errors)
+    return JSONResponse(body.model_dump(exclude_none=True), status_code=status, media_type=MEDIA_TYPE)
+
+
+def _field_errors(exc: RequestValidationError) -> list[FieldError]:
+    out = []
+    for err in exc.errors():
+        loc = [str(p) for p in err.get("loc", ())]
+        # discriminated unions add the tag to the path: keep only what the user wrote
+        message = str(err.get("msg", "invalid"))
+        out.append(FieldError(path=".".join(loc), message=message, type=str(err.get("type", ""))))
+    return out
+
+
+async def _validation(_: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, RequestValidationError)
+    errors = _field_errors(exc)
+    fields = ", ".join(e.path for e in errors)
+    return problem_response(422, "Invalid request", f"{len(errors)} invalid field(s): {fields}", errors)
+
+
+async def _http(_: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, HTTPException)
+    return problem_response(exc.status_code, str(exc.detail), str(exc.detail))
+
+
+async def _unexpected(_: Request, exc: Exception) -> JSONResponse:
+    log.exception("unhandled error", exc_info=exc)
+    return problem_response(500, "Internal error", "an unexpected error occurred; it has been logged")
+
+
+def install_handlers(app: FastAPI) -> None:
+    app.add_exception_handler(RequestValidationError, _validation)
+    app.add_exception_handler(HTTPException, _http)
+    app.add_exception_handler(Exception, _unexpected)
+
+
+PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
+    422: {"model": Problem, "content": {MEDIA_TYPE: {}}, "description": "Invalid request"},
+    413: {"model": Problem, "content": {MEDIA_TYPE: {}}, "description": "Request too large"},
+}

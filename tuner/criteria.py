@@ -1,0 +1,162 @@
+"""Stability and frequency-domain criteria on polynomials.
+
+Polynomials are coefficient sequences in descending powers, as in numpy and python-control.
+The helpers marked *generic* use only ``+``, ``-`` and ``*`` on the coefficients, so the same
+code serves floats (analysis) and CasADi symbols (the optimiser's constraints).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any, TypeVar
+
+import numpy as np
+from numpy.polynomial import polynomial as P
+
+__all__ = [
+    "eval_jw",
+    "lienard_chipart",
+    "max_real_part",
+    "peak_gain",
+    "poly_add",
+    "poly_mul",
+    "poly_shift",
+    "squared_magnitude",
+]
+
+C = TypeVar("C")
+
+
+def _trim(p: Sequence[Any]) -> list[Any]:
+    """Drop leading coefficients that are exactly the number zero (not symbols)."""
+    out = list(p)
+    while len(out) > 1 and isinstance(out[0], int | float) and out[0] == 0:
+        out.pop(0)
+    return out
+
+
+def poly_add(p: Sequence[Any], q: Sequence[Any]) -> list[Any]:
+    """Sum of two polynomials (generic)."""
+    n = max(len(p), len(q))
+    p = [0.0] * (n - len(p)) + list(p)
+    q = [0.0] * (n - len(q)) + list(q)
+    return _trim([a + b for a, b in zip(p, q, strict=True)])
+
+
+def poly_mul(p: Sequence[Any], q: Sequence[Any]) -> list[Any]:
+    """Product of two polynomials (generic)."""
+    out: list[Any] = [0.0] * (len(p) + len(q) - 1)
+    for i, a in enumerate(p):
+        for j, b in enumerate(q):
+            out[i + j] = out[i + j] + a * b
+    return _trim(out)
+
+
+def poly_shift(p: Sequence[Any], eta: Any) -> list[Any]:
+    """Coefficients of p(mu - eta) in powers of mu (generic).
+
+    p(lambda) has all roots with Re <= -eta exactly when p(mu - eta) is Hurwitz in mu.
+    """
+    out: list[Any] = [p[0]]
+    for c in p[1:]:  # Horner's scheme with the factor (mu - eta)
+        out = poly_add(poly_mul(out, [1.0, -eta]), [c])
+    return out
+
+
+def _det(m: list[list[Any]]) -> Any:
+    """Determinant by cofactor expansion (generic; the matrices here are at most 5x5)."""
+    if len(m) == 1:
+        return m[0][0]
+    total: Any = 0.0
+    for j, a in enumerate(m[0]):
+        if isinstance(a, int | float) and a == 0:
+            continue
+        minor = [row[:j] + row[j + 1 :] for row in m[1:]]
+        term = a * _det(minor)
+        total = total + term if j % 2 == 0 else total - term
+    return total
+
+
+def lienard_chipart(p: Sequence[Any]) -> list[Any]:
+    """Expressions that are all positive exactly when p is Hurwitz (leading coefficient > 0).
+
+    Liénard–Chipart: every coefficient positive and the Hurwitz minors Δ_{n-1}, Δ_{n-3}, …
+    positive (generic).
+    """
+    c = list(p)
+    n = len(c) - 1
+    hurwitz = [
+        [c[2 * j - i + 1] if 0 <= 2 * j - i + 1 <= n else 0.0 for j in range(n)] for i in range(n)
+    ]
+    minors = [_det([row[:m] for row in hurwitz[:m]]) for m in range(n - 1, 1, -2)]
+    return c[1:] + minors
+
+
+def eval_jw(p: Sequence[Any], w: Any) -> tuple[Any, Any]:
+    """Real and imaginary parts of p(jw) (generic)."""
+    re: Any = 0.0
+    im: Any = 0.0
+    n = len(p) - 1
+    for i, a in enumerate(p):
+        k = n - i
+        term = a * w**k
+        if k % 4 == 0:
+            re = re + term
+        elif k % 4 == 1:
+            im = im + term
+        elif k % 4 == 2:
+            re = re - term
+        else:
+            im = im - term
+    return re, im
+
+
+def squared_magnitude(p: Sequence[float]) -> np.ndarray:
+    """|p(jw)|^2 as a polynomial in x = w^2, coefficients in ascending powers of x."""
+    asc = np.asarray(p, dtype=float)[::-1]
+    even = np.array([asc[k] * (-1) ** (k // 2) for k in range(0, len(asc), 2)])
+    odd = np.array([asc[k] * (-1) ** (k // 2) for k in range(1, len(asc), 2)] or [0.0])
+    return np.asarray(P.polyadd(P.polymul(even, even), P.polymulx(P.polymul(odd, odd))))
+
+
+def peak_gain(
+    num: Sequence[float], den: Sequence[float], w_lo: float = 0.0, w_hi: float = math.inf
+) -> tuple[float, float]:
+    """Exact maximum of |num(jw)/den(jw)| over w in [w_lo, w_hi], and where it is.
+
+    The squared gain is a rational function of x = w^2; its maximum lies at an end of the
+    interval or at a real root of the numerator of its derivative. Returns (inf, w) when den
+    has a root on the imaginary axis inside the interval.
+    """
+    n2 = squared_magnitude(num)
+    d2 = squared_magnitude(den)
+    x_lo, x_hi = w_lo**2, w_hi**2
+    stationary = P.polysub(P.polymul(P.polyder(n2), d2), P.polymul(n2, P.polyder(d2)))
+    candidates = [x_lo]
+    if math.isfinite(x_hi):
+        candidates.append(x_hi)
+    if np.any(stationary != 0):
+        roots = P.polyroots(P.polytrim(stationary)) if len(P.polytrim(stationary)) > 1 else []
+        for r in roots:
+            if abs(r.imag) <= 1e-9 * max(1.0, abs(r.real)) and x_lo <= r.real <= x_hi:
+                candidates.append(float(r.real))
+    for r in P.polyroots(P.polytrim(d2)) if len(P.polytrim(d2)) > 1 else []:
+        if abs(r.imag) <= 1e-12 * max(1.0, abs(r.real)) and x_lo <= r.real <= x_hi:
+            return math.inf, math.sqrt(max(r.real, 0.0))
+    best, where = -1.0, candidates[0]
+    for x in candidates:
+        d = float(P.polyval(x, d2))
+        value = float(P.polyval(x, n2)) / d if d > 0 else math.inf
+        if value > best:
+            best, where = value, x
+    if not math.isfinite(x_hi):  # the limit w -> inf
+        lead = len(P.polytrim(n2)) - len(P.polytrim(d2))
+        if lead == 0 and P.polytrim(n2)[-1] / P.polytrim(d2)[-1] > best:
+            best, where = P.polytrim(n2)[-1] / P.polytrim(d2)[-1], math.inf
+    return math.sqrt(best), math.sqrt(where)
+
+
+def max_real_part(p: Sequence[float]) -> float:
+    """Largest real part of the roots of p (the negative of its stability degree)."""
+    return float(np.max(np.roots(np.asarray(p, dtype=float)).real))

@@ -1,0 +1,347 @@
+"""The service's vocabulary as pydantic models, shared by the library, the API and clients.
+
+Requests reject unknown fields and non-finite numbers; results are frozen.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+__all__ = [
+    "AnalyzeRequest",
+    "AnalyzeResult",
+    "ArticleCondition",
+    "BandEfficiencyObjective",
+    "Check",
+    "ConstraintReport",
+    "Constraints",
+    "DriveSystem",
+    "EfficiencyObjective",
+    "Objective",
+    "ObjectiveValue",
+    "Options",
+    "Pole",
+    "RegionCurve",
+    "SolverStats",
+    "StabilityRegion",
+    "StabilityRegionRequest",
+    "StabilityRegionResult",
+    "StepMetrics",
+    "TuneRequest",
+    "TuneResult",
+    "Verification",
+]
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Status = Literal["optimal", "infeasible", "failed", "timeout"]
+
+
+class _Request(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class _Result(BaseModel):
+    # JSON has no infinity or NaN: such a value (an unbounded M, say) is written as null
+    model_config = ConfigDict(frozen=True, ser_json_inf_nan="null")
+
+
+# --- systems -------------------------------------------------------------------------------
+
+
+class DriveSystem(_Request):
+    """Seed 000: DC motor + gear/rack mechanism under program control with PD error feedback.
+
+    Plant: tau*tau_m*q''' + tau_m*q'' + q' = (r/s)*u; regulator lag tau_p of eq. 22.
+    The optional program amplitude (a, i12, R3) gives q_P0 = a*i12/R3 so that the error
+    amplitudes are also reported in the program's units.
+    """
+
+    type: Literal["drive"] = "drive"
+    tau: Positive = Field(description="motor electromagnetic time constant τ, s")
+    tau_m: Positive = Field(description="mechanical time constant τ_M = J/s, s")
+    r_over_s: Positive = Field(description="motor gain r/s")
+    tau_p: NonNegative = Field(0.0, description="regulator lag τ_p of eq. 22, s")
+    a: Positive | None = Field(None, description="program amplitude of the rack, x_P = a·sin ωt")
+    i12: Positive | None = Field(None, description="gear ratio i12")
+    R3: Positive | None = Field(None, description="pitch radius R3 of gear 3")
+
+    @model_validator(mode="after")
+    def _program_complete(self) -> DriveSystem:
+        given = [v is not None for v in (self.a, self.i12, self.R3)]
+        if any(given) and not all(given):
+            raise ValueError("give all of a, i12 and R3 (the program amplitude), or none")
+        return self
+
+    @property
+    def q_p0(self) -> float:
+        """Rotor program amplitude q_P0 = a*i12/R3 (1 when the program is not given)."""
+        if self.a is None or self.i12 is None or self.R3 is None:
+            return 1.0
+        return self.a * self.i12 / self.R3
+
+
+System = DriveSystem
+
+
+# --- objectives and constraints --------------------------------------------------------------
+
+
+class EfficiencyObjective(_Request):
+    """Minimise the efficiency coefficient K_E at one program frequency ω (eq. 15)."""
+
+    name: Literal["efficiency"] = "efficiency"
+    omega: Positive = Field(description="program frequency ω, rad/s")
+
+
+class BandEfficiencyObjective(_Request):
+    """Minimise the largest K_E over the band [omega_lo, omega_hi]."""
+
+    name: Literal["efficiency_band"] = "efficiency_band"
+    omega_lo: Positive = Field(description="lower end of the band, rad/s")
+    omega_hi: Positive = Field(description="upper end of the band, rad/s")
+
+    @model_validator(mode="after")
+    def _band_not_empty(self) -> BandEfficiencyObjective:
+        if not self.omega_lo < self.omega_hi:
+            raise ValueError("omega_lo must be smaller than omega_hi")
+        return self
+
+
+Objective = Annotated[EfficiencyObjective | BandEfficiencyObjective, Field(discriminator="name")]
+
+
+class Constraints(_Request):
+    """What must hold at the tuned gains."""
+
+    M_d: Positive = Field(
+        1.3,
+        description="largest allowed oscillation index M = max|Φ(jω)|/|Φ(0)| "
+        "(closed-loop resonant peak); M >= 1 always, so M_d < 1 is infeasible",
+    )
+    eta: NonNegative = Field(
+        0.0, description="stability degree η, 1/s: every closed-loop pole has Re <= -η"
+    )
+
+
+class Options(_Request):
+    """How to solve."""
+
+    starts: int = Field(4, ge=1, le=16, description="multi-start points (deterministic)")
+    max_wall_time: Positive = Field(
+        10.0, le=60.0, description="wall-time budget of the whole solve, s"
+    )
+    verify: bool = Field(True, description="run the independent verification")
+    settling_band: float = Field(
+        0.05, gt=0, lt=1, description="settling band of the step metrics, as a fraction"
+    )
+
+
+Bounds = dict[str, tuple[Finite, Finite]]
+
+
+class TuneRequest(_Request):
+    """Find the gains that minimise the objective subject to the constraints."""
+
+    system: System
+    objective: Objective
+    constraints: Constraints = Constraints()
+    bounds: Bounds = Field(
+        default_factory=dict,
+        description="gain -> [lo, hi]; drive defaults: k in [0, 1e4·(s/r)/τ], "
+        "k1 in [-s/r, 1e4·(s/r)]",
+    )
+    options: Options = Options()
+
+    @model_validator(mode="after")
+    def _bounds_valid(self) -> TuneRequest:
+        from tuner.systems import gain_names
+
+        names = gain_names(self.system)
+        for gain, (lo, hi) in self.bounds.items():
+            if gain not in names:
+                raise ValueError(f"bounds: unknown gain {gain!r}; the gains are {list(names)}")
+            if lo > hi:
+                raise ValueError(f"bounds: {gain} range [{lo}, {hi}] is empty")
+        return self
+
+
+class AnalyzeRequest(_Request):
+    """Analyse and verify given gains, without optimisation."""
+
+    system: System
+    gains: dict[str, Finite]
+    objective: Objective | None = None
+    constraints: Constraints = Constraints()
+    options: Options = Options()
+
+    @model_validator(mode="after")
+    def _gains_complete(self) -> AnalyzeRequest:
+        from tuner.systems import gain_names
+
+        names = set(gain_names(self.system))
+        if set(self.gains) != names:
+            raise ValueError(f"gains: give exactly {sorted(names)}, got {sorted(self.gains)}")
+        return self
+
+
+class StabilityRegionRequest(_Request):
+    """The stable set in the (k, k1) plane (the article's Fig. 3)."""
+
+    system: System
+    eta: NonNegative = Field(0.0, description="also draw the region with this stability degree")
+    k_range: tuple[Finite, Finite] | None = Field(None, description="window in k (default: auto)")
+    k1_range: tuple[Finite, Finite] | None = Field(None, description="window in k1")
+    points: int = Field(200, ge=10, le=5000, description="samples per boundary curve")
+    gains: dict[str, Finite] | None = Field(None, description="a point to locate in the region")
+
+    @model_validator(mode="after")
+    def _ranges_valid(self) -> StabilityRegionRequest:
+        for name, r in (("k_range", self.k_range), ("k1_range", self.k1_range)):
+            if r is not None and not r[0] < r[1]:
+                raise ValueError(f"{name} [{r[0]}, {r[1]}] is empty")
+        return self
+
+
+# --- results ---------------------------------------------------------------------------------
+
+
+class Pole(_Result):
+    re: float
+    im: float
+
+
+class ObjectiveValue(_Result):
+    name: str
+    value: float | None = Field(description="the objective at the returned gains")
+    omega: float | None = Field(None, description="frequency where it is attained, rad/s")
+    error_amplitude: float | None = Field(
+        None, description="steady-state error amplitude Ψ1 of the rotor, rad (eq. 13)"
+    )
+    error_amplitude_open_loop: float | None = Field(
+        None, description="the same without feedback, Ψ1⁰ (eq. 14)"
+    )
+    error_amplitude_program_units: float | None = Field(
+        None, description="Ψ1 in the program's units (rack displacement), when a, i12, R3 given"
+    )
+
+
+class ConstraintReport(_Result):
+    name: str
+    value: float | None = Field(description="the value at the gains (null: unbounded)")
+    limit: float
+    satisfied: bool
+    active: bool
+    description: str
+
+
+class Check(_Result):
+    name: str
+    passed: bool
+    claimed: float | None = None
+    measured: float | None = None
+    tolerance: float | None = None
+    detail: str = ""
+
+
+class StepMetrics(_Result):
+    overshoot_pct: float
+    settling_time: float | None
+    settling_band: float
+    peak_time: float
+    max_abs_error: float
+
+
+class ArticleCondition(_Result):
+    name: str
+    holds: bool
+    value: float
+    required: str
+
+
+class Verification(_Result):
+    """The independent check: the loop rebuilt from its blocks with python-control."""
+
+    passed: bool
+    checks: list[Check]
+    poles: list[Pole]
+    stability_degree: float
+    M: float | None = Field(description="measured oscillation index (null when unstable)")
+    M_frequency: float | None
+    efficiency: float | None = Field(None, description="K_E measured from the simulations")
+    step: StepMetrics | None = None
+    article_conditions: list[ArticleCondition] = []
+    series: dict[str, dict[str, list[float]]] = Field(
+        default_factory=dict, description="sampled responses for plotting"
+    )
+
+
+class SolverStats(_Result):
+    starts: int
+    starts_converged: int
+    starts_agreed: int
+    exchange_rounds: int
+    iterations: int
+    solve_time: float
+    verify_time: float
+
+
+class TuneResult(_Result):
+    """The outcome of a tuning request (scipy-like: success, status, message)."""
+
+    success: bool
+    status: Status
+    message: str
+    system: str
+    gains: dict[str, float] | None
+    objective: ObjectiveValue | None
+    constraints: list[ConstraintReport]
+    paper: dict[str, float | str] | None = Field(
+        None, description="the article's own design, where the article has one"
+    )
+    verification: Verification | None
+    solver: SolverStats
+
+
+class AnalyzeResult(_Result):
+    system: str
+    gains: dict[str, float]
+    stable: bool
+    poles: list[Pole]
+    stability_degree: float
+    M: float | None = Field(description="oscillation index (null when unstable)")
+    M_frequency: float | None
+    objective: ObjectiveValue | None
+    constraints: list[ConstraintReport]
+    verification: Verification | None
+
+
+class RegionCurve(_Result):
+    kind: Literal["real", "complex"] = Field(
+        description="real: a real pole at -η; complex: a pair -η ± jω crosses"
+    )
+    k: list[float]
+    k1: list[float]
+    alpha: list[float]
+    beta: list[float]
+    omega: list[float] | None = None
+
+
+class StabilityRegion(_Result):
+    eta: float
+    curves: list[RegionCurve]
+    bounded: bool
+    description: str
+
+
+class StabilityRegionResult(_Result):
+    system: str
+    k_range: tuple[float, float]
+    k1_range: tuple[float, float]
+    regions: list[StabilityRegion]
+    point: dict[str, float | bool] | None = None
+
+

@@ -1,0 +1,148 @@
+"""CasADi NLPs built once per structure, solved by IPOPT with an exchange method.
+
+A system describes its problem as a :class:`SemiInfinite` formulation: an NLP whose
+frequency-domain constraints hold on finite sets of frequencies. After each IPOPT solve the
+system finds the true worst frequency (exactly, not on a grid); if a constraint is violated
+there, that frequency joins the set and the NLP is solved again from the last point. The NLP
+of each set size is built once per process and cached: numeric data are parameters.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Hashable, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["ExchangeOutcome", "NlpSpec", "SemiInfinite", "exchange", "nlp_cache_size"]
+
+IPOPT_OPTIONS = {
+    "ipopt.print_level": 0,
+    "ipopt.sb": "yes",
+    "print_time": False,
+    "ipopt.tol": 1e-10,
+    "ipopt.acceptable_tol": 1e-7,
+    "ipopt.max_iter": 300,
+    "ipopt.mu_strategy": "adaptive",
+    # A cached solver keeps its options, so this is a per-solve safety cap; the request's
+    # own budget is enforced between the exchange rounds and the starts.
+    "ipopt.max_wall_time": 5.0,
+}
+MAX_ROUNDS = 30  # exchange rounds before a start is given up
+
+
+@dataclass(frozen=True)
+class NlpSpec:
+    """A symbolic NLP: minimise f(x, p) subject to lbg <= g(x, p) <= ubg."""
+
+    x: ca.SX
+    p: ca.SX
+    f: ca.SX
+    g: ca.SX
+    lbg: np.ndarray
+    ubg: np.ndarray
+
+
+class SemiInfinite(Protocol):
+    """What a system provides to be solved by the exchange method."""
+
+    def key(self, sizes: tuple[int, ...]) -> Hashable:
+        """Identifies the NLP structure for these frequency-set sizes (cache key)."""
+
+    def build(self, sizes: tuple[int, ...]) -> NlpSpec:
+        """The symbolic NLP for these frequency-set sizes (called once per key)."""
+
+    def params(self, sets: tuple[list[float], ...]) -> np.ndarray:
+        """The numeric parameter vector for the given frequency sets."""
+
+    def x_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Box bounds on the NLP variables."""
+
+    def initial_sets(self, x0: np.ndarray) -> tuple[list[float], ...]:
+        """Frequency sets to start from at x0."""
+
+    def worst(self, x: np.ndarray) -> tuple[float | None, ...]:
+        """Per set, a frequency where its constraint is violated at x (None: it holds)."""
+
+
+@dataclass
+class _Compiled:
+    solver: ca.Function
+    lbg: np.ndarray
+    ubg: np.ndarray
+
+
+_CACHE: dict[Hashable, _Compiled] = {}
+# IPOPT's linear solver (MUMPS) is not thread-safe: within a process, solves take turns.
+# Parallel solves belong in separate processes.
+_LOCK = threading.Lock()
+
+
+def nlp_cache_size() -> int:
+    """How many NLP structures this process has built."""
+    return len(_CACHE)
+
+
+def _compiled(problem: SemiInfinite, sizes: tuple[int, ...]) -> _Compiled:
+    key = problem.key(sizes)
+    if key not in _CACHE:
+        spec = problem.build(sizes)
+        nlp = {"x": spec.x, "p": spec.p, "f": spec.f, "g": spec.g}
+        _CACHE[key] = _Compiled(ca.nlpsol("nlp", "ipopt", nlp, IPOPT_OPTIONS), spec.lbg, spec.ubg)
+    return _CACHE[key]
+
+
+@dataclass
+class ExchangeOutcome:
+    """The end of one exchange run from one start."""
+
+    x: np.ndarray
+    f: float
+    converged: bool  # the semi-infinite constraints hold at x
+    ipopt_success: bool
+    timed_out: bool
+    rounds: int
+    iterations: int
+    sets: tuple[list[float], ...] = field(default_factory=tuple)
+
+
+def exchange(problem: SemiInfinite, x0: Sequence[float], deadline: float) -> ExchangeOutcome:
+    """Solve from x0, adding the worst frequency after each solve until the constraints hold.
+
+    ``deadline`` is a ``time.monotonic()`` instant; IPOPT's max_wall_time is what remains.
+    """
+    lbx, ubx = problem.x_bounds()
+    x = np.clip(np.asarray(x0, dtype=float), lbx, ubx)
+    sets = problem.initial_sets(x)
+    iterations = 0
+    f = math.nan
+    success = False
+    for rounds in range(1, MAX_ROUNDS + 1):
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            return ExchangeOutcome(x, f, False, success, True, rounds - 1, iterations, sets)
+        with _LOCK:
+            compiled = _compiled(problem, tuple(len(s) for s in sets))
+            sol = compiled.solver(
+                x0=x, p=problem.params(sets), lbx=lbx, ubx=ubx, lbg=compiled.lbg, ubg=compiled.ubg
+            )
+            stats = compiled.solver.stats()
+        iterations += int(stats.get("iter_count", 0))
+        x_new = np.asarray(sol["x"], dtype=float).ravel()
+        if not np.all(np.isfinite(x_new)):
+            return ExchangeOutcome(x, f, False, False, False, rounds, iterations, sets)
+        x, f = x_new, float(sol["f"])
+        success = bool(stats.get("success", False))
+        timed_out = stats.get("return_status") == "Maximum_WallTime_Exceeded"
+        additions = problem.worst(x)
+        if all(a is None for a in additions):
+            return ExchangeOutcome(x, f, True, success, timed_out, rounds, iterations, sets)
+        if timed_out or not success:  # more frequencies cannot rescue a failed solve
+            return ExchangeOutcome(x, f, False, success, timed_out, rounds, iterations, sets)
+        sets = tuple(s if a is None else [*s, a] for s, a in zip(sets, additions, strict=True))
+    return ExchangeOutcome(x, f, False, success, False, MAX_ROUNDS, iterations, sets)

@@ -1,0 +1,487 @@
+"""Seed 000: the program-controlled DC drive with PD feedback on the errors.
+
+Plant (motor + mechanism):  tau*tau_m*q''' + tau_m*q'' + q' = (r/s)*u
+Control:  u = u_P + du,  u_P = (s/r)*dq_P/dt,  tau_p*du' + du = -k*psi - k1*psi',  psi = q - q_P
+
+With alpha = (r/s)*k and beta = (r/s)*k1 the closed loop has (eq. 20, and eq. 22 for tau_p > 0)
+
+    D(l)   = (tau_p*l + 1)*P0(l) + beta*l + alpha,    P0(l) = tau*tau_m*l^3 + tau_m*l^2 + l
+    Phi(l) = q/q_P = (tau_p*l^2 + (1 + beta)*l + alpha) / D(l)
+    K_E(w) = |(tau_p*jw + 1)*P0(jw)| / |D(jw)|                                       (eq. 15)
+
+With tau_p = 0 these are exactly the article's formulas (the leading zero coefficient is
+dropped, so D stays cubic). The optimiser works in the dimensionless form obtained with
+l = s/tau: tau*D is the same polynomial with tau -> 1, tau_m -> tau_m/tau, tau_p -> tau_p/tau,
+alpha -> tau*alpha, beta -> beta, evaluated at s = tau*l.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from collections.abc import Hashable
+from typing import Any
+
+import numpy as np
+
+import casadi as ca
+
+from tuner.criteria import (
+    eval_jw,
+    lienard_chipart,
+    max_real_part,
+    peak_gain,
+    poly_add,
+    poly_mul,
+    poly_shift,
+)
+from tuner.models import (
+    ArticleCondition,
+    DriveSystem,
+    RegionCurve,
+    StabilityRegion,
+    StabilityRegionRequest,
+    StabilityRegionResult,
+)
+from tuner.solver import NlpSpec
+
+__all__ = [
+    "GAINS",
+    "ClosedLoop",
+    "Scaled",
+    "article_conditions",
+    "closed_loop",
+    "default_bounds",
+    "efficiency",
+    "largest_stability_degree",
+    "program_units",
+    "scaled",
+]
+
+GAINS = ("k", "k1")
+
+# Upper default bounds in the dimensionless gains tau*alpha and beta: far beyond any design
+# with a finite M_d, so that by default only stability and M limit the gains.
+DEFAULT_UPPER = 1e4
+
+
+def closed_loop(tau: Any, tau_m: Any, tau_p: Any, alpha: Any, beta: Any) -> ClosedLoop:
+    """The closed-loop polynomials (generic: works on floats and CasADi symbols)."""
+    plant = [tau * tau_m, tau_m, 1.0, 0.0]
+    lag = [tau_p, 1.0] if not (isinstance(tau_p, int | float) and tau_p == 0) else [1.0]
+    lagged_plant = poly_mul(lag, plant)
+    return ClosedLoop(
+        den=poly_add(lagged_plant, [beta, alpha]),
+        num=poly_add(poly_mul(lag, [1.0, 0.0]), [beta, alpha]),
+        efficiency_num=lagged_plant,
+    )
+
+
+@dataclass(frozen=True)
+class ClosedLoop:
+    """Polynomials in descending powers of the Laplace variable."""
+
+    den: list[Any]  # characteristic polynomial D
+    num: list[Any]  # numerator of Phi = q/q_P
+    efficiency_num: list[Any]  # numerator of K_E
+
+
+@dataclass(frozen=True)
+class Scaled:
+    """The drive in dimensionless form: time in units of tau."""
+
+    rho: float  # tau_m / tau
+    pi: float  # tau_p / tau
+    tau: float
+    r_over_s: float
+
+    def gains_to_x(self, k: float, k1: float) -> tuple[float, float]:
+        return self.tau * self.r_over_s * k, self.r_over_s * k1
+
+    def x_to_gains(self, a: float, b: float) -> dict[str, float]:
+        return {"k": a / (self.tau * self.r_over_s), "k1": b / self.r_over_s}
+
+    def loop(self, a: Any, b: Any) -> ClosedLoop:
+        return closed_loop(1.0, self.rho, self.pi, a, b)
+
+
+def scaled(system: DriveSystem) -> Scaled:
+    return Scaled(system.tau_m / system.tau, system.tau_p / system.tau, system.tau, system.r_over_s)
+
+
+def default_bounds(system: DriveSystem) -> dict[str, tuple[float, float]]:
+    """k in [0, 1e4*(s/r)/tau] and k1 in [-s/r, 1e4*(s/r)].
+
+    The lower ends are the article's necessary conditions k > 0, k1 > -s/r (eq. 20): the
+    stability constraint makes them strict.
+    """
+    s_over_r = 1.0 / system.r_over_s
+    return {"k": (0.0, DEFAULT_UPPER * s_over_r / system.tau), "k1": (-s_over_r, DEFAULT_UPPER * s_over_r)}
+
+
+def loop_of(system: DriveSystem, k: float, k1: float) -> ClosedLoop:
+    """The closed loop in physical units."""
+    rs = system.r_over_s
+    return closed_loop(system.tau, system.tau_m, system.tau_p, rs * k, rs * k1)
+
+
+def efficiency(system: DriveSystem, k: float, k1: float, omega: float) -> float:
+    """K_E(omega) of eq. 15 (generalised for the regulator lag)."""
+    loop = loop_of(system, k, k1)
+    value, _ = peak_gain(loop.efficiency_num, loop.den, omega, omega)
+    return value
+
+
+def article_conditions(system: DriveSystem, k: float, k1: float, omega: float) -> list[ArticleCondition]:
+    """The article's own conditions at the given gains: (17), (19) and tau*alpha < 1 + beta."""
+    s_over_r = 1.0 / system.r_over_s
+    tt = system.tau * system.tau_m * omega**2
+    k_min = 2.0 * s_over_r * system.tau_m * omega**2
+    conditions = [
+        ArticleCondition(
+            name="(19) k > 2(s/r)·τ_M·ω²",
+            holds=k > k_min,
+            value=k,
+            required=f"> {k_min:.6g}",
+        )
+    ]
+    if tt > 1:
+        k1_min = 2.0 * s_over_r * (tt - 1.0)
+        conditions.append(
+            ArticleCondition(
+                name="(17) k1 > 2(s/r)·(τ·τ_M·ω² − 1)", holds=k1 > k1_min, value=k1, required=f"> {k1_min:.6g}"
+            )
+        )
+    else:
+        conditions.append(
+            ArticleCondition(
+                name="(16) holds for any k1 > 0 since τ·τ_M·ω² < 1",
+                holds=k1 > 0,
+                value=k1,
+                required="> 0",
+            )
+        )
+    alpha, beta = system.r_over_s * k, system.r_over_s * k1
+    conditions.append(
+        ArticleCondition(
+            name="(21) τ·α < 1 + β (Hurwitz, no regulator lag)",
+            holds=system.tau * alpha < 1 + beta,
+            value=system.tau * alpha - 1 - beta,
+            required="< 0",
+        )
+    )
+    return conditions
+
+
+def open_loop_error_amplitude(system: DriveSystem, omega: float) -> float:
+    """Psi_1^0 of eq. 14: the error amplitude without feedback (the regulator is not involved)."""
+    tau, tau_m = system.tau, system.tau_m
+    return (
+        system.q_p0
+        * tau_m
+        * omega
+        * math.sqrt(1 + (tau * omega) ** 2)
+        / math.sqrt((1 - tau * tau_m * omega**2) ** 2 + (tau_m * omega) ** 2)
+    )
+
+
+def start_points(sc: Scaled, lo: tuple[float, float], hi: tuple[float, float], n: int) -> list[tuple[float, float]]:
+    """Deterministic multi-start points in x = (tau*alpha, beta).
+
+    The first puts the three poles of the lag-free loop together at -1/(3*tau) (the largest
+    stability degree it can have); the others scale tau*alpha and 1 + beta from there, in both
+    directions, to reach the other corners of the feasible set.
+    """
+    a0, b0 = sc.rho / 27.0, sc.rho / 3.0 - 1.0
+    points = []
+    for fa, fb in START_FACTORS[:n]:
+        a = min(max(a0 * fa, lo[0]), hi[0])
+        b = min(max((1.0 + b0) * fb - 1.0, lo[1]), hi[1])
+        points.append((a, b))
+    return points
+
+
+START_FACTORS = (
+    (1.0, 1.0), (8.0, 2.0), (1 / 8, 0.5), (64.0, 4.0), (1 / 64, 0.25), (8.0, 0.5), (1 / 8, 2.0),
+    (512.0, 8.0), (1.0, 4.0), (4.0, 1.0), (1 / 512, 1 / 8), (64.0, 1.0), (1.0, 16.0),
+    (4096.0, 16.0), (1 / 4, 1 / 4), (16.0, 16.0),
+)
+
+
+def program_units(system: DriveSystem, rotor_amplitude: float) -> float | None:
+    """A rotor error amplitude in the program's units (rack displacement), if known."""
+    if system.a is None or system.i12 is None or system.R3 is None:
+        return None
+    return rotor_amplitude * system.R3 / system.i12
+
+
+# --- the optimisation problem ------------------------------------------------------------------
+
+Kind = str  # "efficiency" | "efficiency_band" | "peak" (least M) | "degree" (largest stability degree)
+MARGIN = 1e-5  # extra stability degree, in units of 1/tau, so that no pole sits on the limit
+
+
+def _log_mag2(poly: list[Any], w: Any) -> Any:
+    re, im = eval_jw(poly, w)
+    return ca.log(re**2 + im**2)
+
+
+class DriveFormulation:
+    """The drive's NLP in the dimensionless variables x = (tau*alpha, beta[, t]).
+
+    kind "efficiency": min log K_E(w);  "efficiency_band": min t, log K_E(w_i) <= t;
+    "peak": min t, log|Phi(jw_i)|^2 <= t (the least M, to decide feasibility);
+    "degree": max sigma with D(mu - sigma) Hurwitz (the largest stability degree).
+    All but "degree" keep every pole left of -eta and |Phi(jw_i)| <= M_d on the M set.
+    """
+
+    def __init__(
+        self,
+        sc: Scaled,
+        kind: Kind,
+        eta: float,
+        M_d: float,
+        lo: tuple[float, float],
+        hi: tuple[float, float],
+        omega: tuple[float, float] = (1.0, 1.0),
+    ) -> None:
+        self.sc, self.kind = sc, kind
+        self.eta = eta * sc.tau + MARGIN
+        self.M_d = M_d
+        self.w_lo, self.w_hi = omega[0] * sc.tau, omega[1] * sc.tau
+        self.lo = np.array(lo, dtype=float)
+        self.hi = np.array(hi, dtype=float)
+
+    @property
+    def extra(self) -> bool:
+        return self.kind != "efficiency"
+
+    def key(self, sizes: tuple[int, ...]) -> Hashable:
+        return ("drive", self.kind, self.sc.pi > 0, sizes)
+
+    def build(self, sizes: tuple[int, ...]) -> NlpSpec:
+        n_m, n_e = sizes
+        x = ca.SX.sym("x", 3 if self.extra else 2)
+        rho, pi, eta, log_md2, w_obj = (ca.SX.sym(n) for n in ("rho", "pi", "eta", "log_md2", "w"))
+        w_m, w_e = ca.SX.sym("w_m", n_m), ca.SX.sym("w_e", n_e)
+        p = ca.vertcat(rho, pi, eta, log_md2, w_obj, w_m, w_e)
+        loop = closed_loop(1.0, rho, pi if self.sc.pi > 0 else 0.0, x[0], x[1])
+        g: list[Any] = []
+        lbg: list[float] = []
+        ubg: list[float] = []
+
+        def add(expr: Any, lower: float, upper: float) -> None:
+            g.append(expr)
+            lbg.append(lower)
+            ubg.append(upper)
+
+        shift = x[2] if self.kind == "degree" else eta
+        for cond in lienard_chipart(poly_shift(loop.den, shift)):
+            if ca.depends_on(cond, x):
+                add(cond, 0.0, ca.inf)
+        if self.kind != "degree":
+            bound = x[2] if self.kind == "peak" else log_md2
+            for i in range(n_m):
+                add(_log_mag2(loop.num, w_m[i]) - _log_mag2(loop.den, w_m[i]) - bound, -ca.inf, 0.0)
+        for i in range(n_e):
+            log_ke2 = _log_mag2(loop.efficiency_num, w_e[i]) - _log_mag2(loop.den, w_e[i])
+            add(0.5 * log_ke2 - x[2], -ca.inf, 0.0)
+        if self.kind == "efficiency":
+            f = 0.5 * (_log_mag2(loop.efficiency_num, w_obj) - _log_mag2(loop.den, w_obj))
+        elif self.kind == "degree":
+            f = -x[2]
+        else:
+            f = x[2]
+        return NlpSpec(x, p, f, ca.vertcat(*g), np.array(lbg), np.array(ubg))
+
+    def params(self, sets: tuple[list[float], ...]) -> np.ndarray:
+        w_m, w_e = sets
+        head = [self.sc.rho, self.sc.pi, self.eta, 2.0 * math.log(self.M_d), self.w_lo]
+        return np.array(head + list(w_m) + list(w_e), dtype=float)
+
+    def x_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        if not self.extra:
+            return self.lo, self.hi
+        return np.append(self.lo, -ca.inf), np.append(self.hi, ca.inf)
+
+    def initial_x(self, a: float, b: float) -> np.ndarray:
+        """A start point, with the epigraph variable set to its value there."""
+        if not self.extra:
+            return np.array([a, b])
+        ev = self.evaluate(np.array([a, b, 0.0]))
+        t = {"efficiency_band": ev.objective, "peak": 2 * math.log(max(ev.M, 1e-300))}.get(
+            self.kind, -ev.max_real
+        )
+        return np.array([a, b, t if math.isfinite(t) else 0.0])
+
+    def initial_sets(self, x0: np.ndarray) -> tuple[list[float], ...]:
+        if self.kind == "degree":
+            return ([], [])
+        # A coarse grid over the frequencies where a resonance can lie (in units of 1/tau),
+        # so that the exchange only has to refine, plus the peak at the start point.
+        w_m = list(M_GRID)
+        peak = self._peak(x0)[1]
+        if math.isfinite(peak) and peak > 0:
+            w_m.append(peak)
+        w_e = [self.w_lo, self.w_hi] if self.kind == "efficiency_band" else []
+        return (w_m, w_e)
+
+    def _peak(self, x: np.ndarray) -> tuple[float, float]:
+        loop = self.sc.loop(float(x[0]), float(x[1]))
+        return peak_gain(loop.num, loop.den)
+
+    def evaluate(self, x: np.ndarray) -> Evaluation:
+        """Exact values at x: log K_E (worst in the band), M and the largest pole real part."""
+        loop = self.sc.loop(float(x[0]), float(x[1]))
+        ke, w_ke = peak_gain(loop.efficiency_num, loop.den, self.w_lo, self.w_hi)
+        m, w_m = peak_gain(loop.num, loop.den)
+        return Evaluation(
+            objective=math.log(ke) if ke > 0 else -math.inf,
+            omega=w_ke / self.sc.tau,
+            M=m,
+            M_omega=w_m / self.sc.tau,
+            max_real=max_real_part(np.asarray(loop.den, dtype=float)),
+        )
+
+    def worst(self, x: np.ndarray) -> tuple[float | None, ...]:
+        if self.kind == "degree":
+            return (None, None)
+        m, w_m = self._peak(x)
+        limit = math.exp(0.5 * x[2]) if self.kind == "peak" else self.M_d
+        add_m = w_m if m > limit * (1 + EXCHANGE_TOL) and math.isfinite(w_m) else None
+        add_e = None
+        if self.kind == "efficiency_band":
+            loop = self.sc.loop(float(x[0]), float(x[1]))
+            ke, w_ke = peak_gain(loop.efficiency_num, loop.den, self.w_lo, self.w_hi)
+            if math.log(ke) > x[2] + EXCHANGE_TOL:
+                add_e = w_ke
+        return (add_m, add_e)
+
+
+EXCHANGE_TOL = 1e-7  # relative: far below the 0.1 % to which M and K_E are verified
+M_GRID = tuple(float(w) for w in np.logspace(-3, 2, 11))
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    objective: float  # log K_E (at w, or the worst in the band)
+    omega: float  # where, rad/s
+    M: float
+    M_omega: float  # rad/s
+    max_real: float  # largest pole real part, in units of 1/tau
+
+
+# --- the stability region (the article's Fig. 3) ----------------------------------------------
+
+DEFAULT_WINDOW = 10.0  # default window: tau*alpha and beta up to this
+
+
+def stability_region(request: StabilityRegionRequest) -> StabilityRegionResult:
+    """The boundary of {all poles Re < -eta} in the (k, k1) plane, by D-decomposition.
+
+    k and k1 enter D only as alpha + beta*l, so a pole at l = -eta + jw (w > 0) fixes both:
+    beta = -Im B(l)/w and alpha = -Re B(l) + eta*beta with B the gain-free part of D; a real
+    pole at -eta gives the line alpha = eta*beta - B(-eta). Of these curves only the points
+    where no other pole lies right of -eta bound the region, and only those are returned.
+    With tau_p = 0 and eta = 0 they are the article's lines k = 0 and tau*alpha = 1 + beta.
+    """
+    system = request.system
+    k_range, k1_range = _window(request)
+    regions = []
+    for eta in sorted({0.0, request.eta}):
+        curves = [c for c in (_real_boundary(system, eta, k_range, k1_range, request.points),
+                              _complex_boundary(system, eta, k_range, k1_range, request.points)) if c]
+        regions.append(
+            StabilityRegion(
+                eta=eta,
+                curves=curves,
+                bounded=system.tau_p > 0,
+                description="all closed-loop poles have Re < -η inside; "
+                + ("a bounded region (the regulator lag caps the gains)" if system.tau_p > 0
+                   else "unbounded: along tau*alpha = 1 + beta the gains may grow without limit"),
+            )
+        )
+    point = None
+    if request.gains is not None:
+        k, k1 = request.gains.get("k", math.nan), request.gains.get("k1", math.nan)
+        degree = -max_real_part(np.asarray(loop_of(system, k, k1).den, dtype=float))
+        point = {"k": k, "k1": k1, "stability_degree": degree, "stable": degree > 0,
+                 "inside_eta_region": degree > request.eta}
+    return StabilityRegionResult(
+        system="drive", k_range=k_range, k1_range=k1_range, regions=regions, point=point
+    )
+
+
+def _window(request: StabilityRegionRequest) -> tuple[tuple[float, float], tuple[float, float]]:
+    system = request.system
+    s_over_r = 1.0 / system.r_over_s
+    k_range = request.k_range or (0.0, DEFAULT_WINDOW * s_over_r / system.tau)
+    k1_range = request.k1_range or (-s_over_r, DEFAULT_WINDOW * s_over_r)
+    if request.gains is not None and request.k_range is None and request.k1_range is None:
+        k, k1 = request.gains.get("k", 0.0), request.gains.get("k1", 0.0)
+        k_range = (k_range[0], max(k_range[1], 1.5 * k))
+        k1_range = (k1_range[0], max(k1_range[1], 1.5 * k1))
+    return (float(k_range[0]), float(k_range[1])), (float(k1_range[0]), float(k1_range[1]))
+
+
+def _on_boundary(system: DriveSystem, eta: float, alpha: float, beta: float) -> bool:
+    """No pole of D(alpha, beta) lies right of -eta: the point bounds the stable set."""
+    den = np.asarray(closed_loop(system.tau, system.tau_m, system.tau_p, alpha, beta).den, dtype=float)
+    scale = float(np.max(np.abs(np.roots(den))))
+    return max_real_part(den) <= -eta + 1e-7 * max(scale, 1.0)
+
+
+def _curve(
+    kind: str, system: DriveSystem, alpha: np.ndarray, beta: np.ndarray, omega: np.ndarray | None
+) -> RegionCurve:
+    rs = system.r_over_s
+    return RegionCurve(
+        kind="real" if kind == "real" else "complex",
+        k=(alpha / rs).tolist(),
+        k1=(beta / rs).tolist(),
+        alpha=alpha.tolist(),
+        beta=beta.tolist(),
+        omega=None if omega is None else omega.tolist(),
+    )
+
+
+def _keep(system: DriveSystem, eta: float, alpha: np.ndarray, beta: np.ndarray,
+          k_range: tuple[float, float], k1_range: tuple[float, float]) -> np.ndarray:
+    rs = system.r_over_s
+    inside = ((alpha / rs >= k_range[0]) & (alpha / rs <= k_range[1])
+              & (beta / rs >= k1_range[0]) & (beta / rs <= k1_range[1]))
+    return np.array([bool(ok) and _on_boundary(system, eta, a, b)
+                     for ok, a, b in zip(inside, alpha, beta, strict=True)])
+
+
+def _real_boundary(system: DriveSystem, eta: float, k_range: tuple[float, float],
+                   k1_range: tuple[float, float], points: int) -> RegionCurve | None:
+    base = closed_loop(system.tau, system.tau_m, system.tau_p, 0.0, 0.0).den
+    b_at = float(np.polyval(np.asarray(base, dtype=float), -eta))
+    rs = system.r_over_s
+    beta = np.linspace(k1_range[0] * rs, k1_range[1] * rs, 4 * points)
+    alpha = eta * beta - b_at
+    keep = _keep(system, eta, alpha, beta, k_range, k1_range)
+    if not keep.any():
+        return None
+    beta = np.linspace(beta[keep].min(), beta[keep].max(), points)
+    return _curve("real", system, eta * beta - b_at, beta, None)
+
+
+def _complex_boundary(system: DriveSystem, eta: float, k_range: tuple[float, float],
+                      k1_range: tuple[float, float], points: int) -> RegionCurve | None:
+    base = np.asarray(closed_loop(system.tau, system.tau_m, system.tau_p, 0.0, 0.0).den, dtype=float)
+
+    def gains_at(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        b = np.polyval(base, -eta + 1j * w)
+        beta = -b.imag / w
+        return -b.real + eta * beta, beta
+
+    w = np.logspace(-4, 4, 40 * points) / system.tau
+    alpha, beta = gains_at(w)
+    keep = _keep(system, eta, alpha, beta, k_range, k1_range)
+    if not keep.any():
+        return None
+    w = np.logspace(math.log10(w[keep].min()), math.log10(w[keep].max()), points)
+    alpha, beta = gains_at(w)
+    return _curve("complex", system, alpha, beta, w)

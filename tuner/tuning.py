@@ -1,0 +1,375 @@
+"""The library's entry points: tune, analyze and stability_region.
+
+Flow of a tune: the system's formulation -> multi-start exchange solves -> the best point that
+meets every constraint by an exact check -> independent verification -> TuneResult. When no
+start finds such a point, two auxiliary problems decide why: the largest stability degree
+within the bounds, then the least M with the required degree; either names the blocking
+constraint and gives the best compromise.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from tuner.models import (
+    AnalyzeRequest,
+    AnalyzeResult,
+    BandEfficiencyObjective,
+    ConstraintReport,
+    DriveSystem,
+    ObjectiveValue,
+    Objective,
+    Pole,
+    SolverStats,
+    StabilityRegionRequest,
+    StabilityRegionResult,
+    TuneRequest,
+    TuneResult,
+)
+from tuner.solver import ExchangeOutcome, exchange
+from tuner.systems import drive
+from tuner.verify import Claims, verify_drive
+
+__all__ = ["analyze", "stability_region", "tune"]
+
+FEASIBILITY_RTOL = 1e-6  # M may exceed M_d by this much at a returned point
+AGREE_RTOL = 1e-5  # starts whose objectives differ less than this agree
+
+
+def tune(request: TuneRequest) -> TuneResult:
+    """Optimal gains for the request, verified independently.
+
+    Parameters
+    ----------
+    request : TuneRequest
+        The system, objective, constraints, bounds and options.
+
+    Returns
+    -------
+    TuneResult
+        ``status`` is "optimal" only when the verification passed; "infeasible" names the
+        blocking constraint and carries the best compromise as ``gains``.
+    """
+    return _DriveTuning(request).run()
+
+
+@dataclass
+class _Candidate:
+    outcome: ExchangeOutcome
+    evaluation: drive.Evaluation
+
+
+class _DriveTuning:
+    def __init__(self, request: TuneRequest) -> None:
+        self.request = request
+        self.system: DriveSystem = request.system
+        self.sc = drive.scaled(self.system)
+        bounds = {**drive.default_bounds(self.system), **request.bounds}
+        self.bounds = bounds
+        self.lo = self.sc.gains_to_x(bounds["k"][0], bounds["k1"][0])
+        self.hi = self.sc.gains_to_x(bounds["k"][1], bounds["k1"][1])
+        objective = request.objective
+        if isinstance(objective, BandEfficiencyObjective):
+            self.kind, self.omega = "efficiency_band", (objective.omega_lo, objective.omega_hi)
+        else:
+            self.kind, self.omega = "efficiency", (objective.omega, objective.omega)
+        self.eta = request.constraints.eta
+        self.M_d = request.constraints.M_d
+        self.deadline = time.monotonic() + request.options.max_wall_time
+        self.rounds = 0
+        self.iterations = 0
+        self.timed_out = False
+
+    def formulation(self, kind: str) -> drive.DriveFormulation:
+        return drive.DriveFormulation(
+            self.sc, kind, self.eta if kind != "degree" else 0.0, self.M_d, self.lo, self.hi, self.omega
+        )
+
+    def solve_all(self, form: drive.DriveFormulation, starts: list[np.ndarray]) -> list[_Candidate]:
+        out = []
+        for x0 in starts:
+            if time.monotonic() >= self.deadline:
+                self.timed_out = True
+                break
+            outcome = exchange(form, x0, self.deadline)
+            self.rounds += outcome.rounds
+            self.iterations += outcome.iterations
+            self.timed_out |= outcome.timed_out
+            out.append(_Candidate(outcome, form.evaluate(outcome.x)))
+        return out
+
+    def meets_constraints(self, ev: drive.Evaluation) -> bool:
+        return ev.max_real < -self.eta * self.sc.tau and ev.M <= self.M_d * (1 + FEASIBILITY_RTOL)
+
+    def starts(self, form: drive.DriveFormulation) -> list[np.ndarray]:
+        points = drive.start_points(self.sc, self.lo, self.hi, self.request.options.starts)
+        return [form.initial_x(a, b) for a, b in points]
+
+    def run(self) -> TuneResult:
+        t0 = time.perf_counter()
+        form = self.formulation(self.kind)
+        # M >= |Phi(0)| = 1 always: with M_d < 1 only the diagnosis is worth running
+        candidates = self.solve_all(form, self.starts(form)) if self.M_d >= 1 else []
+        good = [c for c in candidates if self.meets_constraints(c.evaluation)]
+        reason = None
+        if not good:
+            reason, compromise, rescue = self.diagnose()
+            if rescue is not None:  # a feasible point exists: solve again from it
+                good = [
+                    c
+                    for c in self.solve_all(form, [form.initial_x(*rescue[:2])])
+                    if self.meets_constraints(c.evaluation)
+                ]
+        solve_time = time.perf_counter() - t0
+        if good:
+            best = min(good, key=lambda c: c.evaluation.objective)
+            agreed = sum(
+                abs(c.evaluation.objective - best.evaluation.objective) <= AGREE_RTOL for c in good
+            )
+            return self.result(best.outcome.x, len(candidates), len(good), agreed, solve_time, None)
+        if reason is None:
+            reason = "no start point reached a point that meets every constraint"
+        return self.result(compromise, len(candidates), 0, 0, solve_time, reason)
+
+    def diagnose(self) -> tuple[str | None, np.ndarray | None, np.ndarray | None]:
+        """Why no point meets the constraints: (reason, compromise, feasible point or None)."""
+        degree_form = self.formulation("degree")
+        by_degree = self.solve_all(degree_form, self.starts(degree_form))
+        if not by_degree:
+            return None, None, None
+        most_stable = max(by_degree, key=lambda c: -c.evaluation.max_real)
+        largest = -most_stable.evaluation.max_real / self.sc.tau
+        if largest <= self.eta + drive.MARGIN / self.sc.tau:
+            if largest <= 0:
+                why = "no gains within the bounds make the closed loop stable"
+            else:
+                why = (
+                    f"stability degree η = {self.eta:g} 1/s cannot be reached within the bounds: "
+                    f"the largest is {largest:.6g} 1/s"
+                )
+            return why, most_stable.outcome.x, None
+        peak_form = self.formulation("peak")
+        by_peak = [
+            c
+            for c in self.solve_all(peak_form, self.starts(peak_form) + [most_stable.outcome.x])
+            if c.evaluation.max_real < -self.eta * self.sc.tau
+        ]
+        if not by_peak:
+            return None, most_stable.outcome.x, None
+        flattest = min(by_peak, key=lambda c: c.evaluation.M)
+        if flattest.evaluation.M <= self.M_d * (1 + FEASIBILITY_RTOL):
+            return None, flattest.outcome.x, flattest.outcome.x
+        why = (
+            f"M <= M_d = {self.M_d:g} cannot hold with stability degree η = {self.eta:g} 1/s "
+            f"within the bounds: the least M is {flattest.evaluation.M:.6g}"
+        )
+        if self.M_d < 1:
+            why += " (M >= |Φ(0)| = 1 for every gain)"
+        return why, flattest.outcome.x, None
+
+    def result(
+        self,
+        x: np.ndarray | None,
+        starts: int,
+        converged: int,
+        agreed: int,
+        solve_time: float,
+        reason: str | None,
+    ) -> TuneResult:
+        stats = dict(
+            starts=starts,
+            starts_converged=converged,
+            starts_agreed=agreed,
+            exchange_rounds=self.rounds,
+            iterations=self.iterations,
+            solve_time=solve_time,
+        )
+        if x is None:
+            status = "timeout" if self.timed_out else "failed"
+            message = "the time budget ran out" if self.timed_out else (reason or "solver failed")
+            return TuneResult(
+                success=False,
+                status=status,
+                message=message,
+                system="drive",
+                gains=None,
+                objective=None,
+                constraints=[],
+                verification=None,
+                solver=SolverStats(**stats, verify_time=0.0),
+            )
+        gains = self.sc.x_to_gains(float(x[0]), float(x[1]))
+        report = _report(self.system, gains, self.request.objective, self.eta, self.M_d, self.bounds)
+        t1 = time.perf_counter()
+        verification = None
+        if self.request.options.verify:
+            verification = verify_drive(self.system, gains, report.claims, self.request.options.settling_band)
+        verify_time = time.perf_counter() - t1
+        solver = SolverStats(**stats, verify_time=verify_time)
+        if reason is not None:
+            status = "timeout" if self.timed_out else "infeasible"
+            message = reason if status == "infeasible" else f"the time budget ran out; {reason}"
+            return TuneResult(
+                success=False,
+                status=status,
+                message=message + "; the gains are the best compromise found",
+                system="drive",
+                gains=gains,
+                objective=report.objective,
+                constraints=report.constraints,
+                verification=verification,
+                solver=solver,
+            )
+        active = [c.name for c in report.constraints if c.active]
+        message = "optimal gains found" + (f"; active: {', '.join(active)}" if active else "")
+        if self.eta == 0 and "stability degree" in active:
+            message += " (a pole sits at the stability margin: consider η > 0)"
+        status = "optimal"
+        if verification is not None and not verification.passed:
+            status = "failed"
+            failed = [c.name for c in verification.checks if not c.passed]
+            message = f"the independent verification failed: {', '.join(failed)}"
+        return TuneResult(
+            success=status == "optimal",
+            status=status,
+            message=message,
+            system="drive",
+            gains=gains,
+            objective=report.objective,
+            constraints=report.constraints,
+            verification=verification,
+            solver=solver,
+        )
+
+
+@dataclass(frozen=True)
+class _Report:
+    objective: ObjectiveValue | None
+    constraints: list[ConstraintReport]
+    claims: Claims
+    stable: bool
+    poles: list[Pole]
+    degree: float
+    M: float
+    M_omega: float
+
+
+def _report(
+    system: DriveSystem,
+    gains: dict[str, float],
+    objective: Objective | None,
+    eta: float,
+    M_d: float,
+    bounds: dict[str, tuple[float, float]] | None,
+) -> _Report:
+    """Exact values at the gains, from the closed-loop formulas."""
+    k, k1 = gains["k"], gains["k1"]
+    loop = drive.loop_of(system, k, k1)
+    from tuner.criteria import peak_gain
+
+    roots = np.roots(np.asarray(loop.den, dtype=float))
+    degree = float(-np.max(roots.real))
+    stable = degree > 0
+    M, w_M = peak_gain(loop.num, loop.den) if stable else (math.inf, math.nan)
+    value = None
+    omega = None
+    if objective is not None:
+        if isinstance(objective, BandEfficiencyObjective):
+            ke, omega = peak_gain(loop.efficiency_num, loop.den, objective.omega_lo, objective.omega_hi)
+        else:
+            omega = objective.omega
+            ke = drive.efficiency(system, k, k1, omega)
+        psi0 = drive.open_loop_error_amplitude(system, omega)
+        value = ObjectiveValue(
+            name=objective.name,
+            value=ke,
+            omega=omega,
+            error_amplitude=ke * psi0,
+            error_amplitude_open_loop=psi0,
+            error_amplitude_program_units=drive.program_units(system, ke * psi0),
+        )
+    constraints = [
+        ConstraintReport(
+            name="stability degree",
+            value=degree,
+            limit=eta,
+            satisfied=degree > eta,
+            active=degree - eta <= max(1e-4 * eta, 1e-3 / system.tau),
+            description="-max Re(pole) > η (Hurwitz with the stability-degree shift)",
+        ),
+        ConstraintReport(
+            name="oscillation index M",
+            value=M if math.isfinite(M) else None,
+            limit=M_d,
+            satisfied=M <= M_d * (1 + FEASIBILITY_RTOL),
+            active=math.isfinite(M) and M >= M_d * (1 - 1e-5),
+            description="max|Φ(jω)|/|Φ(0)| <= M_d, at the exact peak",
+        ),
+    ]
+    for name, (lo, hi) in (bounds or {}).items():
+        v = gains[name]
+        span = max(hi - lo, 1e-300)
+        for side, limit, ok, at in (
+            ("lower", lo, v >= lo - 1e-9 * span, v - lo <= 1e-7 * span),
+            ("upper", hi, v <= hi + 1e-9 * span, hi - v <= 1e-7 * span),
+        ):
+            constraints.append(
+                ConstraintReport(
+                    name=f"{name} {side} bound",
+                    value=v,
+                    limit=limit,
+                    satisfied=ok,
+                    active=at,
+                    description=f"{name} {'>=' if side == 'lower' else '<='} {limit:g}",
+                )
+            )
+    claims = Claims(
+        efficiency=value.value if value else None,
+        omega=omega,
+        M=M,
+        stability_degree=degree,
+        M_d=M_d,
+        eta=eta,
+    )
+    return _Report(
+        value,
+        constraints,
+        claims,
+        stable,
+        [Pole(re=float(r.real), im=float(r.imag)) for r in roots],
+        degree,
+        M,
+        w_M,
+    )
+
+
+def analyze(request: AnalyzeRequest) -> AnalyzeResult:
+    """Stability, poles, M, K_E and the verification of given gains (no optimisation)."""
+    system = request.system
+    gains = dict(request.gains)
+    c = request.constraints
+    report = _report(system, gains, request.objective, c.eta, c.M_d, None)
+    verification = None
+    if request.options.verify:
+        verification = verify_drive(system, gains, report.claims, request.options.settling_band)
+    return AnalyzeResult(
+        system="drive",
+        gains=gains,
+        stable=report.stable,
+        poles=report.poles,
+        stability_degree=report.degree,
+        M=report.M if math.isfinite(report.M) else None,
+        M_frequency=report.M_omega if math.isfinite(report.M_omega) else None,
+        objective=report.objective,
+        constraints=report.constraints,
+        verification=verification,
+    )
+
+
+def stability_region(request: StabilityRegionRequest) -> StabilityRegionResult:
+    """The boundary of the stable set in the (k, k1) plane, and of the set with degree η."""
+    return drive.stability_region(request)

@@ -1,0 +1,220 @@
+"""Independent verification: the loop rebuilt from its blocks with python-control.
+
+Nothing here uses the optimiser's closed-loop polynomials. The drive is assembled from the
+article's physical equations — motor tau*Q' + Q = r*u - s*q' (eq. 3), mechanism J*q'' = Q
+(eq. 2), program feed-forward u_P = (s/r)*q_P', regulator tau_p*du' + du = -k*psi - k1*psi'
+(eqs. 1, 22) — then its poles, its frequency response on a dense grid (refined locally at the
+peak) and time simulations give the values that the optimiser claimed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import control as ct
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+from tuner.models import Check, DriveSystem, Pole, StepMetrics, Verification
+from tuner.systems import drive
+
+__all__ = ["Claims", "drive_loop", "verify_drive"]
+
+M_RTOL = 1e-3  # measured M against claimed M and M_d (0.1 %)
+KE_RTOL = 1e-2  # simulated efficiency against claimed (1 %)
+GRID_POINTS = 4000
+SINE_POINTS_PER_PERIOD = 400
+SERIES_POINTS = 400
+
+
+@dataclass(frozen=True)
+class Claims:
+    """What the optimiser (or the analysis formulas) says about the gains."""
+
+    efficiency: float | None  # K_E at omega
+    omega: float | None  # program frequency of the claim, rad/s
+    M: float
+    stability_degree: float
+    M_d: float | None  # limits to check, when tuning
+    eta: float | None
+
+
+def drive_loop(system: DriveSystem, k: float, k1: float) -> ct.InputOutputSystem:
+    """The closed loop from the program (q_P, q_P') to (q, q', psi), block by block.
+
+    r/s is all the article's equations need of r and s, so s = 1 and J = tau_m.
+    """
+    r, s = system.r_over_s, 1.0
+    motor = ct.tf([1.0], [system.tau, 1.0], inputs="v", outputs="Q", name="motor")
+    inertia = ct.tf([1.0], [system.tau_m * s, 0.0], inputs="Q", outputs="qd", name="inertia")
+    shaft = ct.tf([1.0], [1.0, 0.0], inputs="qd", outputs="q", name="shaft")
+    lag_den = [system.tau_p, 1.0] if system.tau_p > 0 else [1.0]
+    regulator = ct.tf([1.0], lag_den, inputs="e", outputs="du", name="regulator")
+    blocks = [
+        ct.ss(motor),
+        ct.ss(inertia),
+        ct.ss(shaft),
+        ct.ss(regulator),
+        ct.summing_junction(["q", "-q_P"], "psi", name="position_error"),
+        ct.summing_junction(["qd", "-qd_P"], "psid", name="velocity_error"),
+        ct.ss([], [], [], [[-k, -k1]], inputs=["psi", "psid"], outputs="e", name="pd"),
+        ct.ss([], [], [], [[s / r]], inputs="qd_P", outputs="u_P", name="feedforward"),
+        ct.summing_junction(["u_P", "du"], "u", name="control"),
+        ct.ss([], [], [], [[r, -s]], inputs=["u", "qd"], outputs="v", name="emf"),
+    ]
+    return ct.interconnect(blocks, inputs=["q_P", "qd_P"], outputs=["q", "qd", "psi"])
+
+
+def _program_response(loop: ct.InputOutputSystem, w: np.ndarray) -> np.ndarray:
+    """q/q_P at s = jw: the program enters as q_P and as its derivative q_P' = s*q_P."""
+    h = loop(1j * w)
+    return np.asarray(h[0, 0] + 1j * w * h[0, 1])
+
+
+def _measured_peak(loop: ct.InputOutputSystem, poles: np.ndarray) -> tuple[float, float]:
+    """max |q/q_P| over w: a dense log grid around the poles, then a local refinement."""
+    scale = np.abs(poles[np.abs(poles) > 0]) if np.any(np.abs(poles) > 0) else np.array([1.0])
+    w = np.logspace(math.log10(scale.min()) - 3, math.log10(scale.max()) + 2, GRID_POINTS)
+    mag = np.abs(_program_response(loop, w))
+    i = int(np.argmax(mag))
+    lo, hi = math.log(w[max(i - 1, 0)]), math.log(w[min(i + 1, len(w) - 1)])
+    if hi <= lo:
+        return float(mag[i]), float(w[i])
+    res = minimize_scalar(
+        lambda lw: -float(np.abs(_program_response(loop, np.array([math.exp(lw)]))[0])),
+        bounds=(lo, hi),
+        method="bounded",
+        options={"xatol": 1e-12},
+    )
+    best = max(float(mag[i]), -float(res.fun))
+    where = math.exp(float(res.x)) if -float(res.fun) >= mag[i] else float(w[i])
+    # |Phi(0)| = 1 for the drive; normalise anyway, as the definition of M says
+    dc = abs(_program_response(loop, np.array([1e-9 * scale.min()]))[0])
+    return best / dc, where
+
+
+def _steady_amplitude(loop: ct.InputOutputSystem, omega: float, settle: float) -> float:
+    """Amplitude of psi for q_P = sin(omega*t), once the transients have died out."""
+    period = 2 * math.pi / omega
+    periods = min(max(math.ceil(settle / period), 4), 200) + 3
+    t = np.linspace(0.0, periods * period, periods * SINE_POINTS_PER_PERIOD + 1)
+    u = np.vstack([np.sin(omega * t), omega * np.cos(omega * t)])
+    psi = np.asarray(ct.forced_response(loop, t, u).outputs)[2]
+    window = t >= t[-1] - 2 * period
+    tw = t[window]
+    # a slowly decaying mode looks like a drift over two periods: fit it away with the offset
+    basis = np.vstack([np.ones_like(tw), tw - tw[0], np.sin(omega * tw), np.cos(omega * tw)]).T
+    coef, *_ = np.linalg.lstsq(basis, psi[window], rcond=None)
+    return float(math.hypot(coef[2], coef[3]))
+
+
+def _sine_series(loop: ct.InputOutputSystem, omega: float, q_p0: float) -> dict[str, list[float]]:
+    period = 2 * math.pi / omega
+    t = np.linspace(0.0, 3 * period, SERIES_POINTS)
+    u = q_p0 * np.vstack([np.sin(omega * t), omega * np.cos(omega * t)])
+    y = np.asarray(ct.forced_response(loop, t, u).outputs)
+    return {"t": t.tolist(), "q_P": u[0].tolist(), "q": y[0].tolist(), "psi": y[2].tolist()}
+
+
+def _step(
+    loop: ct.InputOutputSystem, decay: float, band: float
+) -> tuple[StepMetrics, dict[str, list[float]]]:
+    """q for a unit step of the program: q_P = 1(t), so q_P' is a unit impulse."""
+    t = np.linspace(0.0, min(12.0 / decay, 1e6), 4001)
+    from_position = np.asarray(ct.step_response(loop[0, 0], t).outputs).ravel()
+    from_velocity = np.asarray(ct.impulse_response(loop[0, 1], t).outputs).ravel()
+    q = from_position + from_velocity
+    psi = q - 1.0
+    outside = np.nonzero(np.abs(psi) > band)[0]
+    settled = None if len(outside) and outside[-1] == len(t) - 1 else (
+        float(t[outside[-1] + 1]) if len(outside) else 0.0
+    )
+    i = int(np.argmax(q))
+    metrics = StepMetrics(
+        overshoot_pct=max(0.0, float(q[i] - 1.0) * 100.0),
+        settling_time=settled,
+        settling_band=band,
+        peak_time=float(t[i]),
+        max_abs_error=float(np.max(np.abs(psi))),
+    )
+    idx = np.linspace(0, len(t) - 1, SERIES_POINTS).astype(int)
+    series = {"t": t[idx].tolist(), "q": q[idx].tolist(), "psi": psi[idx].tolist()}
+    return metrics, series
+
+
+def verify_drive(
+    system: DriveSystem, gains: dict[str, float], claims: Claims, settling_band: float = 0.05
+) -> Verification:
+    """Check the claims about the gains on the loop rebuilt from its blocks."""
+    k, k1 = gains["k"], gains["k1"]
+    loop = drive_loop(system, k, k1)
+    poles = np.asarray(ct.poles(loop))
+    degree = float(-np.max(poles.real))
+    checks: list[Check] = []
+    checks.append(
+        Check(
+            name="stability degree",
+            passed=bool(abs(degree - claims.stability_degree) <= 1e-6 * max(1.0, abs(degree)))
+            and (claims.eta is None or degree > claims.eta),
+            claimed=claims.stability_degree,
+            measured=degree,
+            tolerance=1e-6,
+            detail="-max Re(pole) of the block diagram"
+            + ("" if claims.eta is None else f"; required > η = {claims.eta:g}"),
+        )
+    )
+    stable = degree > 0
+    M, w_M = _measured_peak(loop, poles) if stable else (math.inf, math.nan)
+    checks.append(
+        Check(
+            name="oscillation index M",
+            passed=stable
+            and abs(M - claims.M) <= M_RTOL * claims.M
+            and (claims.M_d is None or M <= claims.M_d * (1 + M_RTOL)),
+            claimed=claims.M,
+            measured=M if math.isfinite(M) else None,
+            tolerance=M_RTOL,
+            detail="peak of |q/q_P| on a dense grid, refined locally"
+            + ("" if claims.M_d is None else f"; required <= M_d = {claims.M_d:g}"),
+        )
+    )
+    series: dict[str, dict[str, list[float]]] = {}
+    measured_ke = None
+    step = None
+    if stable and claims.omega is not None and claims.efficiency is not None:
+        open_loop = drive_loop(system, 0.0, 0.0)
+        open_poles = np.asarray(ct.poles(open_loop)).real
+        open_decay = float(-np.max(open_poles[open_poles < -1e-12 * np.max(np.abs(poles))]))
+        settle = 12.0 / min(degree, open_decay)
+        psi1 = _steady_amplitude(loop, claims.omega, settle)
+        psi0 = _steady_amplitude(open_loop, claims.omega, settle)
+        measured_ke = psi1 / psi0
+        checks.append(
+            Check(
+                name="efficiency coefficient K_E",
+                passed=abs(measured_ke - claims.efficiency) <= KE_RTOL * claims.efficiency,
+                claimed=claims.efficiency,
+                measured=measured_ke,
+                tolerance=KE_RTOL,
+                detail="ratio of simulated steady-state error amplitudes with and without "
+                f"feedback for q_P = sin({claims.omega:g}·t)",
+            )
+        )
+        series["sine"] = _sine_series(loop, claims.omega, system.q_p0)
+    if stable:
+        step, series["step"] = _step(loop, degree, settling_band)
+    omega = claims.omega
+    return Verification(
+        passed=all(c.passed for c in checks),
+        checks=checks,
+        poles=[Pole(re=float(p.real), im=float(p.imag)) for p in poles],
+        stability_degree=degree,
+        M=M if math.isfinite(M) else None,
+        M_frequency=w_M if math.isfinite(w_M) else None,
+        efficiency=measured_ke,
+        step=step,
+        article_conditions=drive.article_conditions(system, k, k1, omega) if omega else [],
+        series=series,
+    )
+
