@@ -24,10 +24,14 @@ def create_app() -> FastAPI:
     install_handlers(app)
 
     @app.middleware("http")
-    async def limit_body(request: Request, call_next: Callable[[Request], Awaitable[Response]]) -> Response:
+    async def limit_body(
+        request: Request, call_next: Callable[[Request], Awaitable[Response]]
+    ) -> Response:
         length = request.headers.get("content-length")
         if length is not None and (not length.isdigit() or int(length) > MAX_BODY_BYTES):
-            return problem_response(413, "Request too large", f"the body may have at most {MAX_BODY_BYTES} bytes")
+            return problem_response(
+                413, "Request too large", f"the body may have at most {MAX_BODY_BYTES} bytes"
+            )
         return await call_next(request)
 
     for module in (health, tune, analyze, region):

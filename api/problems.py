@@ -33,9 +33,13 @@ class Problem(BaseModel):
     errors: list[FieldError] | None = None
 
 
-def problem_response(status: int, title: str, detail: str, errors: list[FieldError] | None = None) -> JSONResponse:
+def problem_response(
+    status: int, title: str, detail: str, errors: list[FieldError] | None = None
+) -> JSONResponse:
     body = Problem(title=title, status=status, detail=detail, errors=errors)
-    return JSONResponse(body.model_dump(exclude_none=True), status_code=status, media_type=MEDIA_TYPE)
+    return JSONResponse(
+        body.model_dump(exclude_none=True), status_code=status, media_type=MEDIA_TYPE
+    )
 
 
 def _field_errors(exc: RequestValidationError) -> list[FieldError]:
@@ -52,7 +56,9 @@ async def _validation(_: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, RequestValidationError)
     errors = _field_errors(exc)
     fields = ", ".join(e.path for e in errors)
-    return problem_response(422, "Invalid request", f"{len(errors)} invalid field(s): {fields}", errors)
+    return problem_response(
+        422, "Invalid request", f"{len(errors)} invalid field(s): {fields}", errors
+    )
 
 
 async def _http(_: Request, exc: Exception) -> JSONResponse:
@@ -62,7 +68,9 @@ async def _http(_: Request, exc: Exception) -> JSONResponse:
 
 async def _unexpected(_: Request, exc: Exception) -> JSONResponse:
     log.exception("unhandled error", exc_info=exc)
-    return problem_response(500, "Internal error", "an unexpected error occurred; it has been logged")
+    return problem_response(
+        500, "Internal error", "an unexpected error occurred; it has been logged"
+    )
 
 
 def install_handlers(app: FastAPI) -> None:

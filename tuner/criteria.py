@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 from numpy.polynomial import polynomial as P
@@ -25,7 +25,8 @@ __all__ = [
     "squared_magnitude",
 ]
 
-C = TypeVar("C")
+# numeric coefficients: a list or an array
+Numeric = Sequence[float] | np.ndarray
 
 
 def _trim(p: Sequence[Any]) -> list[Any]:
@@ -97,10 +98,9 @@ def eval_jw(p: Sequence[Any], w: Any) -> tuple[Any, Any]:
     """Real and imaginary parts of p(jw) (generic)."""
     re: Any = 0.0
     im: Any = 0.0
-    n = len(p) - 1
-    for i, a in enumerate(p):
-        k = n - i
-        term = a * w**k
+    power: Any = 1.0  # w**k built by multiplication: no 0**0 (or its NaN derivative) at w = 0
+    for k, a in enumerate(reversed(p)):
+        term = a * power
         if k % 4 == 0:
             re = re + term
         elif k % 4 == 1:
@@ -109,10 +109,11 @@ def eval_jw(p: Sequence[Any], w: Any) -> tuple[Any, Any]:
             re = re - term
         else:
             im = im - term
+        power = power * w
     return re, im
 
 
-def squared_magnitude(p: Sequence[float]) -> np.ndarray:
+def squared_magnitude(p: Numeric) -> np.ndarray:
     """|p(jw)|^2 as a polynomial in x = w^2, coefficients in ascending powers of x."""
     asc = np.asarray(p, dtype=float)[::-1]
     even = np.array([asc[k] * (-1) ** (k // 2) for k in range(0, len(asc), 2)])
@@ -120,8 +121,21 @@ def squared_magnitude(p: Sequence[float]) -> np.ndarray:
     return np.asarray(P.polyadd(P.polymul(even, even), P.polymulx(P.polymul(odd, odd))))
 
 
+def _real_roots_in(poly: np.ndarray, lo: float, hi: float, rtol: float) -> list[float]:
+    """Real roots in [lo, hi] of a polynomial in ascending coefficients."""
+    trimmed = P.polytrim(poly)
+    if len(trimmed) < 2:
+        return []
+    roots = P.polyroots(trimmed)
+    return [
+        float(r.real)
+        for r in roots
+        if abs(r.imag) <= rtol * max(1.0, abs(r.real)) and lo <= r.real <= hi
+    ]
+
+
 def peak_gain(
-    num: Sequence[float], den: Sequence[float], w_lo: float = 0.0, w_hi: float = math.inf
+    num: Numeric, den: Numeric, w_lo: float = 0.0, w_hi: float = math.inf
 ) -> tuple[float, float]:
     """Exact maximum of |num(jw)/den(jw)| over w in [w_lo, w_hi], and where it is.
 
@@ -132,31 +146,21 @@ def peak_gain(
     n2 = squared_magnitude(num)
     d2 = squared_magnitude(den)
     x_lo, x_hi = w_lo**2, w_hi**2
+    on_axis = _real_roots_in(d2, x_lo, x_hi, 1e-12)
+    if on_axis:
+        return math.inf, math.sqrt(max(on_axis[0], 0.0))
     stationary = P.polysub(P.polymul(P.polyder(n2), d2), P.polymul(n2, P.polyder(d2)))
-    candidates = [x_lo]
-    if math.isfinite(x_hi):
-        candidates.append(x_hi)
-    if np.any(stationary != 0):
-        roots = P.polyroots(P.polytrim(stationary)) if len(P.polytrim(stationary)) > 1 else []
-        for r in roots:
-            if abs(r.imag) <= 1e-9 * max(1.0, abs(r.real)) and x_lo <= r.real <= x_hi:
-                candidates.append(float(r.real))
-    for r in P.polyroots(P.polytrim(d2)) if len(P.polytrim(d2)) > 1 else []:
-        if abs(r.imag) <= 1e-12 * max(1.0, abs(r.real)) and x_lo <= r.real <= x_hi:
-            return math.inf, math.sqrt(max(r.real, 0.0))
-    best, where = -1.0, candidates[0]
-    for x in candidates:
-        d = float(P.polyval(x, d2))
-        value = float(P.polyval(x, n2)) / d if d > 0 else math.inf
-        if value > best:
-            best, where = value, x
-    if not math.isfinite(x_hi):  # the limit w -> inf
-        lead = len(P.polytrim(n2)) - len(P.polytrim(d2))
-        if lead == 0 and P.polytrim(n2)[-1] / P.polytrim(d2)[-1] > best:
-            best, where = P.polytrim(n2)[-1] / P.polytrim(d2)[-1], math.inf
+    candidates = [x_lo, *([x_hi] if math.isfinite(x_hi) else [])]
+    candidates += _real_roots_in(stationary, x_lo, x_hi, 1e-9)
+    values = [float(P.polyval(x, n2) / P.polyval(x, d2)) for x in candidates]
+    i = int(np.argmax(values))
+    best, where = values[i], candidates[i]
+    n2, d2 = P.polytrim(n2), P.polytrim(d2)
+    if not math.isfinite(x_hi) and len(n2) == len(d2) and n2[-1] / d2[-1] > best:
+        best, where = float(n2[-1] / d2[-1]), math.inf  # the limit w -> inf
     return math.sqrt(best), math.sqrt(where)
 
 
-def max_real_part(p: Sequence[float]) -> float:
+def max_real_part(p: Numeric) -> float:
     """Largest real part of the roots of p (the negative of its stability degree)."""
     return float(np.max(np.roots(np.asarray(p, dtype=float)).real))

@@ -343,5 +343,3 @@ class StabilityRegionResult(_Result):
     k1_range: tuple[float, float]
     regions: list[StabilityRegion]
     point: dict[str, float | bool] | None = None
-
-

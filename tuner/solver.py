@@ -14,14 +14,14 @@ import threading
 import time
 from collections.abc import Hashable, Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 import casadi as ca
 import numpy as np
 
 __all__ = ["ExchangeOutcome", "NlpSpec", "SemiInfinite", "exchange", "nlp_cache_size"]
 
-IPOPT_OPTIONS = {
+IPOPT_OPTIONS: dict[str, Any] = {
     "ipopt.print_level": 0,
     "ipopt.sb": "yes",
     "print_time": False,
@@ -111,7 +111,9 @@ class ExchangeOutcome:
     sets: tuple[list[float], ...] = field(default_factory=tuple)
 
 
-def exchange(problem: SemiInfinite, x0: Sequence[float], deadline: float) -> ExchangeOutcome:
+def exchange(
+    problem: SemiInfinite, x0: Sequence[float] | np.ndarray, deadline: float
+) -> ExchangeOutcome:
     """Solve from x0, adding the worst frequency after each solve until the constraints hold.
 
     ``deadline`` is a ``time.monotonic()`` instant; IPOPT's max_wall_time is what remains.

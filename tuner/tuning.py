@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -21,8 +21,8 @@ from tuner.models import (
     BandEfficiencyObjective,
     ConstraintReport,
     DriveSystem,
-    ObjectiveValue,
     Objective,
+    ObjectiveValue,
     Pole,
     SolverStats,
     StabilityRegionRequest,
@@ -86,28 +86,51 @@ class _DriveTuning:
 
     def formulation(self, kind: str) -> drive.DriveFormulation:
         return drive.DriveFormulation(
-            self.sc, kind, self.eta if kind != "degree" else 0.0, self.M_d, self.lo, self.hi, self.omega
+            self.sc,
+            kind,
+            self.eta if kind != "degree" else 0.0,
+            self.M_d,
+            self.lo,
+            self.hi,
+            self.omega,
         )
 
     def solve_all(self, form: drive.DriveFormulation, starts: list[np.ndarray]) -> list[_Candidate]:
-        out = []
+        out: list[_Candidate] = []
         for x0 in starts:
-            if time.monotonic() >= self.deadline:
-                self.timed_out = True
-                break
-            outcome = exchange(form, x0, self.deadline)
-            self.rounds += outcome.rounds
-            self.iterations += outcome.iterations
-            self.timed_out |= outcome.timed_out
-            out.append(_Candidate(outcome, form.evaluate(outcome.x)))
+            for margin in drive.MARGINS:
+                if time.monotonic() >= self.deadline:
+                    self.timed_out = True
+                    return out
+                outcome = exchange(form.with_margin(margin), x0, self.deadline)
+                self.rounds += outcome.rounds
+                self.iterations += outcome.iterations
+                self.timed_out |= outcome.timed_out
+                candidate = _Candidate(outcome, form.evaluate(outcome.x))
+                if not self.just_misses(candidate.evaluation):
+                    break
+                x0 = outcome.x
+            out.append(candidate)
         return out
+
+    def just_misses(self, ev: drive.Evaluation) -> bool:
+        """Fails the exact stability check only by a numerical hair: worth a larger margin."""
+        required = -self.eta * self.sc.tau
+        return (
+            not self.meets_constraints(ev)
+            and required <= ev.max_real < required + 1e-2 * max(self.eta * self.sc.tau, 1e-2)
+            and ev.M <= self.M_d * (1 + 1e-3)
+        )
 
     def meets_constraints(self, ev: drive.Evaluation) -> bool:
         return ev.max_real < -self.eta * self.sc.tau and ev.M <= self.M_d * (1 + FEASIBILITY_RTOL)
 
     def starts(self, form: drive.DriveFormulation) -> list[np.ndarray]:
-        points = drive.start_points(self.sc, self.lo, self.hi, self.request.options.starts)
-        return [form.initial_x(a, b) for a, b in points]
+        n = self.request.options.starts
+        points = drive.start_points(self.sc, self.lo, self.hi, 1) + form.scan_starts(
+            n - 1 if n > 1 else 1
+        )
+        return [form.initial_x(a, b) for a, b in points[: max(n, 2)]]
 
     def run(self) -> TuneResult:
         t0 = time.perf_counter()
@@ -143,7 +166,7 @@ class _DriveTuning:
             return None, None, None
         most_stable = max(by_degree, key=lambda c: -c.evaluation.max_real)
         largest = -most_stable.evaluation.max_real / self.sc.tau
-        if largest <= self.eta + drive.MARGIN / self.sc.tau:
+        if largest <= self.eta + drive.MARGINS[0] / self.sc.tau:
             if largest <= 0:
                 why = "no gains within the bounds make the closed loop stable"
             else:
@@ -152,24 +175,20 @@ class _DriveTuning:
                     f"the largest is {largest:.6g} 1/s"
                 )
             return why, most_stable.outcome.x, None
-        peak_form = self.formulation("peak")
-        by_peak = [
-            c
-            for c in self.solve_all(peak_form, self.starts(peak_form) + [most_stable.outcome.x])
-            if c.evaluation.max_real < -self.eta * self.sc.tau
-        ]
-        if not by_peak:
-            return None, most_stable.outcome.x, None
-        flattest = min(by_peak, key=lambda c: c.evaluation.M)
-        if flattest.evaluation.M <= self.M_d * (1 + FEASIBILITY_RTOL):
-            return None, flattest.outcome.x, flattest.outcome.x
+        # the scan ranks the stable points by their M: the least-M search starts there
+        form = self.formulation(self.kind)
+        x, least = form.least_M(
+            [*form.scan_starts(4, least_M=True), tuple(most_stable.outcome.x[:2])]
+        )
+        if least <= self.M_d * (1 + FEASIBILITY_RTOL):
+            return None, x, x
         why = (
             f"M <= M_d = {self.M_d:g} cannot hold with stability degree η = {self.eta:g} 1/s "
-            f"within the bounds: the least M is {flattest.evaluation.M:.6g}"
+            f"within the bounds: the least M is {least:.6g}"
         )
         if self.M_d < 1:
             why += " (M >= |Φ(0)| = 1 for every gain)"
-        return why, flattest.outcome.x, None
+        return why, x, None
 
     def result(
         self,
@@ -203,11 +222,15 @@ class _DriveTuning:
                 solver=SolverStats(**stats, verify_time=0.0),
             )
         gains = self.sc.x_to_gains(float(x[0]), float(x[1]))
-        report = _report(self.system, gains, self.request.objective, self.eta, self.M_d, self.bounds)
+        report = _report(
+            self.system, gains, self.request.objective, self.eta, self.M_d, self.bounds
+        )
         t1 = time.perf_counter()
         verification = None
         if self.request.options.verify:
-            verification = verify_drive(self.system, gains, report.claims, self.request.options.settling_band)
+            verification = verify_drive(
+                self.system, gains, report.claims, self.request.options.settling_band
+            )
         verify_time = time.perf_counter() - t1
         solver = SolverStats(**stats, verify_time=verify_time)
         if reason is not None:
@@ -279,7 +302,9 @@ def _report(
     omega = None
     if objective is not None:
         if isinstance(objective, BandEfficiencyObjective):
-            ke, omega = peak_gain(loop.efficiency_num, loop.den, objective.omega_lo, objective.omega_hi)
+            ke, omega = peak_gain(
+                loop.efficiency_num, loop.den, objective.omega_lo, objective.omega_hi
+            )
         else:
             omega = objective.omega
             ke = drive.efficiency(system, k, k1, omega)
@@ -310,20 +335,18 @@ def _report(
             description="max|Φ(jω)|/|Φ(0)| <= M_d, at the exact peak",
         ),
     ]
+    scales = drive.gain_scales(system)
     for name, (lo, hi) in (bounds or {}).items():
         v = gains[name]
-        span = max(hi - lo, 1e-300)
-        for side, limit, ok, at in (
-            ("lower", lo, v >= lo - 1e-9 * span, v - lo <= 1e-7 * span),
-            ("upper", hi, v <= hi + 1e-9 * span, hi - v <= 1e-7 * span),
-        ):
+        for side, limit in (("lower", lo), ("upper", hi)):
+            gap = v - limit if side == "lower" else limit - v
             constraints.append(
                 ConstraintReport(
                     name=f"{name} {side} bound",
                     value=v,
                     limit=limit,
-                    satisfied=ok,
-                    active=at,
+                    satisfied=gap >= -1e-9 * (abs(limit) + scales[name]),
+                    active=abs(gap) <= 1e-7 * (abs(limit) + scales[name]),
                     description=f"{name} {'>=' if side == 'lower' else '<='} {limit:g}",
                 )
             )
@@ -355,7 +378,10 @@ def analyze(request: AnalyzeRequest) -> AnalyzeResult:
     report = _report(system, gains, request.objective, c.eta, c.M_d, None)
     verification = None
     if request.options.verify:
-        verification = verify_drive(system, gains, report.claims, request.options.settling_band)
+        # the check is that the formulas and the block diagram agree; whether the limits
+        # hold is what ``constraints`` reports
+        claims = replace(report.claims, M_d=None, eta=None)
+        verification = verify_drive(system, gains, claims, request.options.settling_band)
     return AnalyzeResult(
         system="drive",
         gains=gains,

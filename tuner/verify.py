@@ -94,11 +94,13 @@ def _measured_peak(loop: ct.InputOutputSystem, poles: np.ndarray) -> tuple[float
     return best / dc, where
 
 
-def _steady_amplitude(loop: ct.InputOutputSystem, omega: float, settle: float) -> float:
+def _steady_amplitude(
+    loop: ct.InputOutputSystem, omega: float, settle: float, points_per_period: int
+) -> float:
     """Amplitude of psi for q_P = sin(omega*t), once the transients have died out."""
     period = 2 * math.pi / omega
     periods = min(max(math.ceil(settle / period), 4), 200) + 3
-    t = np.linspace(0.0, periods * period, periods * SINE_POINTS_PER_PERIOD + 1)
+    t = np.linspace(0.0, periods * period, periods * points_per_period + 1)
     u = np.vstack([np.sin(omega * t), omega * np.cos(omega * t)])
     psi = np.asarray(ct.forced_response(loop, t, u).outputs)[2]
     window = t >= t[-1] - 2 * period
@@ -127,8 +129,10 @@ def _step(
     q = from_position + from_velocity
     psi = q - 1.0
     outside = np.nonzero(np.abs(psi) > band)[0]
-    settled = None if len(outside) and outside[-1] == len(t) - 1 else (
-        float(t[outside[-1] + 1]) if len(outside) else 0.0
+    settled = (
+        None
+        if len(outside) and outside[-1] == len(t) - 1
+        else (float(t[outside[-1] + 1]) if len(outside) else 0.0)
     )
     i = int(np.argmax(q))
     metrics = StepMetrics(
@@ -187,8 +191,14 @@ def verify_drive(
         open_poles = np.asarray(ct.poles(open_loop)).real
         open_decay = float(-np.max(open_poles[open_poles < -1e-12 * np.max(np.abs(poles))]))
         settle = 12.0 / min(degree, open_decay)
-        psi1 = _steady_amplitude(loop, claims.omega, settle)
-        psi0 = _steady_amplitude(open_loop, claims.omega, settle)
+        # The simulation holds the input linear between samples, an error of (w*dt)^2/8 of
+        # the program; psi is K_E times smaller than the open-loop error, so the grid is
+        # refined until that error is below 0.1 % of psi.
+        psi0_rel = drive.open_loop_error_amplitude(system, claims.omega) / system.q_p0
+        needed = 2 * math.pi / math.sqrt(8e-3 * max(claims.efficiency * psi0_rel, 1e-12))
+        per_period = int(min(max(SINE_POINTS_PER_PERIOD, needed), 50 * SINE_POINTS_PER_PERIOD))
+        psi1 = _steady_amplitude(loop, claims.omega, settle, per_period)
+        psi0 = _steady_amplitude(open_loop, claims.omega, settle, per_period)
         measured_ke = psi1 / psi0
         checks.append(
             Check(
@@ -217,4 +227,3 @@ def verify_drive(
         article_conditions=drive.article_conditions(system, k, k1, omega) if omega else [],
         series=series,
     )
-

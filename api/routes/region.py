@@ -12,7 +12,9 @@ from tuner.models import StabilityRegionRequest, StabilityRegionResult
 router = APIRouter()
 
 
-@router.post("/v1/stability-region", response_model=StabilityRegionResult, responses=PROBLEM_RESPONSES)
+@router.post(
+    "/v1/stability-region", response_model=StabilityRegionResult, responses=PROBLEM_RESPONSES
+)
 async def stability_region(request: StabilityRegionRequest) -> StabilityRegionResult:
     """The boundary of the stable set in the (k, k1) plane (the article's Fig. 3)."""
     return await run_in_threadpool(tuner.stability_region, request)

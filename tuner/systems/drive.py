@@ -18,13 +18,13 @@ alpha -> tau*alpha, beta -> beta, evaluated at s = tau*l.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from collections.abc import Hashable
+from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
 import casadi as ca
+import numpy as np
+from scipy.optimize import minimize
 
 from tuner.criteria import (
     eval_jw,
@@ -53,7 +53,6 @@ __all__ = [
     "closed_loop",
     "default_bounds",
     "efficiency",
-    "largest_stability_degree",
     "program_units",
     "scaled",
 ]
@@ -116,7 +115,15 @@ def default_bounds(system: DriveSystem) -> dict[str, tuple[float, float]]:
     stability constraint makes them strict.
     """
     s_over_r = 1.0 / system.r_over_s
-    return {"k": (0.0, DEFAULT_UPPER * s_over_r / system.tau), "k1": (-s_over_r, DEFAULT_UPPER * s_over_r)}
+    return {
+        "k": (0.0, DEFAULT_UPPER * s_over_r / system.tau),
+        "k1": (-s_over_r, DEFAULT_UPPER * s_over_r),
+    }
+
+
+def gain_scales(system: DriveSystem) -> dict[str, float]:
+    """The natural size of each gain: the one that makes tau*alpha or beta equal to 1."""
+    return {"k": 1.0 / (system.r_over_s * system.tau), "k1": 1.0 / system.r_over_s}
 
 
 def loop_of(system: DriveSystem, k: float, k1: float) -> ClosedLoop:
@@ -132,7 +139,9 @@ def efficiency(system: DriveSystem, k: float, k1: float, omega: float) -> float:
     return value
 
 
-def article_conditions(system: DriveSystem, k: float, k1: float, omega: float) -> list[ArticleCondition]:
+def article_conditions(
+    system: DriveSystem, k: float, k1: float, omega: float
+) -> list[ArticleCondition]:
     """The article's own conditions at the given gains: (17), (19) and tau*alpha < 1 + beta."""
     s_over_r = 1.0 / system.r_over_s
     tt = system.tau * system.tau_m * omega**2
@@ -149,7 +158,10 @@ def article_conditions(system: DriveSystem, k: float, k1: float, omega: float) -
         k1_min = 2.0 * s_over_r * (tt - 1.0)
         conditions.append(
             ArticleCondition(
-                name="(17) k1 > 2(s/r)·(τ·τ_M·ω² − 1)", holds=k1 > k1_min, value=k1, required=f"> {k1_min:.6g}"
+                name="(17) k1 > 2(s/r)·(τ·τ_M·ω² − 1)",
+                holds=k1 > k1_min,
+                value=k1,
+                required=f"> {k1_min:.6g}",
             )
         )
     else:
@@ -185,7 +197,9 @@ def open_loop_error_amplitude(system: DriveSystem, omega: float) -> float:
     )
 
 
-def start_points(sc: Scaled, lo: tuple[float, float], hi: tuple[float, float], n: int) -> list[tuple[float, float]]:
+def start_points(
+    sc: Scaled, lo: tuple[float, float], hi: tuple[float, float], n: int
+) -> list[tuple[float, float]]:
     """Deterministic multi-start points in x = (tau*alpha, beta).
 
     The first puts the three poles of the lag-free loop together at -1/(3*tau) (the largest
@@ -202,9 +216,22 @@ def start_points(sc: Scaled, lo: tuple[float, float], hi: tuple[float, float], n
 
 
 START_FACTORS = (
-    (1.0, 1.0), (8.0, 2.0), (1 / 8, 0.5), (64.0, 4.0), (1 / 64, 0.25), (8.0, 0.5), (1 / 8, 2.0),
-    (512.0, 8.0), (1.0, 4.0), (4.0, 1.0), (1 / 512, 1 / 8), (64.0, 1.0), (1.0, 16.0),
-    (4096.0, 16.0), (1 / 4, 1 / 4), (16.0, 16.0),
+    (1.0, 1.0),
+    (8.0, 2.0),
+    (1 / 8, 0.5),
+    (64.0, 4.0),
+    (1 / 64, 0.25),
+    (8.0, 0.5),
+    (1 / 8, 2.0),
+    (512.0, 8.0),
+    (1.0, 4.0),
+    (4.0, 1.0),
+    (1 / 512, 1 / 8),
+    (64.0, 1.0),
+    (1.0, 16.0),
+    (4096.0, 16.0),
+    (1 / 4, 1 / 4),
+    (16.0, 16.0),
 )
 
 
@@ -217,8 +244,11 @@ def program_units(system: DriveSystem, rotor_amplitude: float) -> float | None:
 
 # --- the optimisation problem ------------------------------------------------------------------
 
-Kind = str  # "efficiency" | "efficiency_band" | "peak" (least M) | "degree" (largest stability degree)
-MARGIN = 1e-5  # extra stability degree, in units of 1/tau, so that no pole sits on the limit
+Kind = str  # "efficiency" | "efficiency_band" | "degree" (largest stability degree)
+# Extra stability degree in the NLP, in units of 1/tau, so that no pole sits on the limit.
+# The solver's tolerance can leave a double pole on the limit by ~sqrt(tol), so a point that
+# misses the exact check by a hair is solved again with the next, larger margin.
+MARGINS = (1e-5, 1e-4, 1e-3)
 
 
 def _log_mag2(poly: list[Any], w: Any) -> Any:
@@ -230,9 +260,8 @@ class DriveFormulation:
     """The drive's NLP in the dimensionless variables x = (tau*alpha, beta[, t]).
 
     kind "efficiency": min log K_E(w);  "efficiency_band": min t, log K_E(w_i) <= t;
-    "peak": min t, log|Phi(jw_i)|^2 <= t (the least M, to decide feasibility);
     "degree": max sigma with D(mu - sigma) Hurwitz (the largest stability degree).
-    All but "degree" keep every pole left of -eta and |Phi(jw_i)| <= M_d on the M set.
+    The efficiency kinds keep every pole left of -eta and |Phi(jw_i)| <= M_d on the M set.
     """
 
     def __init__(
@@ -244,13 +273,28 @@ class DriveFormulation:
         lo: tuple[float, float],
         hi: tuple[float, float],
         omega: tuple[float, float] = (1.0, 1.0),
+        margin: float = MARGINS[0],
     ) -> None:
         self.sc, self.kind = sc, kind
-        self.eta = eta * sc.tau + MARGIN
+        self.eta_required = eta * sc.tau
+        self.margin = margin
+        self.eta = eta * sc.tau + margin
         self.M_d = M_d
         self.w_lo, self.w_hi = omega[0] * sc.tau, omega[1] * sc.tau
         self.lo = np.array(lo, dtype=float)
         self.hi = np.array(hi, dtype=float)
+
+    def with_margin(self, margin: float) -> DriveFormulation:
+        return DriveFormulation(
+            self.sc,
+            self.kind,
+            self.eta_required / self.sc.tau,
+            self.M_d,
+            tuple(self.lo),
+            tuple(self.hi),
+            (self.w_lo / self.sc.tau, self.w_hi / self.sc.tau),
+            margin,
+        )
 
     @property
     def extra(self) -> bool:
@@ -279,10 +323,8 @@ class DriveFormulation:
         for cond in lienard_chipart(poly_shift(loop.den, shift)):
             if ca.depends_on(cond, x):
                 add(cond, 0.0, ca.inf)
-        if self.kind != "degree":
-            bound = x[2] if self.kind == "peak" else log_md2
-            for i in range(n_m):
-                add(_log_mag2(loop.num, w_m[i]) - _log_mag2(loop.den, w_m[i]) - bound, -ca.inf, 0.0)
+        for i in range(n_m):
+            add(_log_mag2(loop.num, w_m[i]) - _log_mag2(loop.den, w_m[i]) - log_md2, -ca.inf, 0.0)
         for i in range(n_e):
             log_ke2 = _log_mag2(loop.efficiency_num, w_e[i]) - _log_mag2(loop.den, w_e[i])
             add(0.5 * log_ke2 - x[2], -ca.inf, 0.0)
@@ -304,14 +346,96 @@ class DriveFormulation:
             return self.lo, self.hi
         return np.append(self.lo, -ca.inf), np.append(self.hi, ca.inf)
 
+    def scan_starts(self, n: int, least_M: bool = False) -> list[tuple[float, float]]:
+        """Start points from a coarse scan of the whole box, best first, in distinct places.
+
+        Each grid point gets its exact stability test (Liénard–Chipart on the shifted
+        polynomial) and M and K_E on a coarse frequency grid; the best points that pass
+        (or, if none passes, the least violating ones) start the local solves. Cheap in two
+        variables, and it finds the thin feasible slivers that fixed starts miss. With
+        ``least_M`` (and for the "degree" kind) the stable points with the least M come first.
+        """
+        a = _scan_axis(self.lo[0], self.hi[0])
+        b = _scan_axis(self.lo[1], self.hi[1])
+        A, B = (g.ravel() for g in np.meshgrid(a, b, indexing="ij"))
+        loop = closed_loop(1.0, self.sc.rho, self.sc.pi, A, B)
+        stable = _hurwitz_mask(loop.den, self.eta, A.shape)
+        s = 1j * SCAN_FREQUENCIES
+        den = _polyval_grid(loop.den, s)
+        M = np.max(np.abs(_polyval_grid(loop.num, s) / den), axis=1)
+        if least_M or self.kind == "degree":
+            objective = M
+        elif self.kind == "efficiency_band":
+            w = 1j * np.geomspace(self.w_lo, self.w_hi, 16)
+            objective = np.max(
+                np.abs(_polyval_grid(loop.efficiency_num, w) / _polyval_grid(loop.den, w)), axis=1
+            )
+        else:
+            w = np.array([1j * self.w_lo])
+            objective = np.abs(_polyval_grid(loop.efficiency_num, w) / _polyval_grid(loop.den, w))[
+                :, 0
+            ]
+        limit = np.inf if least_M or self.kind == "degree" else self.M_d
+        ok = stable & (M <= limit)
+        # rank: points that pass first (by objective), then the rest by how far M is over
+        key = np.where(ok, objective, np.inf)
+        order = np.lexsort((np.where(stable, M, np.inf), key))
+        chosen: list[int] = []
+        shape = (len(a), len(b))
+        for i in order:
+            ia, ib = divmod(int(i), shape[1])
+            if all(
+                abs(ia - ja) + abs(ib - jb) > 4 for ja, jb in (divmod(j, shape[1]) for j in chosen)
+            ):
+                chosen.append(int(i))
+            if len(chosen) == n:
+                break
+        return [(float(A[i]), float(B[i])) for i in chosen]
+
+    def least_M(self, starts: list[tuple[float, float]]) -> tuple[np.ndarray, float]:
+        """The least M over the gains with every pole left of -eta, within the bounds.
+
+        M is a max over frequency, so it is not smooth where two peaks trade places: a
+        derivative-free local search (Nelder–Mead on the exact M) from the best scan points
+        is sturdier here than an NLP. Points that fail the stability test count as +inf.
+        """
+
+        def m_of(x: np.ndarray) -> float:
+            loop = self.sc.loop(float(x[0]), float(x[1]))
+            conditions = lienard_chipart(poly_shift(loop.den, self.eta))
+            if min(conditions) <= 0:
+                return math.inf
+            return peak_gain(loop.num, loop.den)[0]
+
+        best_x, best_m = np.array(starts[0]), math.inf
+        for a, b in starts:
+            x0 = np.array([a, b])
+            if not math.isfinite(m_of(x0)):
+                continue
+            step = 0.2 * np.maximum(np.abs(x0), 1e-6)
+            simplex = np.array([x0, x0 + np.array([step[0], 0.0]), x0 + np.array([0.0, step[1]])])
+            res = minimize(
+                m_of,
+                x0,
+                method="Nelder-Mead",
+                bounds=list(zip(self.lo, self.hi, strict=True)),
+                options={
+                    "initial_simplex": np.clip(simplex, self.lo, self.hi),
+                    "xatol": 1e-10,
+                    "fatol": 1e-10,
+                    "maxfev": 2000,
+                },
+            )
+            if float(res.fun) < best_m:
+                best_x, best_m = np.asarray(res.x, dtype=float), float(res.fun)
+        return best_x, best_m
+
     def initial_x(self, a: float, b: float) -> np.ndarray:
         """A start point, with the epigraph variable set to its value there."""
         if not self.extra:
             return np.array([a, b])
         ev = self.evaluate(np.array([a, b, 0.0]))
-        t = {"efficiency_band": ev.objective, "peak": 2 * math.log(max(ev.M, 1e-300))}.get(
-            self.kind, -ev.max_real
-        )
+        t = ev.objective if self.kind == "efficiency_band" else -ev.max_real
         return np.array([a, b, t if math.isfinite(t) else 0.0])
 
     def initial_sets(self, x0: np.ndarray) -> tuple[list[float], ...]:
@@ -347,8 +471,7 @@ class DriveFormulation:
         if self.kind == "degree":
             return (None, None)
         m, w_m = self._peak(x)
-        limit = math.exp(0.5 * x[2]) if self.kind == "peak" else self.M_d
-        add_m = w_m if m > limit * (1 + EXCHANGE_TOL) and math.isfinite(w_m) else None
+        add_m = w_m if m > self.M_d * (1 + EXCHANGE_TOL) and math.isfinite(w_m) else None
         add_e = None
         if self.kind == "efficiency_band":
             loop = self.sc.loop(float(x[0]), float(x[1]))
@@ -358,8 +481,36 @@ class DriveFormulation:
         return (add_m, add_e)
 
 
+SCAN_POINTS = 40  # per axis
+SCAN_FREQUENCIES = np.logspace(-4, 2.5, 120)  # in units of 1/tau
+
+
+def _scan_axis(lo: float, hi: float) -> np.ndarray:
+    """Grid on [lo, hi], log-spaced in the distance from lo (optima crowd the lower edge)."""
+    span = hi - lo
+    if span <= 0:
+        return np.array([lo])
+    return lo + span * np.logspace(-9, 0, SCAN_POINTS)
+
+
+def _hurwitz_mask(den: list[Any], eta: float, shape: tuple[int, ...]) -> np.ndarray:
+    """Per grid point: every pole has Re < -eta (the conditions are arrays or constants)."""
+    conditions = lienard_chipart(poly_shift(den, eta))
+    return np.asarray(
+        np.all([np.broadcast_to(np.asarray(c) > 0, shape) for c in conditions], axis=0)
+    )
+
+
+def _polyval_grid(poly: list[Any], s: np.ndarray) -> np.ndarray:
+    """Evaluate a polynomial whose coefficients are arrays (one per grid point) at each s."""
+    out = np.zeros((np.size(np.asarray(poly[-1])), len(s)), dtype=complex)
+    for c in poly:
+        out = out * s[None, :] + np.broadcast_to(np.asarray(c, dtype=float), out.shape[:1])[:, None]
+    return out
+
+
 EXCHANGE_TOL = 1e-7  # relative: far below the 0.1 % to which M and K_E are verified
-M_GRID = tuple(float(w) for w in np.logspace(-3, 2, 11))
+M_GRID = tuple(float(w) for w in np.logspace(-4, 2.5, 40))
 
 
 @dataclass(frozen=True)
@@ -389,24 +540,38 @@ def stability_region(request: StabilityRegionRequest) -> StabilityRegionResult:
     k_range, k1_range = _window(request)
     regions = []
     for eta in sorted({0.0, request.eta}):
-        curves = [c for c in (_real_boundary(system, eta, k_range, k1_range, request.points),
-                              _complex_boundary(system, eta, k_range, k1_range, request.points)) if c]
+        curves = [
+            c
+            for c in (
+                _real_boundary(system, eta, k_range, k1_range, request.points),
+                _complex_boundary(system, eta, k_range, k1_range, request.points),
+            )
+            if c
+        ]
         regions.append(
             StabilityRegion(
                 eta=eta,
                 curves=curves,
                 bounded=system.tau_p > 0,
                 description="all closed-loop poles have Re < -η inside; "
-                + ("a bounded region (the regulator lag caps the gains)" if system.tau_p > 0
-                   else "unbounded: along tau*alpha = 1 + beta the gains may grow without limit"),
+                + (
+                    "a bounded region (the regulator lag caps the gains)"
+                    if system.tau_p > 0
+                    else "unbounded: along tau*alpha = 1 + beta the gains may grow without limit"
+                ),
             )
         )
     point = None
     if request.gains is not None:
         k, k1 = request.gains.get("k", math.nan), request.gains.get("k1", math.nan)
         degree = -max_real_part(np.asarray(loop_of(system, k, k1).den, dtype=float))
-        point = {"k": k, "k1": k1, "stability_degree": degree, "stable": degree > 0,
-                 "inside_eta_region": degree > request.eta}
+        point = {
+            "k": k,
+            "k1": k1,
+            "stability_degree": degree,
+            "stable": degree > 0,
+            "inside_eta_region": degree > request.eta,
+        }
     return StabilityRegionResult(
         system="drive", k_range=k_range, k1_range=k1_range, regions=regions, point=point
     )
@@ -426,7 +591,9 @@ def _window(request: StabilityRegionRequest) -> tuple[tuple[float, float], tuple
 
 def _on_boundary(system: DriveSystem, eta: float, alpha: float, beta: float) -> bool:
     """No pole of D(alpha, beta) lies right of -eta: the point bounds the stable set."""
-    den = np.asarray(closed_loop(system.tau, system.tau_m, system.tau_p, alpha, beta).den, dtype=float)
+    den = np.asarray(
+        closed_loop(system.tau, system.tau_m, system.tau_p, alpha, beta).den, dtype=float
+    )
     scale = float(np.max(np.abs(np.roots(den))))
     return max_real_part(den) <= -eta + 1e-7 * max(scale, 1.0)
 
@@ -445,17 +612,36 @@ def _curve(
     )
 
 
-def _keep(system: DriveSystem, eta: float, alpha: np.ndarray, beta: np.ndarray,
-          k_range: tuple[float, float], k1_range: tuple[float, float]) -> np.ndarray:
+def _keep(
+    system: DriveSystem,
+    eta: float,
+    alpha: np.ndarray,
+    beta: np.ndarray,
+    k_range: tuple[float, float],
+    k1_range: tuple[float, float],
+) -> np.ndarray:
     rs = system.r_over_s
-    inside = ((alpha / rs >= k_range[0]) & (alpha / rs <= k_range[1])
-              & (beta / rs >= k1_range[0]) & (beta / rs <= k1_range[1]))
-    return np.array([bool(ok) and _on_boundary(system, eta, a, b)
-                     for ok, a, b in zip(inside, alpha, beta, strict=True)])
+    inside = (
+        (alpha / rs >= k_range[0])
+        & (alpha / rs <= k_range[1])
+        & (beta / rs >= k1_range[0])
+        & (beta / rs <= k1_range[1])
+    )
+    return np.array(
+        [
+            bool(ok) and _on_boundary(system, eta, a, b)
+            for ok, a, b in zip(inside, alpha, beta, strict=True)
+        ]
+    )
 
 
-def _real_boundary(system: DriveSystem, eta: float, k_range: tuple[float, float],
-                   k1_range: tuple[float, float], points: int) -> RegionCurve | None:
+def _real_boundary(
+    system: DriveSystem,
+    eta: float,
+    k_range: tuple[float, float],
+    k1_range: tuple[float, float],
+    points: int,
+) -> RegionCurve | None:
     base = closed_loop(system.tau, system.tau_m, system.tau_p, 0.0, 0.0).den
     b_at = float(np.polyval(np.asarray(base, dtype=float), -eta))
     rs = system.r_over_s
@@ -468,9 +654,16 @@ def _real_boundary(system: DriveSystem, eta: float, k_range: tuple[float, float]
     return _curve("real", system, eta * beta - b_at, beta, None)
 
 
-def _complex_boundary(system: DriveSystem, eta: float, k_range: tuple[float, float],
-                      k1_range: tuple[float, float], points: int) -> RegionCurve | None:
-    base = np.asarray(closed_loop(system.tau, system.tau_m, system.tau_p, 0.0, 0.0).den, dtype=float)
+def _complex_boundary(
+    system: DriveSystem,
+    eta: float,
+    k_range: tuple[float, float],
+    k1_range: tuple[float, float],
+    points: int,
+) -> RegionCurve | None:
+    base = np.asarray(
+        closed_loop(system.tau, system.tau_m, system.tau_p, 0.0, 0.0).den, dtype=float
+    )
 
     def gains_at(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         b = np.polyval(base, -eta + 1j * w)

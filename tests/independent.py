@@ -1,0 +1,106 @@
+"""Independent references for the tests: the article's formulas written out by hand,
+numpy roots and dense frequency grids. Nothing here imports the code under test."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def characteristic(tau: float, tau_m: float, tau_p: float, alpha: float, beta: float) -> np.ndarray:
+    """Eq. 20 (tau_p = 0) and the 4th-order polynomial of eq. 22, expanded by hand."""
+    if tau_p == 0:
+        return np.array([tau * tau_m, tau_m, 1 + beta, alpha])
+    return np.array(
+        [tau_p * tau * tau_m, tau_p * tau_m + tau * tau_m, tau_p + tau_m, 1 + beta, alpha]
+    )
+
+
+def phi_numerator(tau_p: float, alpha: float, beta: float) -> np.ndarray:
+    return np.array([tau_p, 1 + beta, alpha]) if tau_p else np.array([1 + beta, alpha])
+
+
+def efficiency_eq15(tau: float, tau_m: float, alpha: float, beta: float, w: float) -> float:
+    """K_E exactly as printed in eq. 15 of the article (tau_p = 0)."""
+    num = w * math.sqrt((1 - tau * tau_m * w**2) ** 2 + tau_m**2 * w**2)
+    den = math.sqrt((1 + beta - tau * tau_m * w**2) ** 2 * w**2 + (alpha - tau_m * w**2) ** 2)
+    return num / den
+
+
+def efficiency_lag(
+    tau: float, tau_m: float, tau_p: float, alpha: float, beta: float, w: float
+) -> float:
+    s = 1j * w
+    p0 = tau * tau_m * s**3 + tau_m * s**2 + s
+    return abs((tau_p * s + 1) * p0) / abs(
+        np.polyval(characteristic(tau, tau_m, tau_p, alpha, beta), s)
+    )
+
+
+def degree(tau: float, tau_m: float, tau_p: float, alpha: float, beta: float) -> float:
+    return float(-np.max(np.roots(characteristic(tau, tau_m, tau_p, alpha, beta)).real))
+
+
+def dense_M(
+    tau: float, tau_m: float, tau_p: float, alpha: float, beta: float, n: int = 20000
+) -> float:
+    """max |Phi(jw)| on a dense log grid around the poles (Phi(0) = 1)."""
+    den = characteristic(tau, tau_m, tau_p, alpha, beta)
+    r = np.abs(np.roots(den))
+    w = np.logspace(math.log10(r.min()) - 2, math.log10(r.max()) + 2, n)
+    return float(
+        np.max(
+            np.abs(np.polyval(phi_numerator(tau_p, alpha, beta), 1j * w) / np.polyval(den, 1j * w))
+        )
+    )
+
+
+def brute_force(
+    tau: float,
+    tau_m: float,
+    tau_p: float,
+    r_over_s: float,
+    omega: float,
+    M_d: float,
+    eta: float,
+    k_range: tuple[float, float],
+    k1_range: tuple[float, float],
+    n: int = 120,
+    zooms: int = 3,
+) -> tuple[float, tuple[float, float] | None]:
+    """The least K_E over a grid of (k, k1) meeting the constraints, zoomed in around the best.
+
+    Returns (inf, None) when no grid point is feasible.
+    """
+    w = np.logspace(-4, 3.5, 1500) / tau
+    s = 1j * w
+
+    def feasible_ke(k: float, k1: float) -> float:
+        alpha, beta = r_over_s * k, r_over_s * k1
+        den = characteristic(tau, tau_m, tau_p, alpha, beta)
+        if -np.max(np.roots(den).real) <= eta:
+            return math.inf
+        M = np.max(np.abs(np.polyval(phi_numerator(tau_p, alpha, beta), s) / np.polyval(den, s)))
+        if M > M_d:
+            return math.inf
+        return efficiency_lag(tau, tau_m, tau_p, alpha, beta, omega)
+
+    def grid(lo: float, hi: float) -> np.ndarray:
+        return lo + (hi - lo) * np.concatenate([[0.0], np.logspace(-7, 0, n)])
+
+    best, where = math.inf, None
+    ks, k1s = grid(*k_range), grid(*k1_range)
+    for _ in range(zooms + 1):
+        for k in ks:
+            for k1 in k1s:
+                v = feasible_ke(float(k), float(k1))
+                if v < best:
+                    best, where = v, (float(k), float(k1))
+        if where is None:
+            return best, None
+        dk = max(abs(where[0]) * 0.05, 1e-9 * (k_range[1] - k_range[0]))
+        dk1 = max(abs(where[1]) * 0.05, 1e-9 * (k1_range[1] - k1_range[0]))
+        ks = np.linspace(max(k_range[0], where[0] - dk), min(k_range[1], where[0] + dk), 41)
+        k1s = np.linspace(max(k1_range[0], where[1] - dk1), min(k1_range[1], where[1] + dk1), 41)
+    return best, where

@@ -1,0 +1,83 @@
+"""Polynomial criteria against numpy roots and dense grids."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from numpy.testing import assert_allclose
+
+from tuner.criteria import (
+    eval_jw,
+    lienard_chipart,
+    max_real_part,
+    peak_gain,
+    poly_shift,
+    squared_magnitude,
+)
+
+coefficient = st.floats(min_value=-5, max_value=5, allow_nan=False).filter(lambda c: abs(c) > 1e-3)
+
+
+@given(st.lists(coefficient, min_size=2, max_size=6), st.floats(0, 3))
+def test_shift_moves_every_root(p: list[float], eta: float) -> None:
+    shifted = poly_shift(p, eta)
+    assert_allclose(
+        np.sort_complex(np.roots(shifted)), np.sort_complex(np.roots(p) + eta), atol=1e-6
+    )
+
+
+@given(st.lists(st.floats(0.05, 5), min_size=3, max_size=6))
+def test_lienard_chipart_agrees_with_roots(p: list[float]) -> None:
+    roots_stable = max_real_part(p) < 0
+    conditions = lienard_chipart(p)
+    margin = max_real_part(p)
+    if abs(margin) > 1e-6:  # away from the boundary both tests must agree
+        assert all(c > 0 for c in conditions) == roots_stable
+
+
+def test_lienard_chipart_textbook_cases() -> None:
+    # 3rd order: a2*a1 > a3*a0
+    assert lienard_chipart([1, 2, 3, 4])[-1] == 2 * 3 - 1 * 4
+    # 4th order: a3*a2*a1 - a4*a1^2 - a3^2*a0
+    assert lienard_chipart([1, 2, 3, 4, 1])[-1] == 2 * 3 * 4 - 1 * 16 - 4 * 1
+
+
+@given(st.lists(coefficient, min_size=1, max_size=6), st.floats(0, 10))
+def test_eval_jw_and_squared_magnitude(p: list[float], w: float) -> None:
+    re, im = eval_jw(p, w)
+    v = np.polyval(p, 1j * w)
+    assert_allclose([re, im], [v.real, v.imag], rtol=1e-12, atol=1e-12)
+    assert_allclose(
+        np.polynomial.polynomial.polyval(w**2, squared_magnitude(p)),
+        abs(v) ** 2,
+        rtol=1e-10,
+        atol=1e-10,
+    )
+
+
+@settings(max_examples=50)
+@given(
+    st.lists(st.floats(0.1, 3), min_size=3, max_size=5),
+    st.lists(st.floats(0.1, 3), min_size=1, max_size=2),
+)
+def test_peak_gain_bounds_and_matches_dense_grid(den: list[float], num: list[float]) -> None:
+    if max_real_part(den) >= -1e-3:
+        return
+    peak, where = peak_gain(num, den)
+    w = np.logspace(-4, 4, 200001)
+    grid = np.abs(np.polyval(num, 1j * w) / np.polyval(den, 1j * w))
+    assert peak >= grid.max() * (1 - 1e-12)  # exact: never below any sampled value
+    assert_allclose(peak, max(grid.max(), abs(num[-1] / den[-1])), rtol=1e-4)
+    if math.isfinite(where) and where > 0:
+        assert_allclose(
+            abs(np.polyval(num, 1j * where) / np.polyval(den, 1j * where)), peak, rtol=1e-9
+        )
+
+
+def test_peak_gain_on_an_interval() -> None:
+    # |1/(s+1)| falls with w: on [2, 5] its largest value is at w = 2
+    peak, where = peak_gain([1.0], [1.0, 1.0], 2.0, 5.0)
+    assert_allclose((peak, where), (1 / math.sqrt(5), 2.0))

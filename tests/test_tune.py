@@ -1,0 +1,203 @@
+"""Tuning the drive: independent checks of every optimum, global optimality, infeasibility."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from numpy.testing import assert_allclose
+
+import tuner
+from tests import independent as ref
+
+
+def request(**kw: Any) -> tuner.TuneRequest:
+    system = {"type": "drive", "tau": 0.05, "tau_m": 0.2, "r_over_s": 1.0} | kw.pop("system", {})
+    body = {
+        "system": system,
+        "objective": kw.pop("objective", {"name": "efficiency", "omega": 10.0}),
+        "constraints": kw.pop("constraints", {"M_d": 1.3, "eta": 1.0}),
+    } | kw
+    return tuner.TuneRequest.model_validate(body)
+
+
+def check_optimal(req: tuner.TuneRequest, result: tuner.TuneResult) -> None:
+    """Every constraint by an independent computation, and the claimed K_E."""
+    assert result.status == "optimal", result.message
+    assert result.success and result.gains is not None and result.objective is not None
+    s, c = req.system, req.constraints
+    alpha, beta = s.r_over_s * result.gains["k"], s.r_over_s * result.gains["k1"]
+    assert ref.degree(s.tau, s.tau_m, s.tau_p, alpha, beta) > c.eta
+    assert ref.dense_M(s.tau, s.tau_m, s.tau_p, alpha, beta) <= c.M_d * (1 + 1e-3)
+    omega = result.objective.omega
+    assert omega is not None
+    ke = ref.efficiency_lag(s.tau, s.tau_m, s.tau_p, alpha, beta, omega)
+    assert_allclose(result.objective.value, ke, rtol=1e-9)
+    assert result.verification is not None and result.verification.passed
+    simulated = result.verification.efficiency
+    assert simulated is not None and abs(simulated - ke) <= 1e-2 * ke
+
+
+def test_reference_drive() -> None:
+    req = request()
+    result = tuner.tune(req)
+    check_optimal(req, result)
+    active = {c.name for c in result.constraints if c.active}
+    assert "oscillation index M" in active  # K_E falls with the gains: the optimum sits on M
+    assert result.solver.starts_agreed >= 1
+
+
+# A handful of drives, the service against a brute-force grid of (k, k1)
+CASES = [
+    dict(system={"tau": 0.05, "tau_m": 0.2}, omega=10.0, M_d=1.3, eta=1.0),
+    dict(system={"tau": 0.01, "tau_m": 0.5, "r_over_s": 3.0}, omega=30.0, M_d=1.2, eta=0.5),
+    dict(system={"tau": 0.1, "tau_m": 0.05, "tau_p": 0.002}, omega=5.0, M_d=1.5, eta=2.0),
+    dict(
+        system={"tau": 0.02, "tau_m": 1.0, "r_over_s": 0.3, "tau_p": 0.002},
+        omega=2.0,
+        M_d=1.2,
+        eta=3.0,
+    ),
+]
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_global_optimum_against_brute_force(case: dict[str, Any]) -> None:
+    req = request(
+        system=case["system"],
+        objective={"name": "efficiency", "omega": case["omega"]},
+        constraints={"M_d": case["M_d"], "eta": case["eta"]},
+        bounds={"k": [0, 2000], "k1": [-0.99 / case["system"].get("r_over_s", 1.0), 100]},
+    )
+    result = tuner.tune(req)
+    check_optimal(req, result)
+    s = req.system
+    best, _ = ref.brute_force(
+        s.tau,
+        s.tau_m,
+        s.tau_p,
+        s.r_over_s,
+        case["omega"],
+        case["M_d"],
+        case["eta"],
+        tuple(req.bounds["k"]),
+        tuple(req.bounds["k1"]),
+    )
+    assert result.objective is not None and result.objective.value is not None
+    assert result.objective.value <= best * (1 + 1e-3)
+
+
+def test_band_objective_is_the_worst_case_over_the_band() -> None:
+    req = request(objective={"name": "efficiency_band", "omega_lo": 2.0, "omega_hi": 20.0})
+    result = tuner.tune(req)
+    check_optimal(req, result)
+    assert result.gains is not None and result.objective is not None
+    alpha, beta = result.gains["k"], result.gains["k1"]
+    w = np.geomspace(2.0, 20.0, 20001)
+    worst = max(ref.efficiency_lag(0.05, 0.2, 0.0, alpha, beta, float(x)) for x in w[::20])
+    assert result.objective.value >= worst * (1 - 1e-9)
+    assert_allclose(result.objective.value, worst, rtol=1e-4)
+
+
+def test_program_units() -> None:
+    req = request(system={"a": 0.1, "i12": 4.0, "R3": 0.05})  # q_P0 = 8 rad
+    result = tuner.tune(req)
+    check_optimal(req, result)
+    o = result.objective
+    assert o is not None and o.value is not None and o.error_amplitude is not None
+    assert o.error_amplitude_open_loop is not None and o.error_amplitude_program_units is not None
+    assert_allclose(o.error_amplitude, o.value * o.error_amplitude_open_loop)
+    assert_allclose(o.error_amplitude_program_units, o.error_amplitude * 0.05 / 4.0)
+    w = 10.0  # eq. 14 with q_P0 = 8
+    psi0 = (
+        8
+        * 0.2
+        * w
+        * math.sqrt(1 + (0.05 * w) ** 2)
+        / math.sqrt((1 - 0.05 * 0.2 * w**2) ** 2 + (0.2 * w) ** 2)
+    )
+    assert_allclose(o.error_amplitude_open_loop, psi0)
+
+
+def test_unreachable_stability_degree_is_infeasible() -> None:
+    # the three poles sum to -1/tau: no gains give them all Re <= -1/(3 tau) = -1.67
+    result = tuner.tune(
+        request(system={"tau": 0.2, "tau_m": 0.5}, constraints={"M_d": 1.3, "eta": 5.0})
+    )
+    assert result.status == "infeasible"
+    assert "stability degree" in result.message
+    assert result.gains is not None  # the best compromise
+    assert "1.66667" in result.message
+
+
+def test_M_d_below_one_is_infeasible() -> None:
+    result = tuner.tune(request(constraints={"M_d": 0.9, "eta": 0.0}))
+    assert result.status == "infeasible"
+    assert "M <= M_d" in result.message and "|Φ(0)| = 1" in result.message
+
+
+def test_bounds_without_a_stable_point_are_infeasible() -> None:
+    result = tuner.tune(request(bounds={"k": [-10, -1], "k1": [0, 5]}))
+    assert result.status == "infeasible"
+    assert "stable" in result.message
+    best, _ = ref.brute_force(0.05, 0.2, 0.0, 1.0, 10.0, 1.3, 1.0, (-10, -1), (0, 5), n=40, zooms=0)
+    assert best == math.inf
+
+
+drives = st.fixed_dictionaries(
+    {
+        "tau": st.floats(0.005, 0.2),
+        "tau_m": st.floats(0.02, 1.0),
+        "r_over_s": st.floats(0.1, 10.0),
+        "tau_p": st.sampled_from([0.0, 0.002]),
+    }
+)
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(drives, st.floats(1.0, 50.0), st.floats(1.1, 1.6), st.floats(0.0, 5.0))
+def test_random_drives(system: dict[str, float], omega: float, M_d: float, eta: float) -> None:
+    req = request(
+        system=system,
+        objective={"name": "efficiency", "omega": omega},
+        constraints={"M_d": M_d, "eta": eta},
+    )
+    result = tuner.tune(req)
+    assert result.status in ("optimal", "infeasible"), result.message
+    if result.status == "optimal":
+        check_optimal(req, result)
+    else:  # no grid point of the default box may meet the constraints
+        s = req.system
+        bounds = tuner.tuning.drive.default_bounds(s)
+        best, where = ref.brute_force(
+            s.tau,
+            s.tau_m,
+            s.tau_p,
+            s.r_over_s,
+            omega,
+            M_d,
+            eta,
+            bounds["k"],
+            bounds["k1"],
+            n=60,
+            zooms=0,
+        )
+        assert best == math.inf, f"feasible point {where} missed: {result.message}"
+
+
+def test_unattainable_M_agrees_with_brute_force() -> None:
+    # with eta = 3 1/s this drive cannot get M below ~1.12: both the service and a grid say so
+    req = request(
+        system={"tau": 0.02, "tau_m": 1.0, "r_over_s": 0.3, "tau_p": 0.002},
+        objective={"name": "efficiency", "omega": 2.0},
+        constraints={"M_d": 1.1, "eta": 3.0},
+        bounds={"k": [0, 2000], "k1": [-3.3, 100]},
+    )
+    result = tuner.tune(req)
+    assert result.status == "infeasible" and "M <= M_d" in result.message
+    best, _ = ref.brute_force(0.02, 1.0, 0.002, 0.3, 2.0, 1.1, 3.0, (0, 2000), (-3.3, 100))
+    assert best == math.inf

@@ -1,0 +1,80 @@
+"""The block-diagram loop against the article's polynomials, and the simulated K_E."""
+
+from __future__ import annotations
+
+import math
+
+import control as ct
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from tests import independent as ref
+from tuner.models import DriveSystem
+from tuner.verify import Claims, drive_loop, verify_drive
+
+
+@pytest.mark.parametrize("tau_p", [0.0, 0.002])
+def test_block_diagram_poles_are_the_article_roots(tau_p: float) -> None:
+    system = DriveSystem(tau=0.05, tau_m=0.2, r_over_s=2.0, tau_p=tau_p)
+    k, k1 = 20.0, 1.5
+    poles = np.sort_complex(np.asarray(ct.poles(drive_loop(system, k, k1))))
+    roots = np.sort_complex(np.roots(ref.characteristic(0.05, 0.2, tau_p, 2 * k, 2 * k1)))
+    assert_allclose(poles, roots, rtol=1e-8)
+
+
+def test_block_diagram_program_response_is_phi() -> None:
+    system = DriveSystem(tau=0.05, tau_m=0.2, r_over_s=2.0)
+    loop = drive_loop(system, 20.0, 1.5)
+    w = np.array([0.5, 5.0, 50.0])
+    h = loop(1j * w)
+    measured = h[0, 0] + 1j * w * h[0, 1]
+    expected = np.polyval(ref.phi_numerator(0, 40, 3), 1j * w) / np.polyval(
+        ref.characteristic(0.05, 0.2, 0, 40, 3), 1j * w
+    )
+    assert_allclose(measured, expected, rtol=1e-9)
+
+
+def test_simulated_efficiency_matches_eq15() -> None:
+    system = DriveSystem(tau=0.05, tau_m=0.2, r_over_s=1.0)
+    k, k1, w = 50.0, 3.0, 10.0
+    ke = ref.efficiency_eq15(0.05, 0.2, k, k1, w)
+    claims = Claims(
+        ke, w, ref.dense_M(0.05, 0.2, 0, k, k1), ref.degree(0.05, 0.2, 0, k, k1), None, None
+    )
+    v = verify_drive(system, {"k": k, "k1": k1}, claims)
+    assert v.passed, v.checks
+    assert v.efficiency is not None
+    assert_allclose(v.efficiency, ke, rtol=1e-2)
+    assert {"sine", "step"} <= set(v.series)
+    assert set(v.series["sine"]) == {"t", "q_P", "q", "psi"}
+
+
+def test_a_wrong_claim_fails_verification() -> None:
+    system = DriveSystem(tau=0.05, tau_m=0.2, r_over_s=1.0)
+    k, k1, w = 50.0, 3.0, 10.0
+    ke = ref.efficiency_eq15(0.05, 0.2, k, k1, w)
+    claims = Claims(
+        ke * 1.05, w, ref.dense_M(0.05, 0.2, 0, k, k1), ref.degree(0.05, 0.2, 0, k, k1), None, None
+    )
+    v = verify_drive(system, {"k": k, "k1": k1}, claims)
+    assert not v.passed
+    assert [c.name for c in v.checks if not c.passed] == ["efficiency coefficient K_E"]
+
+
+def test_step_metrics_of_a_known_loop() -> None:
+    # tau -> small: the loop is nearly 2nd order; compare with python-control's own step_info
+    system = DriveSystem(tau=0.005, tau_m=0.2, r_over_s=1.0)
+    k, k1 = 20.0, 1.0
+    claims = Claims(
+        None, None, ref.dense_M(0.005, 0.2, 0, k, k1), ref.degree(0.005, 0.2, 0, k, k1), None, None
+    )
+    v = verify_drive(system, {"k": k, "k1": k1}, claims)
+    assert v.step is not None
+    num = ref.phi_numerator(0, k, k1)
+    den = ref.characteristic(0.005, 0.2, 0, k, k1)
+    t = np.linspace(0, 12 / ref.degree(0.005, 0.2, 0, k, k1), 40001)
+    info = ct.step_info(ct.tf(num, den), T=t, SettlingTimeThreshold=0.05)
+    assert_allclose(v.step.overshoot_pct, info["Overshoot"], rtol=1e-2, atol=0.05)
+    assert v.step.settling_time is not None
+    assert math.isclose(v.step.settling_time, info["SettlingTime"], rel_tol=2e-2)
