@@ -42,14 +42,44 @@ def problem_response(
     )
 
 
+def _user_path(loc: tuple[Any, ...], body: Any) -> str:
+    """The error's location as the user wrote it.
+
+    Pydantic puts the tag of a discriminated union (a system "type" or an objective "name")
+    into the location; walking the request body drops those steps again.
+    """
+    parts = [str(loc[0])] if loc else []
+    node = body
+    for step in loc[1:]:
+        if (
+            isinstance(node, dict)
+            and step not in node
+            and step in (node.get("type"), node.get("name"))
+        ):
+            continue
+        parts.append(str(step))
+        node = (
+            node.get(step)
+            if isinstance(node, dict)
+            else (
+                node[step]
+                if isinstance(node, list) and isinstance(step, int) and step < len(node)
+                else None
+            )
+        )
+    return ".".join(parts)
+
+
 def _field_errors(exc: RequestValidationError) -> list[FieldError]:
-    out = []
-    for err in exc.errors():
-        loc = [str(p) for p in err.get("loc", ())]
-        # discriminated unions add the tag to the path: keep only what the user wrote
-        message = str(err.get("msg", "invalid"))
-        out.append(FieldError(path=".".join(loc), message=message, type=str(err.get("type", ""))))
-    return out
+    body = getattr(exc, "body", None)
+    return [
+        FieldError(
+            path=_user_path(tuple(err.get("loc", ())), body),
+            message=str(err.get("msg", "invalid")),
+            type=str(err.get("type", "")),
+        )
+        for err in exc.errors()
+    ]
 
 
 async def _validation(_: Request, exc: Exception) -> JSONResponse:

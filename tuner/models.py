@@ -138,6 +138,7 @@ class Options(_Request):
     settling_band: float = Field(
         0.05, gt=0, lt=1, description="settling band of the step metrics, as a fraction"
     )
+    series: bool = Field(True, description="include the sampled responses for plotting")
 
 
 Bounds = dict[str, tuple[Finite, Finite]]
@@ -252,7 +253,6 @@ class StepMetrics(_Result):
     settling_time: float | None
     settling_band: float
     peak_time: float
-    max_abs_error: float
 
 
 class ArticleCondition(_Result):

@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from tuner.criteria import peak_gain
 from tuner.models import (
     AnalyzeRequest,
     AnalyzeResult,
@@ -228,9 +229,7 @@ class _DriveTuning:
         t1 = time.perf_counter()
         verification = None
         if self.request.options.verify:
-            verification = verify_drive(
-                self.system, gains, report.claims, self.request.options.settling_band
-            )
+            verification = verify_drive(self.system, gains, report.claims, self.request.options)
         verify_time = time.perf_counter() - t1
         solver = SolverStats(**stats, verify_time=verify_time)
         if reason is not None:
@@ -292,8 +291,6 @@ def _report(
     """Exact values at the gains, from the closed-loop formulas."""
     k, k1 = gains["k"], gains["k1"]
     loop = drive.loop_of(system, k, k1)
-    from tuner.criteria import peak_gain
-
     roots = np.roots(np.asarray(loop.den, dtype=float))
     degree = float(-np.max(roots.real))
     stable = degree > 0
@@ -381,7 +378,7 @@ def analyze(request: AnalyzeRequest) -> AnalyzeResult:
         # the check is that the formulas and the block diagram agree; whether the limits
         # hold is what ``constraints`` reports
         claims = replace(report.claims, M_d=None, eta=None)
-        verification = verify_drive(system, gains, claims, request.options.settling_band)
+        verification = verify_drive(system, gains, claims, request.options)
     return AnalyzeResult(
         system="drive",
         gains=gains,

@@ -16,7 +16,7 @@ import control as ct
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from tuner.models import Check, DriveSystem, Pole, StepMetrics, Verification
+from tuner.models import Check, DriveSystem, Options, Pole, StepMetrics, Verification
 from tuner.systems import drive
 
 __all__ = ["Claims", "drive_loop", "verify_drive"]
@@ -140,7 +140,6 @@ def _step(
         settling_time=settled,
         settling_band=band,
         peak_time=float(t[i]),
-        max_abs_error=float(np.max(np.abs(psi))),
     )
     idx = np.linspace(0, len(t) - 1, SERIES_POINTS).astype(int)
     series = {"t": t[idx].tolist(), "q": q[idx].tolist(), "psi": psi[idx].tolist()}
@@ -148,9 +147,10 @@ def _step(
 
 
 def verify_drive(
-    system: DriveSystem, gains: dict[str, float], claims: Claims, settling_band: float = 0.05
+    system: DriveSystem, gains: dict[str, float], claims: Claims, options: Options | None = None
 ) -> Verification:
     """Check the claims about the gains on the loop rebuilt from its blocks."""
+    options = options or Options()
     k, k1 = gains["k"], gains["k1"]
     loop = drive_loop(system, k, k1)
     poles = np.asarray(ct.poles(loop))
@@ -211,9 +211,10 @@ def verify_drive(
                 f"feedback for q_P = sin({claims.omega:g}·t)",
             )
         )
-        series["sine"] = _sine_series(loop, claims.omega, system.q_p0)
+        if options.series:
+            series["sine"] = _sine_series(loop, claims.omega, system.q_p0)
     if stable:
-        step, series["step"] = _step(loop, degree, settling_band)
+        step, series["step"] = _step(loop, degree, options.settling_band)
     omega = claims.omega
     return Verification(
         passed=all(c.passed for c in checks),
@@ -225,5 +226,5 @@ def verify_drive(
         efficiency=measured_ke,
         step=step,
         article_conditions=drive.article_conditions(system, k, k1, omega) if omega else [],
-        series=series,
+        series=series if options.series else {},  # the step metrics need their series
     )
