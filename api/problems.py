@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 from typing import Any
 
+import numpy as np
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
@@ -96,6 +97,15 @@ async def _http(_: Request, exc: Exception) -> JSONResponse:
     return problem_response(exc.status_code, str(exc.detail), str(exc.detail))
 
 
+async def _numerical(_: Request, exc: Exception) -> JSONResponse:
+    log.warning("numerical failure", exc_info=exc)
+    return problem_response(
+        422,
+        "Numerically out of range",
+        f"the request could not be computed in double precision: {exc}",
+    )
+
+
 async def _unexpected(_: Request, exc: Exception) -> JSONResponse:
     log.exception("unhandled error", exc_info=exc)
     return problem_response(
@@ -106,6 +116,8 @@ async def _unexpected(_: Request, exc: Exception) -> JSONResponse:
 def install_handlers(app: FastAPI) -> None:
     app.add_exception_handler(RequestValidationError, _validation)
     app.add_exception_handler(HTTPException, _http)
+    app.add_exception_handler(ArithmeticError, _numerical)
+    app.add_exception_handler(np.linalg.LinAlgError, _numerical)
     app.add_exception_handler(Exception, _unexpected)
 
 

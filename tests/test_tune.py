@@ -130,8 +130,10 @@ def test_unreachable_stability_degree_is_infeasible() -> None:
     )
     assert result.status == "infeasible"
     assert "stability degree" in result.message
-    assert result.gains is not None  # the best compromise
-    assert "1.66667" in result.message
+    assert result.gains is not None  # the best compromise: the largest degree there is
+    assert "mean of the poles at -1.66667" in result.message
+    assert result.constraints[0].name == "stability degree"
+    assert 1.6 < (result.constraints[0].value or 0) < 1.66667
 
 
 def test_M_d_below_one_is_infeasible() -> None:

@@ -17,6 +17,7 @@ from numpy.polynomial import polynomial as P
 __all__ = [
     "eval_jw",
     "lienard_chipart",
+    "local_maxima",
     "max_real_part",
     "peak_gain",
     "poly_add",
@@ -159,6 +160,25 @@ def peak_gain(
     if not math.isfinite(x_hi) and len(n2) == len(d2) and n2[-1] / d2[-1] > best:
         best, where = float(n2[-1] / d2[-1]), math.inf  # the limit w -> inf
     return math.sqrt(best), math.sqrt(where)
+
+
+def local_maxima(num: Numeric, den: Numeric) -> list[tuple[float, float]]:
+    """Every interior local maximum (w, |num(jw)/den(jw)|) over w > 0, exactly located."""
+    n2 = squared_magnitude(num)
+    d2 = squared_magnitude(den)
+    stationary = P.polysub(P.polymul(P.polyder(n2), d2), P.polymul(n2, P.polyder(d2)))
+    out = []
+    for x in _real_roots_in(stationary, 0.0, math.inf, 1e-9):
+        if x <= 0:
+            continue
+
+        def gain2(v: float) -> float:
+            return float(P.polyval(v, n2) / P.polyval(v, d2))
+
+        here = gain2(x)
+        if here > gain2(x * (1 - 1e-5)) and here > gain2(x * (1 + 1e-5)):
+            out.append((math.sqrt(x), math.sqrt(here)))
+    return out
 
 
 def max_real_part(p: Numeric) -> float:

@@ -34,9 +34,13 @@ __all__ = [
     "Verification",
 ]
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
+# Limits that keep every computation inside double precision: physical quantities within
+# 18 decades, gains within ±1e12. Requests outside them are rejected (422), not attempted.
+Magnitude = Annotated[float, Field(ge=1e-9, le=1e9, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0, le=1e9, allow_inf_nan=False)]
+Gain = Annotated[float, Field(ge=-1e12, le=1e12, allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+MAX_SPREAD = 1e6  # largest ratio of two time constants, or of omega*tau from 1
 Status = Literal["optimal", "infeasible", "failed", "timeout"]
 
 
@@ -61,19 +65,25 @@ class DriveSystem(_Request):
     """
 
     type: Literal["drive"] = "drive"
-    tau: Positive = Field(description="motor electromagnetic time constant τ, s")
-    tau_m: Positive = Field(description="mechanical time constant τ_M = J/s, s")
-    r_over_s: Positive = Field(description="motor gain r/s")
+    tau: Magnitude = Field(description="motor electromagnetic time constant τ, s")
+    tau_m: Magnitude = Field(description="mechanical time constant τ_M = J/s, s")
+    r_over_s: Magnitude = Field(description="motor gain r/s")
     tau_p: NonNegative = Field(0.0, description="regulator lag τ_p of eq. 22, s")
-    a: Positive | None = Field(None, description="program amplitude of the rack, x_P = a·sin ωt")
-    i12: Positive | None = Field(None, description="gear ratio i12")
-    R3: Positive | None = Field(None, description="pitch radius R3 of gear 3")
+    a: Magnitude | None = Field(None, description="program amplitude of the rack, x_P = a·sin ωt")
+    i12: Magnitude | None = Field(None, description="gear ratio i12")
+    R3: Magnitude | None = Field(None, description="pitch radius R3 of gear 3")
 
     @model_validator(mode="after")
-    def _program_complete(self) -> DriveSystem:
+    def _consistent(self) -> DriveSystem:
         given = [v is not None for v in (self.a, self.i12, self.R3)]
         if any(given) and not all(given):
             raise ValueError("give all of a, i12 and R3 (the program amplitude), or none")
+        for name, other in (("tau_m", self.tau_m), ("tau_p", self.tau_p)):
+            if other and not 1 / MAX_SPREAD <= other / self.tau <= MAX_SPREAD:
+                raise ValueError(
+                    f"{name}/tau = {other / self.tau:.3g}: the time constants may "
+                    f"differ by at most a factor {MAX_SPREAD:g}"
+                )
         return self
 
     @property
@@ -94,15 +104,15 @@ class EfficiencyObjective(_Request):
     """Minimise the efficiency coefficient K_E at one program frequency ω (eq. 15)."""
 
     name: Literal["efficiency"] = "efficiency"
-    omega: Positive = Field(description="program frequency ω, rad/s")
+    omega: Magnitude = Field(description="program frequency ω, rad/s")
 
 
 class BandEfficiencyObjective(_Request):
     """Minimise the largest K_E over the band [omega_lo, omega_hi]."""
 
     name: Literal["efficiency_band"] = "efficiency_band"
-    omega_lo: Positive = Field(description="lower end of the band, rad/s")
-    omega_hi: Positive = Field(description="upper end of the band, rad/s")
+    omega_lo: Magnitude = Field(description="lower end of the band, rad/s")
+    omega_hi: Magnitude = Field(description="upper end of the band, rad/s")
 
     @model_validator(mode="after")
     def _band_not_empty(self) -> BandEfficiencyObjective:
@@ -119,6 +129,7 @@ class Constraints(_Request):
 
     M_d: Positive = Field(
         1.3,
+        le=1000.0,
         description="largest allowed oscillation index M = max|Φ(jω)|/|Φ(0)| "
         "(closed-loop resonant peak); M >= 1 always, so M_d < 1 is infeasible",
     )
@@ -130,7 +141,7 @@ class Constraints(_Request):
 class Options(_Request):
     """How to solve."""
 
-    starts: int = Field(4, ge=1, le=16, description="multi-start points (deterministic)")
+    starts: int = Field(6, ge=1, le=16, description="multi-start points (deterministic)")
     max_wall_time: Positive = Field(
         10.0, le=60.0, description="wall-time budget of the whole solve, s"
     )
@@ -141,7 +152,24 @@ class Options(_Request):
     series: bool = Field(True, description="include the sampled responses for plotting")
 
 
-Bounds = dict[str, tuple[Finite, Finite]]
+Bounds = dict[str, tuple[Gain, Gain]]
+
+
+def _check_frequencies(system: System, objective: Objective | None) -> None:
+    """Program frequencies within MAX_SPREAD of the motor's own 1/tau."""
+    if objective is None:
+        return
+    ends = (
+        (objective.omega,)
+        if isinstance(objective, EfficiencyObjective)
+        else (objective.omega_lo, objective.omega_hi)
+    )
+    for w in ends:
+        if not 1 / MAX_SPREAD <= w * system.tau <= MAX_SPREAD:
+            raise ValueError(
+                f"objective: omega*tau = {w * system.tau:.3g} is outside "
+                f"[{1 / MAX_SPREAD:g}, {MAX_SPREAD:g}]"
+            )
 
 
 class TuneRequest(_Request):
@@ -161,6 +189,7 @@ class TuneRequest(_Request):
     def _bounds_valid(self) -> TuneRequest:
         from tuner.systems import gain_names
 
+        _check_frequencies(self.system, self.objective)
         names = gain_names(self.system)
         for gain, (lo, hi) in self.bounds.items():
             if gain not in names:
@@ -174,7 +203,7 @@ class AnalyzeRequest(_Request):
     """Analyse and verify given gains, without optimisation."""
 
     system: System
-    gains: dict[str, Finite]
+    gains: dict[str, Gain]
     objective: Objective | None = None
     constraints: Constraints = Constraints()
     options: Options = Options()
@@ -183,6 +212,7 @@ class AnalyzeRequest(_Request):
     def _gains_complete(self) -> AnalyzeRequest:
         from tuner.systems import gain_names
 
+        _check_frequencies(self.system, self.objective)
         names = set(gain_names(self.system))
         if set(self.gains) != names:
             raise ValueError(f"gains: give exactly {sorted(names)}, got {sorted(self.gains)}")
@@ -194,10 +224,10 @@ class StabilityRegionRequest(_Request):
 
     system: System
     eta: NonNegative = Field(0.0, description="also draw the region with this stability degree")
-    k_range: tuple[Finite, Finite] | None = Field(None, description="window in k (default: auto)")
-    k1_range: tuple[Finite, Finite] | None = Field(None, description="window in k1")
+    k_range: tuple[Gain, Gain] | None = Field(None, description="window in k (default: auto)")
+    k1_range: tuple[Gain, Gain] | None = Field(None, description="window in k1")
     points: int = Field(200, ge=10, le=5000, description="samples per boundary curve")
-    gains: dict[str, Finite] | None = Field(None, description="a point to locate in the region")
+    gains: dict[str, Gain] | None = Field(None, description="a point to locate in the region")
 
     @model_validator(mode="after")
     def _ranges_valid(self) -> StabilityRegionRequest:

@@ -49,7 +49,16 @@ class NlpSpec:
 
 
 class SemiInfinite(Protocol):
-    """What a system provides to be solved by the exchange method."""
+    """What a system provides to be solved by the exchange method.
+
+    The frequency sets are (fixed constraint frequencies, ..., tracked peaks): the last set
+    holds starting frequencies of peaks that the NLP follows as variables of its own, after
+    the ``n_base`` variables of the problem itself.
+    """
+
+    @property
+    def n_base(self) -> int:
+        """Variables of the problem itself (the tracked peaks come after them)."""
 
     def key(self, sizes: tuple[int, ...]) -> Hashable:
         """Identifies the NLP structure for these frequency-set sizes (cache key)."""
@@ -60,14 +69,17 @@ class SemiInfinite(Protocol):
     def params(self, sets: tuple[list[float], ...]) -> np.ndarray:
         """The numeric parameter vector for the given frequency sets."""
 
-    def x_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+    def x_bounds(self, sizes: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
         """Box bounds on the NLP variables."""
 
     def initial_sets(self, x0: np.ndarray) -> tuple[list[float], ...]:
         """Frequency sets to start from at x0."""
 
+    def tracked(self, x: np.ndarray) -> list[float]:
+        """The peaks worth tracking at x."""
+
     def worst(self, x: np.ndarray) -> tuple[float | None, ...]:
-        """Per set, a frequency where its constraint is violated at x (None: it holds)."""
+        """Per fixed set, a frequency where its constraint is violated at x (None: holds)."""
 
 
 @dataclass
@@ -116,35 +128,50 @@ def exchange(
 ) -> ExchangeOutcome:
     """Solve from x0, adding the worst frequency after each solve until the constraints hold.
 
-    ``deadline`` is a ``time.monotonic()`` instant; IPOPT's max_wall_time is what remains.
+    ``deadline`` is a ``time.monotonic()`` instant, checked between the solves.
     """
-    lbx, ubx = problem.x_bounds()
-    x = np.clip(np.asarray(x0, dtype=float), lbx, ubx)
+    n = problem.n_base
+    lbx, ubx = problem.x_bounds((0, 0, 0))
+    x = np.clip(np.asarray(x0, dtype=float), lbx[:n], ubx[:n])
     sets = problem.initial_sets(x)
     iterations = 0
     f = math.nan
     success = False
     for rounds in range(1, MAX_ROUNDS + 1):
-        remaining = deadline - time.monotonic()
-        if remaining <= 0:
+        if time.monotonic() >= deadline:
             return ExchangeOutcome(x, f, False, success, True, rounds - 1, iterations, sets)
+        sizes = tuple(len(s) for s in sets)
+        lbx, ubx = problem.x_bounds(sizes)
+        start = np.concatenate([x, np.log(sets[-1])]) if sets[-1] else x
         with _LOCK:
-            compiled = _compiled(problem, tuple(len(s) for s in sets))
+            compiled = _compiled(problem, sizes)
             sol = compiled.solver(
-                x0=x, p=problem.params(sets), lbx=lbx, ubx=ubx, lbg=compiled.lbg, ubg=compiled.ubg
+                x0=start,
+                p=problem.params(sets),
+                lbx=lbx,
+                ubx=ubx,
+                lbg=compiled.lbg,
+                ubg=compiled.ubg,
             )
             stats = compiled.solver.stats()
         iterations += int(stats.get("iter_count", 0))
-        x_new = np.asarray(sol["x"], dtype=float).ravel()
+        success = bool(stats.get("success", False))
+        timed_out = stats.get("return_status") == "Maximum_WallTime_Exceeded"
+        x_new = np.asarray(sol["x"], dtype=float).ravel()[:n]
+        if not success and sets[-1] and not timed_out:
+            # a tracked peak can vanish as the gains move: hold its frequency fixed instead
+            sets = ([*sets[0], *sets[-1]], *sets[1:-1], [])
+            continue
         if not np.all(np.isfinite(x_new)):
             return ExchangeOutcome(x, f, False, False, False, rounds, iterations, sets)
         x, f = x_new, float(sol["f"])
-        success = bool(stats.get("success", False))
-        timed_out = stats.get("return_status") == "Maximum_WallTime_Exceeded"
         additions = problem.worst(x)
         if all(a is None for a in additions):
             return ExchangeOutcome(x, f, True, success, timed_out, rounds, iterations, sets)
         if timed_out or not success:  # more frequencies cannot rescue a failed solve
             return ExchangeOutcome(x, f, False, success, timed_out, rounds, iterations, sets)
-        sets = tuple(s if a is None else [*s, a] for s, a in zip(sets, additions, strict=True))
+        fixed = tuple(
+            s if a is None else [*s, a] for s, a in zip(sets[:-1], additions, strict=True)
+        )
+        sets = (*fixed, problem.tracked(x))
     return ExchangeOutcome(x, f, False, success, False, MAX_ROUNDS, iterations, sets)

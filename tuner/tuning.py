@@ -136,17 +136,18 @@ class _DriveTuning:
     def run(self) -> TuneResult:
         t0 = time.perf_counter()
         form = self.formulation(self.kind)
-        # M >= |Phi(0)| = 1 always: with M_d < 1 only the diagnosis is worth running
-        candidates = self.solve_all(form, self.starts(form)) if self.M_d >= 1 else []
+        # M >= |Phi(0)| = 1 always, and the plant fixes the mean of the poles: past either
+        # limit only the diagnosis is worth running
+        hopeless = self.M_d < 1 or self.eta >= drive.degree_ceiling(self.sc) / self.sc.tau
+        candidates = [] if hopeless else self.solve_all(form, self.starts(form))
         good = [c for c in candidates if self.meets_constraints(c.evaluation)]
-        reason = None
+        verdict = None
         if not good:
-            reason, compromise, rescue = self.diagnose()
-            if rescue is not None:  # a feasible point exists: solve again from it
+            verdict = self.diagnose()
+            if verdict.feasible is not None:  # a feasible point exists: solve again from it
+                x0 = form.initial_x(*verdict.feasible[:2])
                 good = [
-                    c
-                    for c in self.solve_all(form, [form.initial_x(*rescue[:2])])
-                    if self.meets_constraints(c.evaluation)
+                    c for c in self.solve_all(form, [x0]) if self.meets_constraints(c.evaluation)
                 ]
         solve_time = time.perf_counter() - t0
         if good:
@@ -155,41 +156,51 @@ class _DriveTuning:
                 abs(c.evaluation.objective - best.evaluation.objective) <= AGREE_RTOL for c in good
             )
             return self.result(best.outcome.x, len(candidates), len(good), agreed, solve_time, None)
-        if reason is None:
-            reason = "no start point reached a point that meets every constraint"
-        return self.result(compromise, len(candidates), 0, 0, solve_time, reason)
+        assert verdict is not None
+        return self.result(verdict.compromise, len(candidates), 0, 0, solve_time, verdict)
 
-    def diagnose(self) -> tuple[str | None, np.ndarray | None, np.ndarray | None]:
-        """Why no point meets the constraints: (reason, compromise, feasible point or None)."""
+    def diagnose(self) -> _Verdict:
+        """Why no start ended at a point that meets every constraint."""
         degree_form = self.formulation("degree")
         by_degree = self.solve_all(degree_form, self.starts(degree_form))
         if not by_degree:
-            return None, None, None
+            return _Verdict("no solve finished", proven=False)
         most_stable = max(by_degree, key=lambda c: -c.evaluation.max_real)
         largest = -most_stable.evaluation.max_real / self.sc.tau
+        ceiling = drive.degree_ceiling(self.sc) / self.sc.tau
+        if self.eta >= ceiling:
+            why = (
+                f"stability degree η = {self.eta:g} 1/s is out of reach of any gains: the "
+                f"plant fixes the mean of the poles at -{ceiling:.6g} 1/s"
+            )
+            return _Verdict(why, proven=True, compromise=most_stable.outcome.x)
         if largest <= self.eta + drive.MARGINS[0] / self.sc.tau:
             if largest <= 0:
                 why = "no gains within the bounds make the closed loop stable"
             else:
                 why = (
-                    f"stability degree η = {self.eta:g} 1/s cannot be reached within the bounds: "
-                    f"the largest is {largest:.6g} 1/s"
+                    f"stability degree η = {self.eta:g} 1/s cannot be reached within the "
+                    f"bounds: the largest is {largest:.6g} 1/s"
                 )
-            return why, most_stable.outcome.x, None
+            return _Verdict(why, proven=True, compromise=most_stable.outcome.x)
         # the scan ranks the stable points by their M: the least-M search starts there
         form = self.formulation(self.kind)
-        x, least = form.least_M(
-            [*form.scan_starts(4, least_M=True), tuple(most_stable.outcome.x[:2])]
-        )
+        starts = [*form.scan_starts(4, least_M=True), tuple(most_stable.outcome.x[:2])]
+        x, least = form.least_M(starts)
         if least <= self.M_d * (1 + FEASIBILITY_RTOL):
-            return None, x, x
+            return _Verdict(
+                "a point that meets every constraint exists, but no local solve from it converged",
+                proven=False,
+                compromise=x,
+                feasible=x,
+            )
         why = (
             f"M <= M_d = {self.M_d:g} cannot hold with stability degree η = {self.eta:g} 1/s "
             f"within the bounds: the least M is {least:.6g}"
         )
         if self.M_d < 1:
             why += " (M >= |Φ(0)| = 1 for every gain)"
-        return why, x, None
+        return _Verdict(why, proven=True, compromise=x)
 
     def result(
         self,
@@ -198,7 +209,7 @@ class _DriveTuning:
         converged: int,
         agreed: int,
         solve_time: float,
-        reason: str | None,
+        verdict: _Verdict | None,
     ) -> TuneResult:
         stats = dict(
             starts=starts,
@@ -208,9 +219,18 @@ class _DriveTuning:
             iterations=self.iterations,
             solve_time=solve_time,
         )
+        if verdict is None:
+            status = "optimal"
+            message = "optimal gains found"
+        elif verdict.proven:
+            status, message = "infeasible", verdict.reason
+            if x is not None:
+                message += "; the gains are the best compromise found"
+        elif self.timed_out:
+            status, message = "timeout", f"the time budget ran out ({verdict.reason})"
+        else:
+            status, message = "failed", verdict.reason
         if x is None:
-            status = "timeout" if self.timed_out else "failed"
-            message = "the time budget ran out" if self.timed_out else (reason or "solver failed")
             return TuneResult(
                 success=False,
                 status=status,
@@ -230,31 +250,19 @@ class _DriveTuning:
         verification = None
         if self.request.options.verify:
             verification = verify_drive(self.system, gains, report.claims, self.request.options)
-        verify_time = time.perf_counter() - t1
-        solver = SolverStats(**stats, verify_time=verify_time)
-        if reason is not None:
-            status = "timeout" if self.timed_out else "infeasible"
-            message = reason if status == "infeasible" else f"the time budget ran out; {reason}"
-            return TuneResult(
-                success=False,
-                status=status,
-                message=message + "; the gains are the best compromise found",
-                system="drive",
-                gains=gains,
-                objective=report.objective,
-                constraints=report.constraints,
-                verification=verification,
-                solver=solver,
-            )
-        active = [c.name for c in report.constraints if c.active]
-        message = "optimal gains found" + (f"; active: {', '.join(active)}" if active else "")
-        if self.eta == 0 and "stability degree" in active:
-            message += " (a pole sits at the stability margin: consider η > 0)"
-        status = "optimal"
-        if verification is not None and not verification.passed:
-            status = "failed"
-            failed = [c.name for c in verification.checks if not c.passed]
-            message = f"the independent verification failed: {', '.join(failed)}"
+        solver = SolverStats(**stats, verify_time=time.perf_counter() - t1)
+        if status == "optimal":
+            active = [c.name for c in report.constraints if c.active]
+            if active:
+                message += f"; active: {', '.join(active)}"
+            if self.eta == 0 and "stability degree" in active:
+                message += " (a pole sits at the stability margin: consider η > 0)"
+            if self.timed_out:
+                message += "; the time budget cut the multi-start short"
+            if verification is not None and not verification.passed:
+                status = "failed"
+                failed = [c.name for c in verification.checks if not c.passed]
+                message = f"the independent verification failed: {', '.join(failed)}"
         return TuneResult(
             success=status == "optimal",
             status=status,
@@ -266,6 +274,16 @@ class _DriveTuning:
             verification=verification,
             solver=solver,
         )
+
+
+@dataclass(frozen=True)
+class _Verdict:
+    """Why there is no optimum: ``proven`` when no gains meet the constraints."""
+
+    reason: str
+    proven: bool
+    compromise: np.ndarray | None = None
+    feasible: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,8 @@ __all__ = ["Claims", "drive_loop", "verify_drive"]
 M_RTOL = 1e-3  # measured M against claimed M and M_d (0.1 %)
 KE_RTOL = 1e-2  # simulated efficiency against claimed (1 %)
 GRID_POINTS = 4000
-SINE_POINTS_PER_PERIOD = 400
+SINE_POINTS_PER_PERIOD = 64  # the simulation is exact at the samples; these serve the fit
+MAX_PERIODS = 2000  # a slower transient than that is left to the fit's drift term
 SERIES_POINTS = 400
 
 
@@ -94,15 +95,42 @@ def _measured_peak(loop: ct.InputOutputSystem, poles: np.ndarray) -> tuple[float
     return best / dc, where
 
 
-def _steady_amplitude(
-    loop: ct.InputOutputSystem, omega: float, settle: float, points_per_period: int
-) -> float:
+def _with_program(loop: ct.InputOutputSystem, omega: float, q_p0: float) -> ct.InputOutputSystem:
+    """The loop driven by q_P = q_p0*sin(omega*t) from a generator inside the model.
+
+    The program is the output of the oscillator w' = omega*[[0, 1], [-1, 0]]*w started at
+    w = (0, 1); the whole is then an autonomous linear system whose simulation by the state
+    transition matrix is exact whatever the step, so even K_E ~ 1e-8 is resolved.
+    """
+    generator = ct.ss(
+        [[0.0, omega], [-omega, 0.0]],
+        np.zeros((2, 0)),
+        [[q_p0, 0.0], [0.0, q_p0 * omega]],
+        np.zeros((2, 0)),
+        outputs=["q_P", "qd_P"],
+        name="program",
+    )
+    return ct.interconnect(
+        [generator, loop], inputs=[], outputs=["q_P", "q", "psi"], check_unused=False
+    )
+
+
+def _simulate_program(
+    loop: ct.InputOutputSystem, omega: float, q_p0: float, t: np.ndarray
+) -> np.ndarray:
+    """Rows q_P, q, psi over t, from rest, for the sine program."""
+    driven = _with_program(loop, omega, q_p0)
+    x0 = np.zeros(driven.nstates)
+    x0[1] = 1.0  # the generator's states come first
+    return np.asarray(ct.initial_response(driven, T=t, X0=x0).outputs)
+
+
+def _steady_amplitude(loop: ct.InputOutputSystem, omega: float, settle: float) -> float:
     """Amplitude of psi for q_P = sin(omega*t), once the transients have died out."""
     period = 2 * math.pi / omega
-    periods = min(max(math.ceil(settle / period), 4), 200) + 3
-    t = np.linspace(0.0, periods * period, periods * points_per_period + 1)
-    u = np.vstack([np.sin(omega * t), omega * np.cos(omega * t)])
-    psi = np.asarray(ct.forced_response(loop, t, u).outputs)[2]
+    periods = min(max(math.ceil(settle / period), 4), MAX_PERIODS) + 3
+    t = np.linspace(0.0, periods * period, periods * SINE_POINTS_PER_PERIOD + 1)
+    psi = _simulate_program(loop, omega, 1.0, t)[2]
     window = t >= t[-1] - 2 * period
     tw = t[window]
     # a slowly decaying mode looks like a drift over two periods: fit it away with the offset
@@ -112,11 +140,9 @@ def _steady_amplitude(
 
 
 def _sine_series(loop: ct.InputOutputSystem, omega: float, q_p0: float) -> dict[str, list[float]]:
-    period = 2 * math.pi / omega
-    t = np.linspace(0.0, 3 * period, SERIES_POINTS)
-    u = q_p0 * np.vstack([np.sin(omega * t), omega * np.cos(omega * t)])
-    y = np.asarray(ct.forced_response(loop, t, u).outputs)
-    return {"t": t.tolist(), "q_P": u[0].tolist(), "q": y[0].tolist(), "psi": y[2].tolist()}
+    t = np.linspace(0.0, 3 * 2 * math.pi / omega, SERIES_POINTS)
+    y = _simulate_program(loop, omega, q_p0, t)
+    return {"t": t.tolist(), "q_P": y[0].tolist(), "q": y[1].tolist(), "psi": y[2].tolist()}
 
 
 def _step(
@@ -191,14 +217,8 @@ def verify_drive(
         open_poles = np.asarray(ct.poles(open_loop)).real
         open_decay = float(-np.max(open_poles[open_poles < -1e-12 * np.max(np.abs(poles))]))
         settle = 12.0 / min(degree, open_decay)
-        # The simulation holds the input linear between samples, an error of (w*dt)^2/8 of
-        # the program; psi is K_E times smaller than the open-loop error, so the grid is
-        # refined until that error is below 0.1 % of psi.
-        psi0_rel = drive.open_loop_error_amplitude(system, claims.omega) / system.q_p0
-        needed = 2 * math.pi / math.sqrt(8e-3 * max(claims.efficiency * psi0_rel, 1e-12))
-        per_period = int(min(max(SINE_POINTS_PER_PERIOD, needed), 50 * SINE_POINTS_PER_PERIOD))
-        psi1 = _steady_amplitude(loop, claims.omega, settle, per_period)
-        psi0 = _steady_amplitude(open_loop, claims.omega, settle, per_period)
+        psi1 = _steady_amplitude(loop, claims.omega, settle)
+        psi0 = _steady_amplitude(open_loop, claims.omega, settle)
         measured_ke = psi1 / psi0
         checks.append(
             Check(

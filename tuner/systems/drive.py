@@ -29,6 +29,7 @@ from scipy.optimize import minimize
 from tuner.criteria import (
     eval_jw,
     lienard_chipart,
+    local_maxima,
     max_real_part,
     peak_gain,
     poly_add,
@@ -185,6 +186,16 @@ def article_conditions(
     return conditions
 
 
+def degree_ceiling(sc: Scaled) -> float:
+    """A stability degree no gains reach, in units of 1/tau.
+
+    k and k1 change only the two lowest coefficients of D, so the sum of the poles is fixed by
+    the plant: -1/tau, or -(1/tau + 1/tau_p) with the lag. Not every pole can lie left of
+    their mean.
+    """
+    return 1.0 / 3.0 if sc.pi == 0 else (1.0 + 1.0 / sc.pi) / 4.0
+
+
 def open_loop_error_amplitude(system: DriveSystem, omega: float) -> float:
     """Psi_1^0 of eq. 14: the error amplitude without feedback (the regulator is not involved)."""
     tau, tau_m = system.tau, system.tau_m
@@ -303,9 +314,14 @@ class DriveFormulation:
     def key(self, sizes: tuple[int, ...]) -> Hashable:
         return ("drive", self.kind, self.sc.pi > 0, sizes)
 
+    @property
+    def n_base(self) -> int:
+        """Variables before the tracked peak frequencies: the gains [, t]."""
+        return 3 if self.extra else 2
+
     def build(self, sizes: tuple[int, ...]) -> NlpSpec:
-        n_m, n_e = sizes
-        x = ca.SX.sym("x", 3 if self.extra else 2)
+        n_m, n_e, n_t = sizes
+        x = ca.SX.sym("x", self.n_base + n_t)
         rho, pi, eta, log_md2, w_obj = (ca.SX.sym(n) for n in ("rho", "pi", "eta", "log_md2", "w"))
         w_m, w_e = ca.SX.sym("w_m", n_m), ca.SX.sym("w_e", n_e)
         p = ca.vertcat(rho, pi, eta, log_md2, w_obj, w_m, w_e)
@@ -328,6 +344,17 @@ class DriveFormulation:
         for i in range(n_e):
             log_ke2 = _log_mag2(loop.efficiency_num, w_e[i]) - _log_mag2(loop.den, w_e[i])
             add(0.5 * log_ke2 - x[2], -ca.inf, 0.0)
+        # Tracked resonances (local reduction): the log-frequency z of a local maximum of
+        # |Phi| is a variable held at that maximum by its first- and second-order conditions,
+        # so the constraint follows a sharp peak that a fixed set of frequencies would miss.
+        for j in range(n_t):
+            z = x[self.n_base + j]
+            w = ca.exp(z)
+            gain = _log_mag2(loop.num, w) - _log_mag2(loop.den, w)
+            slope = ca.jacobian(gain, z)
+            add(slope, 0.0, 0.0)
+            add(ca.jacobian(slope, z), -ca.inf, 0.0)
+            add(gain - log_md2, -ca.inf, 0.0)
         if self.kind == "efficiency":
             f = 0.5 * (_log_mag2(loop.efficiency_num, w_obj) - _log_mag2(loop.den, w_obj))
         elif self.kind == "degree":
@@ -337,14 +364,39 @@ class DriveFormulation:
         return NlpSpec(x, p, f, ca.vertcat(*g), np.array(lbg), np.array(ubg))
 
     def params(self, sets: tuple[list[float], ...]) -> np.ndarray:
-        w_m, w_e = sets
+        w_m, w_e, _ = sets
         head = [self.sc.rho, self.sc.pi, self.eta, 2.0 * math.log(self.M_d), self.w_lo]
         return np.array(head + list(w_m) + list(w_e), dtype=float)
 
-    def x_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        if not self.extra:
-            return self.lo, self.hi
-        return np.append(self.lo, -ca.inf), np.append(self.hi, ca.inf)
+    def x_bounds(self, sizes: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+        n_t = sizes[2]
+        lo, hi = list(self.lo), list(self.hi)
+        if self.extra:
+            lo, hi = [*lo, -ca.inf], [*hi, ca.inf]
+        grid = self.m_grid()
+        return (
+            np.array(lo + [math.log(grid[0])] * n_t),
+            np.array(hi + [math.log(grid[-1])] * n_t),
+        )
+
+    def m_grid(self) -> list[float]:
+        """Frequencies (units of 1/tau) where a resonance can lie: from well below the
+        mechanical pole 1/rho to well above the motor's 1/tau, six a decade."""
+        low = math.log10(min(1e-4, 1e-2 / self.sc.rho))
+        return [float(w) for w in np.logspace(low, 2.5, round((2.5 - low) * 6) + 1)]
+
+    def tracked(self, x: np.ndarray) -> list[float]:
+        """The resonances worth tracking at x: local maxima of |Phi| near or above M_d."""
+        if self.kind == "degree":
+            return []
+        loop = self.sc.loop(float(x[0]), float(x[1]))
+        grid = self.m_grid()
+        peaks = [
+            (m, w)
+            for w, m in local_maxima(loop.num, loop.den)
+            if m >= TRACK_FRACTION * self.M_d and grid[0] < w < grid[-1]
+        ]
+        return [w for _, w in sorted(peaks, reverse=True)[:MAX_TRACKED]]
 
     def scan_starts(self, n: int, least_M: bool = False) -> list[tuple[float, float]]:
         """Start points from a coarse scan of the whole box, best first, in distinct places.
@@ -385,7 +437,8 @@ class DriveFormulation:
         for i in order:
             ia, ib = divmod(int(i), shape[1])
             if all(
-                abs(ia - ja) + abs(ib - jb) > 4 for ja, jb in (divmod(j, shape[1]) for j in chosen)
+                abs(ia - ja) + abs(ib - jb) > SCAN_SPACING
+                for ja, jb in (divmod(j, shape[1]) for j in chosen)
             ):
                 chosen.append(int(i))
             if len(chosen) == n:
@@ -439,16 +492,12 @@ class DriveFormulation:
         return np.array([a, b, t if math.isfinite(t) else 0.0])
 
     def initial_sets(self, x0: np.ndarray) -> tuple[list[float], ...]:
+        """The M grid (so that the exchange only has to refine), the band's ends, and the
+        resonances to track at x0."""
         if self.kind == "degree":
-            return ([], [])
-        # A coarse grid over the frequencies where a resonance can lie (in units of 1/tau),
-        # so that the exchange only has to refine, plus the peak at the start point.
-        w_m = list(M_GRID)
-        peak = self._peak(x0)[1]
-        if math.isfinite(peak) and peak > 0:
-            w_m.append(peak)
+            return ([], [], [])
         w_e = [self.w_lo, self.w_hi] if self.kind == "efficiency_band" else []
-        return (w_m, w_e)
+        return (self.m_grid(), w_e, self.tracked(x0))
 
     def _peak(self, x: np.ndarray) -> tuple[float, float]:
         loop = self.sc.loop(float(x[0]), float(x[1]))
@@ -482,6 +531,7 @@ class DriveFormulation:
 
 
 SCAN_POINTS = 40  # per axis
+SCAN_SPACING = 6  # chosen starts lie more than this many grid steps apart (L1)
 SCAN_FREQUENCIES = np.logspace(-4, 2.5, 120)  # in units of 1/tau
 
 
@@ -510,7 +560,8 @@ def _polyval_grid(poly: list[Any], s: np.ndarray) -> np.ndarray:
 
 
 EXCHANGE_TOL = 1e-7  # relative: far below the 0.1 % to which M and K_E are verified
-M_GRID = tuple(float(w) for w in np.logspace(-4, 2.5, 40))
+TRACK_FRACTION = 0.9  # track resonances whose peak is at least this fraction of M_d
+MAX_TRACKED = 2
 
 
 @dataclass(frozen=True)
