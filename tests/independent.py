@@ -68,11 +68,14 @@ def brute_force(
     k1_range: tuple[float, float],
     n: int = 120,
     zooms: int = 3,
+    band: tuple[float, float] | None = None,
 ) -> tuple[float, tuple[float, float] | None]:
     """The least K_E over a grid of (k, k1) meeting the constraints, zoomed in around the best.
 
-    Returns (inf, None) when no grid point is feasible.
+    With ``band`` the objective is the largest K_E over 400 frequencies of the band instead
+    of K_E at ``omega``. Returns (inf, None) when no grid point is feasible.
     """
+    omegas = [omega] if band is None else list(np.geomspace(band[0], band[1], 400))
     w = np.logspace(-4, 3.5, 1500) / tau
     s = 1j * w
 
@@ -84,7 +87,7 @@ def brute_force(
         M = np.max(np.abs(np.polyval(phi_numerator(tau_p, alpha, beta), s) / np.polyval(den, s)))
         if M > M_d:
             return math.inf
-        return efficiency_lag(tau, tau_m, tau_p, alpha, beta, omega)
+        return max(efficiency_lag(tau, tau_m, tau_p, alpha, beta, w) for w in omegas)
 
     def grid(lo: float, hi: float) -> np.ndarray:
         return lo + (hi - lo) * np.concatenate([[0.0], np.logspace(-7, 0, n)])

@@ -103,6 +103,22 @@ def test_band_objective_is_the_worst_case_over_the_band() -> None:
     assert_allclose(result.objective.value, worst, rtol=1e-4)
 
 
+def test_band_optimum_against_brute_force() -> None:
+    req = request(
+        system={"tau": 0.02, "tau_m": 0.3, "r_over_s": 2.0, "tau_p": 0.002},
+        objective={"name": "efficiency_band", "omega_lo": 1.0, "omega_hi": 30.0},
+        constraints={"M_d": 1.25, "eta": 2.0},
+        bounds={"k": [0, 500], "k1": [-0.49, 50]},
+    )
+    result = tuner.tune(req)
+    check_optimal(req, result)
+    best, _ = ref.brute_force(
+        0.02, 0.3, 0.002, 2.0, 0.0, 1.25, 2.0, (0, 500), (-0.49, 50), n=60, band=(1.0, 30.0)
+    )
+    assert result.objective is not None and result.objective.value is not None
+    assert result.objective.value <= best * (1 + 1e-3)
+
+
 def test_program_units() -> None:
     req = request(system={"a": 0.1, "i12": 4.0, "R3": 0.05})  # q_P0 = 8 rad
     result = tuner.tune(req)
@@ -203,3 +219,18 @@ def test_unattainable_M_agrees_with_brute_force() -> None:
     assert result.status == "infeasible" and "M <= M_d" in result.message
     best, _ = ref.brute_force(0.02, 1.0, 0.002, 0.3, 2.0, 1.1, 3.0, (0, 2000), (-3.3, 100))
     assert best == math.inf
+
+
+@pytest.mark.parametrize("M_d", [2.5, 5.0, 10.0])
+def test_sharp_resonances_are_held_at_their_peak(M_d: float) -> None:
+    # a large M_d allows lightly damped poles, whose narrow peak slips between any fixed
+    # frequencies: the tracked-peak constraints must still hold M to M_d
+    req = request(
+        system={"tau": 0.0108, "tau_m": 0.149, "r_over_s": 0.531},
+        objective={"name": "efficiency", "omega": 3.78},
+        constraints={"M_d": M_d, "eta": 1.85},
+    )
+    result = tuner.tune(req)
+    check_optimal(req, result)
+    m = next(c for c in result.constraints if c.name == "oscillation index M")
+    assert m.active

@@ -128,10 +128,9 @@ class _DriveTuning:
 
     def starts(self, form: drive.DriveFormulation) -> list[np.ndarray]:
         n = self.request.options.starts
-        points = drive.start_points(self.sc, self.lo, self.hi, 1) + form.scan_starts(
-            n - 1 if n > 1 else 1
-        )
-        return [form.initial_x(a, b) for a, b in points[: max(n, 2)]]
+        points = [drive.triple_pole_start(self.sc, self.lo, self.hi)]
+        points += form.scan_starts(n - 1)
+        return [form.initial_x(a, b) for a, b in points]
 
     def run(self) -> TuneResult:
         t0 = time.perf_counter()

@@ -48,14 +48,23 @@ from tuner.solver import NlpSpec
 
 __all__ = [
     "GAINS",
+    "MARGINS",
     "ClosedLoop",
+    "DriveFormulation",
+    "Evaluation",
     "Scaled",
     "article_conditions",
     "closed_loop",
     "default_bounds",
+    "degree_ceiling",
     "efficiency",
+    "gain_scales",
+    "loop_of",
+    "open_loop_error_amplitude",
     "program_units",
     "scaled",
+    "stability_region",
+    "triple_pole_start",
 ]
 
 GAINS = ("k", "k1")
@@ -208,42 +217,14 @@ def open_loop_error_amplitude(system: DriveSystem, omega: float) -> float:
     )
 
 
-def start_points(
-    sc: Scaled, lo: tuple[float, float], hi: tuple[float, float], n: int
-) -> list[tuple[float, float]]:
-    """Deterministic multi-start points in x = (tau*alpha, beta).
-
-    The first puts the three poles of the lag-free loop together at -1/(3*tau) (the largest
-    stability degree it can have); the others scale tau*alpha and 1 + beta from there, in both
-    directions, to reach the other corners of the feasible set.
-    """
-    a0, b0 = sc.rho / 27.0, sc.rho / 3.0 - 1.0
-    points = []
-    for fa, fb in START_FACTORS[:n]:
-        a = min(max(a0 * fa, lo[0]), hi[0])
-        b = min(max((1.0 + b0) * fb - 1.0, lo[1]), hi[1])
-        points.append((a, b))
-    return points
-
-
-START_FACTORS = (
-    (1.0, 1.0),
-    (8.0, 2.0),
-    (1 / 8, 0.5),
-    (64.0, 4.0),
-    (1 / 64, 0.25),
-    (8.0, 0.5),
-    (1 / 8, 2.0),
-    (512.0, 8.0),
-    (1.0, 4.0),
-    (4.0, 1.0),
-    (1 / 512, 1 / 8),
-    (64.0, 1.0),
-    (1.0, 16.0),
-    (4096.0, 16.0),
-    (1 / 4, 1 / 4),
-    (16.0, 16.0),
-)
+def triple_pole_start(
+    sc: Scaled, lo: tuple[float, float], hi: tuple[float, float]
+) -> tuple[float, float]:
+    """A physically sensible start in x = (tau*alpha, beta), inside the bounds: the three
+    poles of the lag-free loop together at -1/(3*tau), the largest degree it can have."""
+    a = min(max(sc.rho / 27.0, lo[0]), hi[0])
+    b = min(max(sc.rho / 3.0 - 1.0, lo[1]), hi[1])
+    return a, b
 
 
 def program_units(system: DriveSystem, rotor_amplitude: float) -> float | None:
@@ -407,6 +388,8 @@ class DriveFormulation:
         variables, and it finds the thin feasible slivers that fixed starts miss. With
         ``least_M`` (and for the "degree" kind) the stable points with the least M come first.
         """
+        if n <= 0:
+            return []
         a = _scan_axis(self.lo[0], self.hi[0])
         b = _scan_axis(self.lo[1], self.hi[1])
         A, B = (g.ravel() for g in np.meshgrid(a, b, indexing="ij"))
