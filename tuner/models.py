@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
 __all__ = [
     "AnalyzeRequest",
@@ -34,9 +34,18 @@ __all__ = [
     "Verification",
 ]
 
+
 # Limits that keep every computation inside double precision: physical quantities within
 # 18 decades, gains within ±1e12. Requests outside them are rejected (422), not attempted.
-Magnitude = Annotated[float, Field(ge=1e-9, le=1e9, allow_inf_nan=False)]
+def _at_least_1e_9(value: float) -> float:
+    if value < 1e-9:
+        raise ValueError("must be at least 1e-9")
+    return value
+
+
+Magnitude = Annotated[
+    float, Field(gt=0, le=1e9, allow_inf_nan=False), AfterValidator(_at_least_1e_9)
+]
 NonNegative = Annotated[float, Field(ge=0, le=1e9, allow_inf_nan=False)]
 Gain = Annotated[float, Field(ge=-1e12, le=1e12, allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]

@@ -157,7 +157,7 @@ def exchange(
         iterations += int(stats.get("iter_count", 0))
         success = bool(stats.get("success", False))
         timed_out = stats.get("return_status") == "Maximum_WallTime_Exceeded"
-        x_new = np.asarray(sol["x"], dtype=float).ravel()[:n]
+        x_new = np.clip(np.asarray(sol["x"], dtype=float).ravel(), lbx, ubx)[:n]
         if not success and sets[-1] and not timed_out:
             # a tracked peak can vanish as the gains move: hold its frequency fixed instead
             sets = ([*sets[0], *sets[-1]], *sets[1:-1], [])

@@ -62,6 +62,7 @@ def tune(request: TuneRequest) -> TuneResult:
 class _Candidate:
     outcome: ExchangeOutcome
     evaluation: drive.Evaluation
+    ab: np.ndarray  # (tau*alpha, beta) of the end point
 
 
 class _DriveTuning:
@@ -107,7 +108,7 @@ class _DriveTuning:
                 self.rounds += outcome.rounds
                 self.iterations += outcome.iterations
                 self.timed_out |= outcome.timed_out
-                candidate = _Candidate(outcome, form.evaluate(outcome.x))
+                candidate = _Candidate(outcome, form.evaluate(outcome.x), form.ab(outcome.x))
                 if not self.just_misses(candidate.evaluation):
                     break
                 x0 = outcome.x
@@ -137,7 +138,11 @@ class _DriveTuning:
         form = self.formulation(self.kind)
         # M >= |Phi(0)| = 1 always, and the plant fixes the mean of the poles: past either
         # limit only the diagnosis is worth running
-        hopeless = self.M_d < 1 or self.eta >= drive.degree_ceiling(self.sc) / self.sc.tau
+        hopeless = (
+            self.M_d < 1
+            or self.eta >= drive.degree_ceiling(self.sc) / self.sc.tau
+            or not form.stable_point_possible()
+        )
         candidates = [] if hopeless else self.solve_all(form, self.starts(form))
         good = [c for c in candidates if self.meets_constraints(c.evaluation)]
         verdict = None
@@ -154,12 +159,18 @@ class _DriveTuning:
             agreed = sum(
                 abs(c.evaluation.objective - best.evaluation.objective) <= AGREE_RTOL for c in good
             )
-            return self.result(best.outcome.x, len(candidates), len(good), agreed, solve_time, None)
+            return self.result(best.ab, len(candidates), len(good), agreed, solve_time, None)
         assert verdict is not None
         return self.result(verdict.compromise, len(candidates), 0, 0, solve_time, verdict)
 
     def diagnose(self) -> _Verdict:
         """Why no start ended at a point that meets every constraint."""
+        if not self.formulation(self.kind).stable_point_possible():
+            return _Verdict(
+                "no gains within the bounds can be stable: every coefficient of D must be "
+                "positive, so k > 0 and k1 > -s/r",
+                proven=True,
+            )
         degree_form = self.formulation("degree")
         by_degree = self.solve_all(degree_form, self.starts(degree_form))
         if not by_degree:
@@ -172,7 +183,7 @@ class _DriveTuning:
                 f"stability degree η = {self.eta:g} 1/s is out of reach of any gains: the "
                 f"plant fixes the mean of the poles at -{ceiling:.6g} 1/s"
             )
-            return _Verdict(why, proven=True, compromise=most_stable.outcome.x)
+            return _Verdict(why, proven=True, compromise=self.flattest_near(most_stable, largest))
         if largest <= self.eta + drive.MARGINS[0] / self.sc.tau:
             if largest <= 0:
                 why = "no gains within the bounds make the closed loop stable"
@@ -181,10 +192,10 @@ class _DriveTuning:
                     f"stability degree η = {self.eta:g} 1/s cannot be reached within the "
                     f"bounds: the largest is {largest:.6g} 1/s"
                 )
-            return _Verdict(why, proven=True, compromise=most_stable.outcome.x)
+            return _Verdict(why, proven=True, compromise=self.flattest_near(most_stable, largest))
         # the scan ranks the stable points by their M: the least-M search starts there
         form = self.formulation(self.kind)
-        starts = [*form.scan_starts(4, least_M=True), tuple(most_stable.outcome.x[:2])]
+        starts = [*form.scan_starts(4, least_M=True), tuple(most_stable.ab)]
         x, least = form.least_M(starts)
         if least <= self.M_d * (1 + FEASIBILITY_RTOL):
             return _Verdict(
@@ -200,6 +211,21 @@ class _DriveTuning:
         if self.M_d < 1:
             why += " (M >= |Φ(0)| = 1 for every gain)"
         return _Verdict(why, proven=True, compromise=x)
+
+    def flattest_near(self, most_stable: _Candidate, largest: float) -> np.ndarray:
+        """The compromise when the degree is out of reach: nearly the largest degree (99.9 %)
+        with the least M, rather than whichever point of the degenerate optimum IPOPT hit."""
+        if largest <= 0:
+            return most_stable.ab
+        form = drive.DriveFormulation(
+            self.sc, self.kind, 0.999 * largest, self.M_d, self.lo, self.hi, self.omega
+        )
+        starts = [
+            tuple(most_stable.ab),
+            drive.triple_pole_start(self.sc, self.lo, self.hi),
+        ]
+        x, least = form.least_M(starts)
+        return x if math.isfinite(least) else most_stable.ab
 
     def result(
         self,

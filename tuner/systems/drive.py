@@ -249,7 +249,12 @@ def _log_mag2(poly: list[Any], w: Any) -> Any:
 
 
 class DriveFormulation:
-    """The drive's NLP in the dimensionless variables x = (tau*alpha, beta[, t]).
+    """The drive's NLP in x = (log(tau*alpha), log(1 + beta)[, t], tracked log-frequencies).
+
+    Every stable loop has alpha > 0 and 1 + beta > 0 (all coefficients of D positive), so
+    the logarithms lose nothing and keep the NLP equally well scaled near the stability
+    boundary, where a slow pole makes tau*alpha or 1 + beta tiny. The methods that are not
+    about the NLP (scan, least-M search) work in the plain (tau*alpha, beta) = "ab".
 
     kind "efficiency": min log K_E(w);  "efficiency_band": min t, log K_E(w_i) <= t;
     "degree": max sigma with D(mu - sigma) Hurwitz (the largest stability degree).
@@ -306,7 +311,7 @@ class DriveFormulation:
         rho, pi, eta, log_md2, w_obj = (ca.SX.sym(n) for n in ("rho", "pi", "eta", "log_md2", "w"))
         w_m, w_e = ca.SX.sym("w_m", n_m), ca.SX.sym("w_e", n_e)
         p = ca.vertcat(rho, pi, eta, log_md2, w_obj, w_m, w_e)
-        loop = closed_loop(1.0, rho, pi if self.sc.pi > 0 else 0.0, x[0], x[1])
+        loop = closed_loop(1.0, rho, pi if self.sc.pi > 0 else 0.0, ca.exp(x[0]), ca.exp(x[1]) - 1)
         g: list[Any] = []
         lbg: list[float] = []
         ubg: list[float] = []
@@ -351,7 +356,7 @@ class DriveFormulation:
 
     def x_bounds(self, sizes: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
         n_t = sizes[2]
-        lo, hi = list(self.lo), list(self.hi)
+        lo, hi = list(_to_log(self.lo, TINY)), list(_to_log(self.hi, TINY))
         if self.extra:
             lo, hi = [*lo, -ca.inf], [*hi, ca.inf]
         grid = self.m_grid()
@@ -366,11 +371,24 @@ class DriveFormulation:
         low = math.log10(min(1e-4, 1e-2 / self.sc.rho))
         return [float(w) for w in np.logspace(low, 2.5, round((2.5 - low) * 6) + 1)]
 
+    def stable_point_possible(self) -> bool:
+        """The necessary conditions alpha > 0 and 1 + beta > 0 leave room within the bounds."""
+        return bool(self.hi[0] > 0 and self.hi[1] > -1)
+
+    @staticmethod
+    def ab(x: np.ndarray) -> np.ndarray:
+        """(tau*alpha, beta) of an NLP point."""
+        return np.array([math.exp(x[0]), math.expm1(x[1])])
+
+    def _loop(self, x: np.ndarray) -> ClosedLoop:
+        a, b = self.ab(x)
+        return self.sc.loop(float(a), float(b))
+
     def tracked(self, x: np.ndarray) -> list[float]:
         """The resonances worth tracking at x: local maxima of |Phi| near or above M_d."""
         if self.kind == "degree":
             return []
-        loop = self.sc.loop(float(x[0]), float(x[1]))
+        loop = self._loop(x)
         grid = self.m_grid()
         peaks = [
             (m, w)
@@ -445,7 +463,7 @@ class DriveFormulation:
 
         best_x, best_m = np.array(starts[0]), math.inf
         for a, b in starts:
-            x0 = np.array([a, b])
+            x0 = np.clip([a, b], self.lo, self.hi)
             if not math.isfinite(m_of(x0)):
                 continue
             step = 0.2 * np.maximum(np.abs(x0), 1e-6)
@@ -467,12 +485,14 @@ class DriveFormulation:
         return best_x, best_m
 
     def initial_x(self, a: float, b: float) -> np.ndarray:
-        """A start point, with the epigraph variable set to its value there."""
+        """The NLP point of (tau*alpha, beta), with the epigraph variable set to its value."""
+        a, b = float(np.clip(a, self.lo[0], self.hi[0])), float(np.clip(b, self.lo[1], self.hi[1]))
+        x = np.array([math.log(max(a, TINY)), math.log(max(1.0 + b, TINY))])
         if not self.extra:
-            return np.array([a, b])
-        ev = self.evaluate(np.array([a, b, 0.0]))
+            return x
+        ev = self.evaluate(np.append(x, 0.0))
         t = ev.objective if self.kind == "efficiency_band" else -ev.max_real
-        return np.array([a, b, t if math.isfinite(t) else 0.0])
+        return np.append(x, t if math.isfinite(t) else 0.0)
 
     def initial_sets(self, x0: np.ndarray) -> tuple[list[float], ...]:
         """The M grid (so that the exchange only has to refine), the band's ends, and the
@@ -483,12 +503,12 @@ class DriveFormulation:
         return (self.m_grid(), w_e, self.tracked(x0))
 
     def _peak(self, x: np.ndarray) -> tuple[float, float]:
-        loop = self.sc.loop(float(x[0]), float(x[1]))
+        loop = self._loop(x)
         return peak_gain(loop.num, loop.den)
 
     def evaluate(self, x: np.ndarray) -> Evaluation:
         """Exact values at x: log K_E (worst in the band), M and the largest pole real part."""
-        loop = self.sc.loop(float(x[0]), float(x[1]))
+        loop = self._loop(x)
         ke, w_ke = peak_gain(loop.efficiency_num, loop.den, self.w_lo, self.w_hi)
         m, w_m = peak_gain(loop.num, loop.den)
         return Evaluation(
@@ -506,13 +526,14 @@ class DriveFormulation:
         add_m = w_m if m > self.M_d * (1 + EXCHANGE_TOL) and math.isfinite(w_m) else None
         add_e = None
         if self.kind == "efficiency_band":
-            loop = self.sc.loop(float(x[0]), float(x[1]))
+            loop = self._loop(x)
             ke, w_ke = peak_gain(loop.efficiency_num, loop.den, self.w_lo, self.w_hi)
             if math.log(ke) > x[2] + EXCHANGE_TOL:
                 add_e = w_ke
         return (add_m, add_e)
 
 
+TINY = 1e-30  # stands for 0 in the logarithm of tau*alpha or 1 + beta
 SCAN_POINTS = 40  # per axis
 SCAN_SPACING = 6  # chosen starts lie more than this many grid steps apart (L1)
 SCAN_FREQUENCIES = np.logspace(-4, 2.5, 120)  # in units of 1/tau
@@ -524,6 +545,11 @@ def _scan_axis(lo: float, hi: float) -> np.ndarray:
     if span <= 0:
         return np.array([lo])
     return lo + span * np.logspace(-9, 0, SCAN_POINTS)
+
+
+def _to_log(ab: np.ndarray, floor: float) -> np.ndarray:
+    """(tau*alpha, beta) -> (log tau*alpha, log(1 + beta)), with values <= 0 at the floor."""
+    return np.log(np.maximum([ab[0], 1.0 + ab[1]], floor))
 
 
 def _hurwitz_mask(den: list[Any], eta: float, shape: tuple[int, ...]) -> np.ndarray:
