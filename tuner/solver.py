@@ -3,8 +3,10 @@
 A system describes its problem as a :class:`SemiInfinite` formulation: an NLP whose
 frequency-domain constraints hold on finite sets of frequencies. After each IPOPT solve the
 system finds the true worst frequency (exactly, not on a grid); if a constraint is violated
-there, that frequency joins the set and the NLP is solved again from the last point. The NLP
-of each set size is built once per process and cached: numeric data are parameters.
+there, that frequency joins the set and the NLP is solved again from the last point. Sharp
+resonances, which slip between fixed frequencies, are also tracked as variables of the NLP
+held at their peak (local reduction). The NLP of each set size is built once per process and
+cached: numeric data are parameters.
 """
 
 from __future__ import annotations
@@ -69,8 +71,8 @@ class SemiInfinite(Protocol):
     def params(self, sets: tuple[list[float], ...]) -> np.ndarray:
         """The numeric parameter vector for the given frequency sets."""
 
-    def x_bounds(self, sizes: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
-        """Box bounds on the NLP variables."""
+    def x_bounds(self, n_tracked: int) -> tuple[np.ndarray, np.ndarray]:
+        """Box bounds on the NLP variables, with this many tracked peaks."""
 
     def initial_sets(self, x0: np.ndarray) -> tuple[list[float], ...]:
         """Frequency sets to start from at x0."""
@@ -131,7 +133,7 @@ def exchange(
     ``deadline`` is a ``time.monotonic()`` instant, checked between the solves.
     """
     n = problem.n_base
-    lbx, ubx = problem.x_bounds((0, 0, 0))
+    lbx, ubx = problem.x_bounds(0)
     x = np.clip(np.asarray(x0, dtype=float), lbx[:n], ubx[:n])
     sets = problem.initial_sets(x)
     iterations = 0
@@ -141,7 +143,7 @@ def exchange(
         if time.monotonic() >= deadline:
             return ExchangeOutcome(x, f, False, success, True, rounds - 1, iterations, sets)
         sizes = tuple(len(s) for s in sets)
-        lbx, ubx = problem.x_bounds(sizes)
+        lbx, ubx = problem.x_bounds(sizes[-1])
         start = np.concatenate([x, np.log(sets[-1])]) if sets[-1] else x
         with _LOCK:
             compiled = _compiled(problem, sizes)

@@ -354,8 +354,7 @@ class DriveFormulation:
         head = [self.sc.rho, self.sc.pi, self.eta, 2.0 * math.log(self.M_d), self.w_lo]
         return np.array(head + list(w_m) + list(w_e), dtype=float)
 
-    def x_bounds(self, sizes: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
-        n_t = sizes[2]
+    def x_bounds(self, n_t: int) -> tuple[np.ndarray, np.ndarray]:
         lo, hi = list(_to_log(self.lo, TINY)), list(_to_log(self.hi, TINY))
         if self.extra:
             lo, hi = [*lo, -ca.inf], [*hi, ca.inf]
