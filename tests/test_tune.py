@@ -234,3 +234,16 @@ def test_sharp_resonances_are_held_at_their_peak(M_d: float) -> None:
     check_optimal(req, result)
     m = next(c for c in result.constraints if c.name == "oscillation index M")
     assert m.active
+
+
+def test_nlps_are_built_once_and_reused() -> None:
+    req = request(system={"tau": 0.03, "tau_m": 0.4})
+    tuner.tune(req)
+    built = tuner.solver.nlp_cache_size()
+    other = request(
+        system={"tau": 0.07, "tau_m": 0.1, "r_over_s": 4.0}, constraints={"M_d": 1.25, "eta": 0.5}
+    )
+    for r in (req, req, other):
+        assert tuner.tune(r).status == "optimal"
+    # new numbers are new parameters, not new NLPs (the exchange may need a new set size)
+    assert tuner.solver.nlp_cache_size() <= built + 2

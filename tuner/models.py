@@ -319,13 +319,13 @@ class Verification(_Result):
 
 
 class SolverStats(_Result):
-    starts: int
-    starts_converged: int
-    starts_agreed: int
-    exchange_rounds: int
-    iterations: int
-    solve_time: float
-    verify_time: float
+    starts: int = Field(description="multi-start points solved")
+    starts_converged: int = Field(description="starts whose IPOPT solves and exchange converged")
+    starts_agreed: int = Field(description="starts that reached the returned objective (1e-5)")
+    exchange_rounds: int = Field(description="IPOPT solves, all starts and rounds together")
+    iterations: int = Field(description="IPOPT iterations, all solves together")
+    solve_time: float = Field(description="optimisation wall time, s")
+    verify_time: float = Field(description="verification wall time, s")
 
 
 class TuneResult(_Result):

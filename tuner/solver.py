@@ -11,11 +11,10 @@ cached: numeric data are parameters.
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 from collections.abc import Hashable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 import casadi as ca
@@ -116,13 +115,10 @@ class ExchangeOutcome:
     """The end of one exchange run from one start."""
 
     x: np.ndarray
-    f: float
-    converged: bool  # the semi-infinite constraints hold at x
-    ipopt_success: bool
+    converged: bool  # IPOPT succeeded and the semi-infinite constraints hold at x
     timed_out: bool
     rounds: int
     iterations: int
-    sets: tuple[list[float], ...] = field(default_factory=tuple)
 
 
 def exchange(
@@ -137,11 +133,9 @@ def exchange(
     x = np.clip(np.asarray(x0, dtype=float), lbx[:n], ubx[:n])
     sets = problem.initial_sets(x)
     iterations = 0
-    f = math.nan
-    success = False
     for rounds in range(1, MAX_ROUNDS + 1):
         if time.monotonic() >= deadline:
-            return ExchangeOutcome(x, f, False, success, True, rounds - 1, iterations, sets)
+            return ExchangeOutcome(x, False, True, rounds - 1, iterations)
         sizes = tuple(len(s) for s in sets)
         lbx, ubx = problem.x_bounds(sizes[-1])
         start = np.concatenate([x, np.log(sets[-1])]) if sets[-1] else x
@@ -165,15 +159,15 @@ def exchange(
             sets = ([*sets[0], *sets[-1]], *sets[1:-1], [])
             continue
         if not np.all(np.isfinite(x_new)):
-            return ExchangeOutcome(x, f, False, False, False, rounds, iterations, sets)
-        x, f = x_new, float(sol["f"])
+            return ExchangeOutcome(x, False, False, rounds, iterations)
+        x = x_new
         additions = problem.worst(x)
         if all(a is None for a in additions):
-            return ExchangeOutcome(x, f, True, success, timed_out, rounds, iterations, sets)
+            return ExchangeOutcome(x, success, timed_out, rounds, iterations)
         if timed_out or not success:  # more frequencies cannot rescue a failed solve
-            return ExchangeOutcome(x, f, False, success, timed_out, rounds, iterations, sets)
+            return ExchangeOutcome(x, False, timed_out, rounds, iterations)
         fixed = tuple(
             s if a is None else [*s, a] for s, a in zip(sets[:-1], additions, strict=True)
         )
         sets = (*fixed, problem.tracked(x))
-    return ExchangeOutcome(x, f, False, success, False, MAX_ROUNDS, iterations, sets)
+    return ExchangeOutcome(x, False, False, MAX_ROUNDS, iterations)

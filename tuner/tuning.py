@@ -159,7 +159,8 @@ class _DriveTuning:
             agreed = sum(
                 abs(c.evaluation.objective - best.evaluation.objective) <= AGREE_RTOL for c in good
             )
-            return self.result(best.ab, len(candidates), len(good), agreed, solve_time, None)
+            converged = sum(c.outcome.converged for c in candidates)
+            return self.result(best.ab, len(candidates), converged, agreed, solve_time, None)
         assert verdict is not None
         return self.result(verdict.compromise, len(candidates), 0, 0, solve_time, verdict)
 

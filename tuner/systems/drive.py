@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Hashable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import casadi as ca
 import numpy as np
@@ -508,13 +508,10 @@ class DriveFormulation:
     def evaluate(self, x: np.ndarray) -> Evaluation:
         """Exact values at x: log K_E (worst in the band), M and the largest pole real part."""
         loop = self._loop(x)
-        ke, w_ke = peak_gain(loop.efficiency_num, loop.den, self.w_lo, self.w_hi)
-        m, w_m = peak_gain(loop.num, loop.den)
+        ke, _ = peak_gain(loop.efficiency_num, loop.den, self.w_lo, self.w_hi)
         return Evaluation(
             objective=math.log(ke) if ke > 0 else -math.inf,
-            omega=w_ke / self.sc.tau,
-            M=m,
-            M_omega=w_m / self.sc.tau,
+            M=peak_gain(loop.num, loop.den)[0],
             max_real=max_real_part(np.asarray(loop.den, dtype=float)),
         )
 
@@ -575,9 +572,7 @@ MAX_TRACKED = 2
 @dataclass(frozen=True)
 class Evaluation:
     objective: float  # log K_E (at w, or the worst in the band)
-    omega: float  # where, rad/s
     M: float
-    M_omega: float  # rad/s
     max_real: float  # largest pole real part, in units of 1/tau
 
 
@@ -658,11 +653,15 @@ def _on_boundary(system: DriveSystem, eta: float, alpha: float, beta: float) -> 
 
 
 def _curve(
-    kind: str, system: DriveSystem, alpha: np.ndarray, beta: np.ndarray, omega: np.ndarray | None
+    kind: Literal["real", "complex"],
+    system: DriveSystem,
+    alpha: np.ndarray,
+    beta: np.ndarray,
+    omega: np.ndarray | None,
 ) -> RegionCurve:
     rs = system.r_over_s
     return RegionCurve(
-        kind="real" if kind == "real" else "complex",
+        kind=kind,
         k=(alpha / rs).tolist(),
         k1=(beta / rs).tolist(),
         alpha=alpha.tolist(),
