@@ -7,6 +7,8 @@ from pydantic import BaseModel
 
 import tuner
 
+__all__ = ["router"]
+
 router = APIRouter()
 
 

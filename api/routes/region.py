@@ -9,6 +9,8 @@ import tuner
 from api.problems import PROBLEM_RESPONSES
 from tuner.models import StabilityRegionRequest, StabilityRegionResult
 
+__all__ = ["router"]
+
 router = APIRouter()
 
 
