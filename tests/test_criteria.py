@@ -11,6 +11,7 @@ from numpy.testing import assert_allclose
 
 from tuner.criteria import (
     eval_jw,
+    h2_squared,
     lienard_chipart,
     max_real_part,
     peak_gain,
@@ -81,3 +82,31 @@ def test_peak_gain_on_an_interval() -> None:
     # |1/(s+1)| falls with w: on [2, 5] its largest value is at w = 2
     peak, where = peak_gain([1.0], [1.0, 1.0], 2.0, 5.0)
     assert_allclose((peak, where), (1 / math.sqrt(5), 2.0))
+
+
+@settings(max_examples=30)
+@given(
+    st.lists(st.floats(0.2, 3), min_size=2, max_size=5),
+    st.lists(st.floats(-2, 2), min_size=1, max_size=4),
+)
+def test_h2_squared_against_scipy_lyapunov(den: list[float], num: list[float]) -> None:
+    import control as ct
+    import scipy.linalg as sl
+
+    den = [1.0, *den]
+    num = num[-(len(den) - 1) :]
+    if max_real_part(den) >= -1e-2 or not any(num):
+        return
+    sys = ct.ss(ct.tf(num, den))
+    gram = sl.solve_continuous_lyapunov(sys.A, -sys.B @ sys.B.T)
+    assert_allclose(h2_squared(num, den), (sys.C @ gram @ sys.C.T).item(), rtol=1e-8, atol=1e-12)
+
+
+def test_h2_squared_symbolic_matches_numeric() -> None:
+    import casadi as ca
+
+    x = ca.SX.sym("x", 2)
+    f = ca.Function("f", [x], [h2_squared([x[0], 2.0, 1.0], [1.0, 3.0, x[1], 2.5])])
+    assert_allclose(
+        float(f([0.5, 4.0])), h2_squared([0.5, 2.0, 1.0], [1.0, 3.0, 4.0, 2.5]), rtol=1e-12
+    )

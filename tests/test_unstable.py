@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from tuner.systems.unstable import Object, closed_loop, paper_design, t_u_boundary
+from tuner.systems.unstable import Object, closed_loop, ise, paper_design, t_u_boundary
 
 # m = 2 kg, k_x = 2e5 N/m, L = 0.01 H, R = 2 Ohm (seeds.md): a0 = mL/(k_x R), a1 = m/k_x, a2 = -L/R
 BEARING = Object(a0=2 * 0.01 / (2e5 * 2), a1=2 / 2e5, a2=-0.01 / 2, k_oy=1 / 2e5, k_oc=1e4)
@@ -89,3 +89,16 @@ def test_k_nd_min_is_a_corner_of_the_stability_region() -> None:
     assert abs(den[-1]) < 1e-12  # k_p2 - 1 = 0: a pole at the origin
     hurwitz = den[1] * den[2] - den[0] * den[3]
     assert abs(hurwitz) < 1e-12 * abs(den[1] * den[2]) + 1e-18
+
+
+@pytest.mark.parametrize("loops", [2, 3])
+def test_ise_is_the_simulated_integral(loops: int) -> None:
+    d = paper_design(BEARING, 32.0, loops=loops)
+    loop = closed_loop(BEARING, d.k_nd, d.k_n, d.T_nd, d.k_dif, d.T_u)
+    x, _ = block_diagram(BEARING, d.k_nd, d.k_n, d.T_nd, d.k_dif, d.T_u)
+    x = ct.minreal(x, verbose=False)
+    decay = -np.max(np.roots(loop.den).real)
+    t = np.linspace(0.0, 30.0 / decay, 200001)
+    y = np.asarray(ct.step_response(x, t).outputs).ravel()
+    e = 1.0 - y / float(np.real(x(0)))
+    assert_allclose(ise(loop), np.trapezoid(e**2, t), rtol=1e-4)

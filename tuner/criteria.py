@@ -11,11 +11,13 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+import casadi as ca
 import numpy as np
 from numpy.polynomial import polynomial as P
 
 __all__ = [
     "eval_jw",
+    "h2_squared",
     "lienard_chipart",
     "local_maxima",
     "max_real_part",
@@ -179,6 +181,45 @@ def local_maxima(num: Numeric, den: Numeric) -> list[tuple[float, float]]:
         if here > gain2(x * (1 - 1e-5)) and here > gain2(x * (1 + 1e-5)):
             out.append((math.sqrt(x), math.sqrt(here)))
     return out
+
+
+def h2_squared(num: Sequence[Any], den: Sequence[Any]) -> Any:
+    """The integral of y(t)^2 over t >= 0 for Y(s) = num(s)/den(s) strictly proper and stable
+    (the ISE of an error whose transform is Y), from a Lyapunov equation.
+
+    In the controllable canonical form (A, B, C) of Y, ISE = C P C' with A P + P A' + B B' = 0;
+    the Lyapunov equation is solved as its Kronecker linear system. Generic: floats give a
+    float, CasADi SX coefficients an SX expression (the system is small, n <= 5).
+    """
+    lead = den[0]
+    a = [c / lead for c in den[1:]]
+    n = len(a)
+    b = list(num)[-n:] if len(num) >= n else [0.0] * (n - len(num)) + list(num)
+    b = [c / lead for c in b]
+    # companion form: x' = A x + B u, A's last row -a_n .. -a_1, B = e_n, C = b reversed
+    A = [[0.0] * n for _ in range(n)]
+    for i in range(n - 1):
+        A[i][i + 1] = 1.0
+    for j in range(n):
+        A[n - 1][j] = -a[n - 1 - j]
+    C = list(reversed(b))
+    # (I kron A + A kron I) vec(P) = -vec(B B')
+    size = n * n
+    K = [[0.0] * size for _ in range(size)]
+    for i in range(n):
+        for j in range(n):
+            row = i * n + j
+            for k in range(n):
+                K[row][k * n + j] = K[row][k * n + j] + A[i][k]
+                K[row][i * n + k] = K[row][i * n + k] + A[j][k]
+    rhs = [0.0] * size
+    rhs[size - 1] = -1.0
+    P: Any
+    if any(isinstance(c, ca.SX) for c in [*num, *den]):
+        P = ca.solve(ca.SX(ca.vertcat(*[ca.horzcat(*r) for r in K])), ca.SX(rhs))
+    else:
+        P = np.linalg.solve(np.array(K, dtype=float), np.array(rhs))
+    return sum(C[i] * P[i * n + j] * C[j] for i in range(n) for j in range(n))
 
 
 def max_real_part(p: Numeric) -> float:

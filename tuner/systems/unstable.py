@@ -24,9 +24,17 @@ from typing import Any
 
 import numpy as np
 
-from tuner.criteria import poly_add, poly_mul
+from tuner.criteria import h2_squared, poly_add, poly_mul
 
-__all__ = ["Loop", "Object", "PaperDesign", "closed_loop", "paper_design", "t_u_boundary"]
+__all__ = [
+    "Loop",
+    "Object",
+    "PaperDesign",
+    "closed_loop",
+    "ise",
+    "paper_design",
+    "t_u_boundary",
+]
 
 GAINS_TWO_LOOP = ("k_nd", "k_n", "T_nd", "k_dif")
 GAINS_THREE_LOOP = (*GAINS_TWO_LOOP, "T_u")
@@ -67,6 +75,17 @@ def closed_loop(
     # u = x * plant / k_oy
     control_num = poly_mul(num, [c / obj.k_oy for c in plant])
     return Loop(den=den, num=num, control_num=control_num)
+
+
+def ise(loop: Loop) -> Any:
+    """ISE of the normalised step error e(t) = 1 - x(t)/x(inf), exactly (generic).
+
+    E(s) = (W(0)*D(s) - N(s)) / (W(0)*s*D(s)); the numerator vanishes at s = 0, so dropping
+    its constant term divides it by s.
+    """
+    w0 = loop.num[-1] / loop.den[-1]
+    error_num = poly_add([w0 * c for c in loop.den], [-c for c in loop.num])[:-1]
+    return h2_squared(error_num, [w0 * c for c in loop.den])
 
 
 def t_u_boundary(obj: Object, k_nd: float, k_n: float, T_nd: float, k_dif: float) -> float:
