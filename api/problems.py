@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import logging
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from fastapi import FastAPI, Request
@@ -84,8 +84,7 @@ def _field_errors(exc: RequestValidationError) -> list[FieldError]:
 
 
 async def _validation(_: Request, exc: Exception) -> JSONResponse:
-    assert isinstance(exc, RequestValidationError)
-    errors = _field_errors(exc)
+    errors = _field_errors(cast(RequestValidationError, exc))
     fields = ", ".join(e.path for e in errors)
     return problem_response(
         422, "Invalid request", f"{len(errors)} invalid field(s): {fields}", errors
@@ -93,8 +92,8 @@ async def _validation(_: Request, exc: Exception) -> JSONResponse:
 
 
 async def _http(_: Request, exc: Exception) -> JSONResponse:
-    assert isinstance(exc, HTTPException)
-    return problem_response(exc.status_code, str(exc.detail), str(exc.detail))
+    http = cast(HTTPException, exc)
+    return problem_response(http.status_code, str(http.detail), str(http.detail))
 
 
 async def _numerical(_: Request, exc: Exception) -> JSONResponse:

@@ -145,7 +145,6 @@ class _DriveTuning:
         )
         candidates = [] if hopeless else self.solve_all(form, self.starts(form))
         good = [c for c in candidates if self.meets_constraints(c.evaluation)]
-        verdict = None
         if not good:
             verdict = self.diagnose()
             if verdict.feasible is not None:  # a feasible point exists: solve again from it
@@ -153,16 +152,16 @@ class _DriveTuning:
                 good = [
                     c for c in self.solve_all(form, [x0]) if self.meets_constraints(c.evaluation)
                 ]
+            if not good:
+                solve_time = time.perf_counter() - t0
+                return self.result(verdict.compromise, len(candidates), 0, 0, solve_time, verdict)
         solve_time = time.perf_counter() - t0
-        if good:
-            best = min(good, key=lambda c: c.evaluation.objective)
-            agreed = sum(
-                abs(c.evaluation.objective - best.evaluation.objective) <= AGREE_RTOL for c in good
-            )
-            converged = sum(c.outcome.converged for c in candidates)
-            return self.result(best.ab, len(candidates), converged, agreed, solve_time, None)
-        assert verdict is not None
-        return self.result(verdict.compromise, len(candidates), 0, 0, solve_time, verdict)
+        best = min(good, key=lambda c: c.evaluation.objective)
+        agreed = sum(
+            abs(c.evaluation.objective - best.evaluation.objective) <= AGREE_RTOL for c in good
+        )
+        converged = sum(c.outcome.converged for c in candidates)
+        return self.result(best.ab, len(candidates), converged, agreed, solve_time, None)
 
     def diagnose(self) -> _Verdict:
         """Why no start ended at a point that meets every constraint."""
