@@ -10,7 +10,16 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from tuner.systems.unstable import Object, closed_loop, ise, paper_design, t_u_boundary
+from tuner.criteria import peak_gain
+from tuner.systems.unstable import (
+    Object,
+    PaperDesign,
+    closed_loop,
+    ise,
+    paper_design,
+    t_u_boundary,
+)
+from tuner.verify import UnstableClaims, unstable_loop, verify_unstable
 
 # m = 2 kg, k_x = 2e5 N/m, L = 0.01 H, R = 2 Ohm (seeds.md): a0 = mL/(k_x R), a1 = m/k_x, a2 = -L/R
 BEARING = Object(a0=2 * 0.01 / (2e5 * 2), a1=2 / 2e5, a2=-0.01 / 2, k_oy=1 / 2e5, k_oc=1e4)
@@ -19,15 +28,12 @@ BEARING = Object(a0=2 * 0.01 / (2e5 * 2), a1=2 / 2e5, a2=-0.01 / 2, k_oy=1 / 2e5
 def block_diagram(
     obj: Object, k_nd: float, k_n: float, T_nd: float, k_dif: float, T_u: float | None
 ) -> tuple[ct.TransferFunction, ct.TransferFunction]:
-    """Fig. 1 / Fig. 2 of the article by transfer-function algebra: (x/x_set, u/x_set)."""
-    s = ct.tf("s")
-    plant = ct.tf([obj.k_oy], [obj.a0, obj.a1, obj.a2, -1.0])
-    pd = k_nd * (T_nd * s + 1)
-    inner = ct.feedback(pd * plant, obj.k_oc * k_dif * s)  # derivative feedback of k_oc*x
-    loop = ct.feedback(k_n * inner, obj.k_oc)  # P regulator on x_set - k_oc*x
-    if T_u is not None:  # the integral regulator in front, on x_set - k_oc*x again
-        loop = ct.feedback(loop / (T_u * s), obj.k_oc)
-    return loop, loop / plant  # u is what the object turns into x
+    """(x/x_set, u/x_set) from the verifier's block diagram; u is what the object turns into x."""
+    gains = {"k_nd": k_nd, "k_n": k_n, "T_nd": T_nd, "k_dif": k_dif} | (
+        {} if T_u is None else {"T_u": T_u}
+    )
+    x = unstable_loop(obj, gains)
+    return x, x / ct.tf([obj.k_oy], [obj.a0, obj.a1, obj.a2, -1.0])
 
 
 @pytest.mark.parametrize("T_u", [None, 0.002])
@@ -39,7 +45,7 @@ def test_closed_loop_is_the_block_diagram(T_u: float | None) -> None:
     s = 1j * w
     assert_allclose(x(s), np.polyval(loop.num, s) / np.polyval(loop.den, s), rtol=1e-9)
     assert_allclose(u(s), np.polyval(loop.control_num, s) / np.polyval(loop.den, s), rtol=1e-9)
-    poles = np.sort_complex(ct.minreal(x, verbose=False).poles())
+    poles = np.sort_complex(x.poles())
     assert_allclose(poles, np.sort_complex(np.roots(loop.den)), rtol=1e-6)
 
 
@@ -96,9 +102,43 @@ def test_ise_is_the_simulated_integral(loops: int) -> None:
     d = paper_design(BEARING, 32.0, loops=loops)
     loop = closed_loop(BEARING, d.k_nd, d.k_n, d.T_nd, d.k_dif, d.T_u)
     x, _ = block_diagram(BEARING, d.k_nd, d.k_n, d.T_nd, d.k_dif, d.T_u)
-    x = ct.minreal(x, verbose=False)
     decay = -np.max(np.roots(loop.den).real)
     t = np.linspace(0.0, 30.0 / decay, 200001)
     y = np.asarray(ct.step_response(x, t).outputs).ravel()
     e = 1.0 - y / float(np.real(x(0)))
     assert_allclose(ise(loop), np.trapezoid(e**2, t), rtol=1e-4)
+
+
+def exact_claims(d: PaperDesign, loops: int) -> tuple[dict[str, float], UnstableClaims]:
+    g = {"k_nd": d.k_nd, "k_n": d.k_n, "T_nd": d.T_nd, "k_dif": d.k_dif}
+    if loops == 3 and d.T_u is not None:
+        g["T_u"] = d.T_u
+    loop = closed_loop(BEARING, *g.values())
+    w0 = loop.num[-1] / loop.den[-1]
+    claims = UnstableClaims(
+        ise=ise(loop),
+        M=peak_gain(loop.num, loop.den)[0] / abs(w0),
+        stability_degree=float(-np.max(np.roots(loop.den).real)),
+        static_gain=w0,
+    )
+    return g, claims
+
+
+@pytest.mark.parametrize("loops", [2, 3])
+def test_verification_of_the_paper_design(loops: int) -> None:
+    gains, claims = exact_claims(paper_design(BEARING, 32.0, loops=loops), loops)
+    v = verify_unstable(BEARING, gains, claims)
+    assert v.passed, v.checks
+    assert v.step is not None and v.step.settling_time is not None
+    static = next(c for c in v.checks if c.name.startswith("static gain"))
+    k_p2 = 32.0**2 * BEARING.k_oy * BEARING.k_oc
+    expected = 1 / BEARING.k_oc if loops == 3 else k_p2 / (BEARING.k_oc * (k_p2 - 1))
+    assert static.measured is not None
+    assert_allclose(static.measured, expected, rtol=1e-9)
+
+
+def test_a_wrong_ise_claim_fails() -> None:
+    gains, claims = exact_claims(paper_design(BEARING, 32.0), 2)
+    wrong = UnstableClaims(claims.ise * 1.03, claims.M, claims.stability_degree, claims.static_gain)
+    v = verify_unstable(BEARING, gains, wrong)
+    assert [c.name for c in v.checks if not c.passed] == ["ISE of the normalised step error"]

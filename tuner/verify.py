@@ -10,6 +10,7 @@ peak) and time simulations give the values that the optimiser claimed.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import control as ct
@@ -18,8 +19,17 @@ from scipy.optimize import minimize_scalar
 
 from tuner.models import Check, DriveSystem, Options, Pole, StepMetrics, Verification
 from tuner.systems import drive
+from tuner.systems.unstable import Object
 
-__all__ = ["Claims", "drive_loop", "verify_drive"]
+__all__ = [
+    "Claims",
+    "UnstableClaims",
+    "drive_loop",
+    "step_metrics",
+    "unstable_loop",
+    "verify_drive",
+    "verify_unstable",
+]
 
 M_RTOL = 1e-3  # measured M against claimed M and M_d (0.1 %)
 KE_RTOL = 1e-2  # simulated efficiency against claimed (1 %)
@@ -73,25 +83,26 @@ def _program_response(loop: ct.InputOutputSystem, w: np.ndarray) -> np.ndarray:
     return np.asarray(h[0, 0] + 1j * w * h[0, 1])
 
 
-def _measured_peak(loop: ct.InputOutputSystem, poles: np.ndarray) -> tuple[float, float]:
-    """max |q/q_P| over w: a dense log grid around the poles, then a local refinement."""
+def _measured_peak(
+    response: Callable[[np.ndarray], np.ndarray], poles: np.ndarray
+) -> tuple[float, float]:
+    """M = max |H(jw)|/|H(0)|: a dense log grid around the poles, then a local refinement."""
     scale = np.abs(poles[np.abs(poles) > 0]) if np.any(np.abs(poles) > 0) else np.array([1.0])
     w = np.logspace(math.log10(scale.min()) - 3, math.log10(scale.max()) + 2, GRID_POINTS)
-    mag = np.abs(_program_response(loop, w))
+    mag = np.abs(response(w))
     i = int(np.argmax(mag))
     lo, hi = math.log(w[max(i - 1, 0)]), math.log(w[min(i + 1, len(w) - 1)])
-    if hi <= lo:
-        return float(mag[i]), float(w[i])
-    res = minimize_scalar(
-        lambda lw: -float(np.abs(_program_response(loop, np.array([math.exp(lw)]))[0])),
-        bounds=(lo, hi),
-        method="bounded",
-        options={"xatol": 1e-12},
-    )
-    best = max(float(mag[i]), -float(res.fun))
-    where = math.exp(float(res.x)) if -float(res.fun) >= mag[i] else float(w[i])
-    # |Phi(0)| = 1 for the drive; normalise anyway, as the definition of M says
-    dc = abs(_program_response(loop, np.array([1e-9 * scale.min()]))[0])
+    best, where = float(mag[i]), float(w[i])
+    if hi > lo:
+        res = minimize_scalar(
+            lambda lw: -float(np.abs(response(np.array([math.exp(lw)]))[0])),
+            bounds=(lo, hi),
+            method="bounded",
+            options={"xatol": 1e-12},
+        )
+        if -float(res.fun) > best:
+            best, where = -float(res.fun), math.exp(float(res.x))
+    dc = abs(response(np.array([1e-9 * scale.min()]))[0])
     return best / dc, where
 
 
@@ -145,6 +156,29 @@ def _sine_series(loop: ct.InputOutputSystem, omega: float, q_p0: float) -> dict[
     return {"t": t.tolist(), "q_P": y[0].tolist(), "q": y[1].tolist(), "psi": y[2].tolist()}
 
 
+def step_metrics(t: np.ndarray, y: np.ndarray, final: float, band: float) -> StepMetrics:
+    """Overshoot over ``final``, the last exit from the band around it, and the peak time."""
+    outside = np.nonzero(np.abs(y - final) > band * abs(final))[0]
+    if not len(outside):
+        settled: float | None = 0.0
+    elif outside[-1] == len(t) - 1:
+        settled = None  # not settled within the simulated time
+    else:
+        settled = float(t[outside[-1] + 1])
+    i = int(np.argmax(y * np.sign(final)))
+    return StepMetrics(
+        overshoot_pct=max(0.0, float((y[i] - final) / final) * 100.0),
+        settling_time=settled,
+        settling_band=band,
+        peak_time=float(t[i]),
+    )
+
+
+def _sampled(t: np.ndarray, **columns: np.ndarray) -> dict[str, list[float]]:
+    idx = np.linspace(0, len(t) - 1, SERIES_POINTS).astype(int)
+    return {"t": t[idx].tolist(), **{name: v[idx].tolist() for name, v in columns.items()}}
+
+
 def _step(
     loop: ct.InputOutputSystem, decay: float, band: float
 ) -> tuple[StepMetrics, dict[str, list[float]]]:
@@ -153,23 +187,7 @@ def _step(
     from_position = np.asarray(ct.step_response(loop[0, 0], t).outputs).ravel()
     from_velocity = np.asarray(ct.impulse_response(loop[0, 1], t).outputs).ravel()
     q = from_position + from_velocity
-    psi = q - 1.0
-    outside = np.nonzero(np.abs(psi) > band)[0]
-    settled = (
-        None
-        if len(outside) and outside[-1] == len(t) - 1
-        else (float(t[outside[-1] + 1]) if len(outside) else 0.0)
-    )
-    i = int(np.argmax(q))
-    metrics = StepMetrics(
-        overshoot_pct=max(0.0, float(q[i] - 1.0) * 100.0),
-        settling_time=settled,
-        settling_band=band,
-        peak_time=float(t[i]),
-    )
-    idx = np.linspace(0, len(t) - 1, SERIES_POINTS).astype(int)
-    series = {"t": t[idx].tolist(), "q": q[idx].tolist(), "psi": psi[idx].tolist()}
-    return metrics, series
+    return step_metrics(t, q, 1.0, band), _sampled(t, q=q, psi=q - 1.0)
 
 
 def verify_drive(
@@ -195,7 +213,11 @@ def verify_drive(
         )
     )
     stable = degree > 0
-    M, w_M = _measured_peak(loop, poles) if stable else (math.inf, math.nan)
+    M, w_M = (
+        _measured_peak(lambda w: _program_response(loop, w), poles)
+        if stable
+        else (math.inf, math.nan)
+    )
     checks.append(
         Check(
             name="oscillation index M",
@@ -247,4 +269,117 @@ def verify_drive(
         step=step,
         article_conditions=drive.article_conditions(system, k, k1, omega) if omega else [],
         series=series if options.series else {},  # the step metrics need their series
+    )
+
+
+# --- seed 001: the unstable object (work in progress, issue 3) --------------------------------
+
+ISE_RTOL = 1e-2  # simulated ISE against claimed (1 %)
+
+
+@dataclass(frozen=True)
+class UnstableClaims:
+    """What the formulas say about a two- or three-loop design."""
+
+    ise: float  # of the normalised step error 1 - x(t)/x(inf)
+    M: float
+    stability_degree: float
+    static_gain: float  # x(inf)/x_set
+    M_d: float | None = None
+    eta: float | None = None
+
+
+def unstable_loop(obj: Object, gains: dict[str, float]) -> ct.TransferFunction:
+    """x/x_set of Fig. 1 (or Fig. 2 with T_u) by transfer-function algebra of its blocks."""
+    s = ct.tf("s")
+    plant = ct.tf([obj.k_oy], [obj.a0, obj.a1, obj.a2, -1.0])
+    pd = gains["k_nd"] * (gains["T_nd"] * s + 1)
+    inner = ct.feedback(pd * plant, obj.k_oc * gains["k_dif"] * s)  # derivative feedback of k_oc*x
+    loop = ct.feedback(gains["k_n"] * inner, obj.k_oc)  # P regulator on x_set - k_oc*x
+    if "T_u" in gains:  # the integral regulator in front, on x_set - k_oc*x again
+        loop = ct.feedback(loop / (gains["T_u"] * s), obj.k_oc)
+    return loop  # no minreal: a pole that the PD zero cancels is still a pole of the loop
+
+
+def verify_unstable(
+    obj: Object, gains: dict[str, float], claims: UnstableClaims, options: Options | None = None
+) -> Verification:
+    """Check the claims about a design on the loop rebuilt from its blocks, and simulate it."""
+    options = options or Options()
+    loop = unstable_loop(obj, gains)
+    poles = np.asarray(loop.poles())
+    degree = float(-np.max(poles.real))
+    stable = degree > 0
+    checks = [
+        Check(
+            name="stability degree",
+            passed=bool(abs(degree - claims.stability_degree) <= 1e-6 * max(1.0, abs(degree)))
+            and (claims.eta is None or degree > claims.eta),
+            claimed=claims.stability_degree,
+            measured=degree,
+            tolerance=1e-6,
+            detail="-max Re(pole) of the block diagram",
+        )
+    ]
+    static = float(np.real(loop(0)))
+    checks.append(
+        Check(
+            name="static gain x(inf)/x_set",
+            passed=abs(static - claims.static_gain) <= 1e-9 * abs(claims.static_gain),
+            claimed=claims.static_gain,
+            measured=static,
+            tolerance=1e-9,
+            detail=f"1/k_oc = {1 / obj.k_oc:g} would be no static error",
+        )
+    )
+    M, w_M = (
+        _measured_peak(lambda w: np.asarray(loop(1j * w)), poles)
+        if stable
+        else (math.inf, math.nan)
+    )
+    checks.append(
+        Check(
+            name="oscillation index M",
+            passed=stable
+            and abs(M - claims.M) <= M_RTOL * claims.M
+            and (claims.M_d is None or M <= claims.M_d * (1 + M_RTOL)),
+            claimed=claims.M,
+            measured=M if math.isfinite(M) else None,
+            tolerance=M_RTOL,
+            detail="peak of |W(jw)|/|W(0)| on a dense grid, refined locally",
+        )
+    )
+    step = None
+    series: dict[str, dict[str, list[float]]] = {}
+    if stable:
+        # the step response is exact at the samples; the grid serves the ISE quadrature
+        fastest = float(np.max(np.abs(poles)))
+        horizon = 20.0 / degree
+        n = int(min(max(20 * horizon * fastest, 20_000), 400_000))
+        t = np.linspace(0.0, horizon, n + 1)
+        x = np.asarray(ct.step_response(loop, t).outputs).ravel()
+        error = 1.0 - x / static
+        measured_ise = float(np.trapezoid(error**2, t))
+        checks.append(
+            Check(
+                name="ISE of the normalised step error",
+                passed=abs(measured_ise - claims.ise) <= ISE_RTOL * claims.ise,
+                claimed=claims.ise,
+                measured=measured_ise,
+                tolerance=ISE_RTOL,
+                detail="trapezoidal integral of (1 - x/x(inf))^2 over the simulated step",
+            )
+        )
+        step = step_metrics(t, x, static, options.settling_band)
+        if options.series:
+            series["step"] = _sampled(t, x=x, error=error)
+    return Verification(
+        passed=all(c.passed for c in checks),
+        checks=checks,
+        poles=[Pole(re=float(p.real), im=float(p.imag)) for p in poles],
+        stability_degree=degree,
+        M=M if math.isfinite(M) else None,
+        M_frequency=w_M if math.isfinite(w_M) else None,
+        step=step,
+        series=series,
     )
