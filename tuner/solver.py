@@ -20,7 +20,18 @@ from typing import Any, Protocol
 import casadi as ca
 import numpy as np
 
-__all__ = ["ExchangeOutcome", "NlpSpec", "SemiInfinite", "exchange", "nlp_cache_size"]
+from tuner.criteria import eval_jw, local_maxima
+
+__all__ = [
+    "ExchangeOutcome",
+    "NlpSpec",
+    "SemiInfinite",
+    "exchange",
+    "log_gain2",
+    "nlp_cache_size",
+    "peak_rows",
+    "resonances",
+]
 
 IPOPT_OPTIONS: dict[str, Any] = {
     "ipopt.print_level": 0,
@@ -30,11 +41,57 @@ IPOPT_OPTIONS: dict[str, Any] = {
     "ipopt.acceptable_tol": 1e-7,
     "ipopt.max_iter": 300,
     "ipopt.mu_strategy": "adaptive",
+    # no relaxation of the constraint bounds: near a multiple pole on the stability limit a
+    # violation of 1e-8 moves the poles by its cube root
+    "ipopt.bound_relax_factor": 0.0,
     # A cached solver keeps its options, so this is a per-solve safety cap; the request's
     # own budget is enforced between the exchange rounds and the starts.
     "ipopt.max_wall_time": 5.0,
 }
 MAX_ROUNDS = 30  # exchange rounds before a start is given up
+TRACK_FRACTION = 0.9  # track resonances whose peak is at least this fraction of the limit
+MAX_TRACKED = 2
+
+
+def log_gain2(poly: list[Any], w: Any) -> Any:
+    """log |poly(jw)|^2 (symbolic)."""
+    re, im = eval_jw(poly, w)
+    return ca.log(re**2 + im**2)
+
+
+def peak_rows(
+    num: list[Any], den: list[Any], log_limit: Any, w_fixed: Any, z_tracked: list[Any]
+) -> list[tuple[Any, float, float]]:
+    """Constraint rows (expression, lower, upper) for log|num/den|^2 <= log_limit.
+
+    At each fixed frequency, and at each tracked resonance (local reduction): its
+    log-frequency z is a variable of the NLP held at a local maximum by the first- and
+    second-order conditions, so the constraint follows a sharp peak that a fixed set of
+    frequencies would miss.
+    """
+    rows = []
+    for i in range(w_fixed.numel()):
+        w = w_fixed[i]
+        rows.append((log_gain2(num, w) - log_gain2(den, w) - log_limit, -ca.inf, 0.0))
+    for z in z_tracked:
+        gain = log_gain2(num, ca.exp(z)) - log_gain2(den, ca.exp(z))
+        slope = ca.jacobian(gain, z)
+        rows += [
+            (slope, 0.0, 0.0),
+            (ca.jacobian(slope, z), -ca.inf, 0.0),
+            (gain - log_limit, -ca.inf, 0.0),
+        ]
+    return rows
+
+
+def resonances(num: Any, den: Any, limit: float, band: tuple[float, float]) -> list[float]:
+    """The resonances worth tracking: local maxima of |num/den| near or above the limit."""
+    peaks = [
+        (m, w)
+        for w, m in local_maxima(num, den)
+        if m >= TRACK_FRACTION * limit and band[0] < w < band[1]
+    ]
+    return [w for _, w in sorted(peaks, reverse=True)[:MAX_TRACKED]]
 
 
 @dataclass(frozen=True)

@@ -27,9 +27,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from tuner.criteria import (
-    eval_jw,
     lienard_chipart,
-    local_maxima,
     max_real_part,
     peak_gain,
     poly_add,
@@ -44,7 +42,7 @@ from tuner.models import (
     StabilityRegionRequest,
     StabilityRegionResult,
 )
-from tuner.solver import NlpSpec
+from tuner.solver import NlpSpec, log_gain2, peak_rows, resonances
 
 __all__ = [
     "GAINS",
@@ -243,11 +241,6 @@ Kind = str  # "efficiency" | "efficiency_band" | "degree" (largest stability deg
 MARGINS = (1e-5, 1e-4, 1e-3)
 
 
-def _log_mag2(poly: list[Any], w: Any) -> Any:
-    re, im = eval_jw(poly, w)
-    return ca.log(re**2 + im**2)
-
-
 class DriveFormulation:
     """The drive's NLP in x = (log(tau*alpha), log(1 + beta)[, t], tracked log-frequencies).
 
@@ -325,24 +318,14 @@ class DriveFormulation:
         for cond in lienard_chipart(poly_shift(loop.den, shift)):
             if ca.depends_on(cond, x):
                 add(cond, 0.0, ca.inf)
-        for i in range(n_m):
-            add(_log_mag2(loop.num, w_m[i]) - _log_mag2(loop.den, w_m[i]) - log_md2, -ca.inf, 0.0)
         for i in range(n_e):
-            log_ke2 = _log_mag2(loop.efficiency_num, w_e[i]) - _log_mag2(loop.den, w_e[i])
+            log_ke2 = log_gain2(loop.efficiency_num, w_e[i]) - log_gain2(loop.den, w_e[i])
             add(0.5 * log_ke2 - x[2], -ca.inf, 0.0)
-        # Tracked resonances (local reduction): the log-frequency z of a local maximum of
-        # |Phi| is a variable held at that maximum by its first- and second-order conditions,
-        # so the constraint follows a sharp peak that a fixed set of frequencies would miss.
-        for j in range(n_t):
-            z = x[self.n_base + j]
-            w = ca.exp(z)
-            gain = _log_mag2(loop.num, w) - _log_mag2(loop.den, w)
-            slope = ca.jacobian(gain, z)
-            add(slope, 0.0, 0.0)
-            add(ca.jacobian(slope, z), -ca.inf, 0.0)
-            add(gain - log_md2, -ca.inf, 0.0)
+        z = [x[self.n_base + j] for j in range(n_t)]
+        for row in peak_rows(loop.num, loop.den, log_md2, w_m, z):
+            add(*row)
         if self.kind == "efficiency":
-            f = 0.5 * (_log_mag2(loop.efficiency_num, w_obj) - _log_mag2(loop.den, w_obj))
+            f = 0.5 * (log_gain2(loop.efficiency_num, w_obj) - log_gain2(loop.den, w_obj))
         elif self.kind == "degree":
             f = -x[2]
         else:
@@ -387,14 +370,9 @@ class DriveFormulation:
         """The resonances worth tracking at x: local maxima of |Phi| near or above M_d."""
         if self.kind == "degree":
             return []
-        loop = self._loop(x)
         grid = self.m_grid()
-        peaks = [
-            (m, w)
-            for w, m in local_maxima(loop.num, loop.den)
-            if m >= TRACK_FRACTION * self.M_d and grid[0] < w < grid[-1]
-        ]
-        return [w for _, w in sorted(peaks, reverse=True)[:MAX_TRACKED]]
+        loop = self._loop(x)
+        return resonances(loop.num, loop.den, self.M_d, (grid[0], grid[-1]))
 
     def scan_starts(self, n: int, least_M: bool = False) -> list[tuple[float, float]]:
         """Start points from a coarse scan of the whole box, best first, in distinct places.
@@ -565,8 +543,6 @@ def _polyval_grid(poly: list[Any], s: np.ndarray) -> np.ndarray:
 
 
 EXCHANGE_TOL = 1e-7  # relative: far below the 0.1 % to which M and K_E are verified
-TRACK_FRACTION = 0.9  # track resonances whose peak is at least this fraction of M_d
-MAX_TRACKED = 2
 
 
 @dataclass(frozen=True)
