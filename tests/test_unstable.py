@@ -4,18 +4,24 @@ synthesis against its magnetic-bearing example and exact roots."""
 from __future__ import annotations
 
 import math
+import time
 
 import control as ct
 import numpy as np
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
 from tuner.criteria import peak_gain
 from tuner.systems.unstable import (
+    Design,
     Object,
     PaperDesign,
     closed_loop,
+    evaluate,
     ise,
+    optimise,
     paper_design,
     t_u_boundary,
 )
@@ -142,3 +148,68 @@ def test_a_wrong_ise_claim_fails() -> None:
     wrong = UnstableClaims(claims.ise * 1.03, claims.M, claims.stability_degree, claims.static_gain)
     v = verify_unstable(BEARING, gains, wrong)
     assert [c.name for c in v.checks if not c.passed] == ["ISE of the normalised step error"]
+
+
+def paper_gains(d: PaperDesign) -> dict[str, float]:
+    g = {"k_nd": d.k_nd, "k_n": d.k_n, "T_nd": d.T_nd, "k_dif": d.k_dif}
+    return g if d.T_u is None else g | {"T_u": d.T_u}
+
+
+def starts_from(g: dict[str, float]) -> list[dict[str, float]]:
+    return [
+        g,
+        g | {"k_dif": 2 * g["k_dif"]},
+        g | {"k_dif": 0.5 * g["k_dif"]},
+        g | {"T_nd": 1.5 * g["T_nd"]},
+    ]
+
+
+def check_beats_paper(obj: Object, loops: int, k: float) -> tuple[Design, Design]:
+    """Same bounds (k_nd, k_n <= k), M_d = the paper's M, eta just below its degree."""
+    d = paper_design(obj, k, loops=loops)
+    paper = evaluate(obj, paper_gains(d))
+    t0 = obj.time_scale
+    lo = {"k_nd": 1e-3, "k_n": 1e-3, "T_nd": t0 * 1e-3, "k_dif": 1e-9, "T_u": t0 * 1e-3}
+    hi = {"k_nd": k, "k_n": k, "T_nd": t0 * 1e3, "k_dif": 1e3, "T_u": t0 * 1e4}
+    eta = 0.999 * paper.stability_degree
+    best = optimise(
+        obj, loops, lo, hi, paper.M, eta, starts_from(paper.gains), time.monotonic() + 30
+    )
+    assert best is not None
+    assert best.ise <= paper.ise * (1 + 1e-9)
+    assert best.M <= paper.M * (1 + 1e-6) and best.stability_degree > eta
+    assert all(v <= hi[n] * (1 + 1e-9) for n, v in best.gains.items())
+    # independently: the block diagram and its simulation agree with the claimed values
+    loop = closed_loop(obj, *best.gains.values())
+    claims = UnstableClaims(
+        best.ise, best.M, best.stability_degree, loop.num[-1] / loop.den[-1], paper.M, eta
+    )
+    v = verify_unstable(obj, best.gains, claims)
+    assert v.passed, v.checks
+    return paper, best
+
+
+@pytest.mark.parametrize("loops", [2, 3])
+def test_optimiser_beats_the_paper_on_the_bearing(loops: int) -> None:
+    paper, best = check_beats_paper(BEARING, loops, 32.0)
+    assert best.ise < 0.99 * paper.ise  # and clearly so
+
+
+@settings(max_examples=6, deadline=None)
+@given(
+    st.floats(0.5, 5.0),  # mass, kg
+    st.floats(1e4, 1e6),  # negative stiffness, N/m
+    st.floats(1e-3, 0.05),  # coil inductance, H
+    st.floats(0.5, 10.0),  # resistance, Ohm
+    st.sampled_from([1e3, 1e4, 1e5]),  # sensor gain
+    st.sampled_from([2, 3]),
+)
+def test_optimiser_never_worse_than_the_paper(
+    m: float, k_x: float, L: float, R: float, k_oc: float, loops: int
+) -> None:
+    obj = Object(a0=m * L / (k_x * R), a1=m / k_x, a2=-L / R, k_oy=1 / k_x, k_oc=k_oc)
+    k = 32.0
+    d = paper_design(obj, k, loops=loops)
+    paper = evaluate(obj, paper_gains(d))
+    assume(paper.stability_degree > 0 and math.isfinite(paper.M))
+    check_beats_paper(obj, loops, k)

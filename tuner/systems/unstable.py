@@ -19,19 +19,34 @@ k_p1 = k_nd*k_oy*k_dif*k_oc and k_p2 = k_n*k_nd*k_oy*k_oc:
 from __future__ import annotations
 
 import math
+from collections.abc import Hashable
 from dataclasses import dataclass
 from typing import Any
 
+import casadi as ca
 import numpy as np
 
-from tuner.criteria import h2_squared, poly_add, poly_mul
+from tuner.criteria import (
+    h2_squared,
+    lienard_chipart,
+    max_real_part,
+    peak_gain,
+    poly_add,
+    poly_mul,
+    poly_shift,
+)
+from tuner.solver import NlpSpec, exchange, peak_rows, resonances
 
 __all__ = [
+    "Design",
     "Loop",
     "Object",
     "PaperDesign",
+    "UnstableFormulation",
     "closed_loop",
+    "evaluate",
     "ise",
+    "optimise",
     "paper_design",
     "t_u_boundary",
 ]
@@ -42,13 +57,23 @@ GAINS_THREE_LOOP = (*GAINS_TWO_LOOP, "T_u")
 
 @dataclass(frozen=True)
 class Object:
-    """The unstable object and its sensor."""
+    """The unstable object and its sensor (floats, or CasADi symbols inside the NLP)."""
 
-    a0: float
-    a1: float
-    a2: float
-    k_oy: float
-    k_oc: float
+    a0: Any
+    a1: Any
+    a2: Any
+    k_oy: Any
+    k_oc: Any
+
+    @property
+    def time_scale(self) -> float:
+        """a0^(1/3): the object's own time unit (3.7 ms for the magnetic bearing)."""
+        return float(self.a0 ** (1.0 / 3.0))
+
+    def in_time_scale(self) -> Object:
+        """The same object with time in units of time_scale (a0 becomes 1)."""
+        t0 = self.time_scale
+        return Object(1.0, self.a1 / t0**2, self.a2 / t0, self.k_oy, self.k_oc)
 
 
 @dataclass(frozen=True)
@@ -156,3 +181,156 @@ def paper_design(
         k_n_min=1.0 / (k * ko),
         T_u_gr=T_u_gr,
     )
+
+
+# --- the optimisation problem (work in progress) ---------------------------------------------
+
+MARGIN = 1e-5  # extra stability degree in the NLP, in units of 1/time_scale
+EXCHANGE_TOL = 1e-7
+TINY = 1e-30
+
+
+class UnstableFormulation:
+    """min log ISE over x = log(k_nd, k_n, T_nd, k_dif[, T_u]) in the object's time scale,
+    with every pole left of -eta and |W(jw)|/|W(0)| <= M_d (fixed and tracked frequencies)."""
+
+    def __init__(
+        self,
+        obj: Object,
+        loops: int,
+        eta: float,
+        M_d: float,
+        lo: dict[str, float],
+        hi: dict[str, float],
+    ) -> None:
+        self.obj, self.loops, self.M_d = obj, loops, M_d
+        self.t0 = obj.time_scale
+        self.scaled = obj.in_time_scale()
+        self.eta = eta * self.t0 + MARGIN
+        self.names = GAINS_THREE_LOOP if loops == 3 else GAINS_TWO_LOOP
+        self.lo = np.array([self._to_scaled(n, lo[n]) for n in self.names])
+        self.hi = np.array([self._to_scaled(n, hi[n]) for n in self.names])
+
+    def _to_scaled(self, name: str, value: float) -> float:
+        """T_nd, T_u and k_dif (a gain on a derivative) carry time: divide by time_scale."""
+        return value / self.t0 if name in ("T_nd", "T_u", "k_dif") else value
+
+    @property
+    def n_base(self) -> int:
+        return len(self.names)
+
+    def gains(self, x: np.ndarray) -> dict[str, float]:
+        """Physical gains of an NLP point."""
+        return {
+            n: float(math.exp(v)) * (self.t0 if n in ("T_nd", "T_u", "k_dif") else 1.0)
+            for n, v in zip(self.names, x[: self.n_base], strict=True)
+        }
+
+    def initial_x(self, gains: dict[str, float]) -> np.ndarray:
+        scaled = np.array([self._to_scaled(n, gains[n]) for n in self.names])
+        return np.asarray(np.log(np.maximum(np.clip(scaled, self.lo, self.hi), TINY)))
+
+    def _loop(self, values: Any, obj: Object) -> Loop:
+        T_u = values[4] if self.loops == 3 else None
+        return closed_loop(obj, values[0], values[1], values[2], values[3], T_u)
+
+    def key(self, sizes: tuple[int, ...]) -> Hashable:
+        return ("unstable_object", self.loops, sizes)
+
+    def build(self, sizes: tuple[int, ...]) -> NlpSpec:
+        n_m, _, n_t = sizes
+        x = ca.SX.sym("x", self.n_base + n_t)
+        a1, a2, k_oy, k_oc, eta, log_md2 = (
+            ca.SX.sym(n) for n in ("a1", "a2", "k_oy", "k_oc", "eta", "log_md2")
+        )
+        w_m = ca.SX.sym("w_m", n_m)
+        p = ca.vertcat(a1, a2, k_oy, k_oc, eta, log_md2, w_m)
+        loop = self._loop(
+            [ca.exp(x[i]) for i in range(self.n_base)], Object(1.0, a1, a2, k_oy, k_oc)
+        )
+        rows = [
+            (c, 0.0, ca.inf)
+            for c in lienard_chipart(poly_shift(loop.den, eta))
+            if ca.depends_on(c, x)
+        ]
+        w0 = loop.num[-1] / loop.den[-1]
+        z = [x[self.n_base + j] for j in range(n_t)]
+        rows += peak_rows(loop.num, loop.den, log_md2 + ca.log(w0**2), w_m, z)
+        g, lbg, ubg = zip(*rows, strict=True)
+        return NlpSpec(x, p, ca.log(ise(loop)), ca.vertcat(*g), np.array(lbg), np.array(ubg))
+
+    def params(self, sets: tuple[list[float], ...]) -> np.ndarray:
+        o = self.scaled
+        head = [o.a1, o.a2, o.k_oy, o.k_oc, self.eta, 2.0 * math.log(self.M_d)]
+        return np.array(head + list(sets[0]), dtype=float)
+
+    def x_bounds(self, n_t: int) -> tuple[np.ndarray, np.ndarray]:
+        grid = self.m_grid()
+        lo = np.log(np.maximum(self.lo, TINY))
+        hi = np.log(np.maximum(self.hi, TINY))
+        return (np.append(lo, [math.log(grid[0])] * n_t), np.append(hi, [math.log(grid[-1])] * n_t))
+
+    def m_grid(self) -> list[float]:
+        return [float(w) for w in np.logspace(-3, 3, 37)]
+
+    def _numeric_loop(self, x: np.ndarray) -> Loop:
+        return self._loop([math.exp(v) for v in x[: self.n_base]], self.scaled)
+
+    def initial_sets(self, x0: np.ndarray) -> tuple[list[float], ...]:
+        return (self.m_grid(), [], self.tracked(x0))
+
+    def tracked(self, x: np.ndarray) -> list[float]:
+        loop = self._numeric_loop(x)
+        grid = self.m_grid()
+        w0 = abs(loop.num[-1] / loop.den[-1])
+        return resonances(loop.num, loop.den, self.M_d * w0, (grid[0], grid[-1]))
+
+    def worst(self, x: np.ndarray) -> tuple[float | None, ...]:
+        loop = self._numeric_loop(x)
+        w0 = abs(loop.num[-1] / loop.den[-1])
+        m, w = peak_gain(loop.num, loop.den)
+        return (w if m > self.M_d * w0 * (1 + EXCHANGE_TOL) and math.isfinite(w) else None, None)
+
+
+@dataclass(frozen=True)
+class Design:
+    """A design with its exact values: ISE (s), M and the stability degree (1/s)."""
+
+    gains: dict[str, float]
+    ise: float
+    M: float
+    stability_degree: float
+
+
+def evaluate(obj: Object, gains: dict[str, float]) -> Design:
+    """Exact ISE, M and stability degree of a design (from the closed-loop formulas)."""
+    loop = closed_loop(
+        obj, gains["k_nd"], gains["k_n"], gains["T_nd"], gains["k_dif"], gains.get("T_u")
+    )
+    degree = -max_real_part(np.asarray(loop.den, dtype=float))
+    if degree <= 0:
+        return Design(dict(gains), math.inf, math.inf, degree)
+    w0 = abs(loop.num[-1] / loop.den[-1])
+    return Design(dict(gains), float(ise(loop)), peak_gain(loop.num, loop.den)[0] / w0, degree)
+
+
+def optimise(
+    obj: Object,
+    loops: int,
+    lo: dict[str, float],
+    hi: dict[str, float],
+    M_d: float,
+    eta: float,
+    starts: list[dict[str, float]],
+    deadline: float,
+) -> Design | None:
+    """The least-ISE design found from the starts that meets every constraint, or None."""
+    form = UnstableFormulation(obj, loops, eta, M_d, lo, hi)
+    best = None
+    for start in starts:
+        out = exchange(form, form.initial_x(start), deadline)
+        design = evaluate(obj, form.gains(out.x))
+        meets = design.stability_degree > eta and design.M <= M_d * (1 + 1e-6)
+        if meets and (best is None or design.ise < best.ise):
+            best = design
+    return best
