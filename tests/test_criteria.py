@@ -95,7 +95,9 @@ def test_h2_squared_against_scipy_lyapunov(den: list[float], num: list[float]) -
 
     den = [1.0, *den]
     num = num[-(len(den) - 1) :]
-    if max_real_part(den) >= -1e-2 or not any(num):
+    while num and abs(num[0]) < 1e-6:  # a numerator of lower degree, said as such
+        num = num[1:]
+    if max_real_part(den) >= -1e-2 or not num:
         return
     sys = ct.ss(ct.tf(num, den))
     gram = sl.solve_continuous_lyapunov(sys.A, -sys.B @ sys.B.T)
