@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
@@ -64,14 +64,21 @@ def test_eval_jw_and_squared_magnitude(p: list[float], w: float) -> None:
     st.lists(st.floats(0.1, 3), min_size=3, max_size=5),
     st.lists(st.floats(0.1, 3), min_size=1, max_size=2),
 )
+@example(den=[1.0, 1.0, 1.34375, 1.3359375], num=[1.0])  # a sharp peak (M = 169)
 def test_peak_gain_bounds_and_matches_dense_grid(den: list[float], num: list[float]) -> None:
     if max_real_part(den) >= -1e-3:
         return
     peak, where = peak_gain(num, den)
+
+    def gain(w: np.ndarray) -> np.ndarray:
+        return np.abs(np.polyval(num, 1j * w) / np.polyval(den, 1j * w))
+
     w = np.logspace(-4, 4, 200001)
-    grid = np.abs(np.polyval(num, 1j * w) / np.polyval(den, 1j * w))
-    assert peak >= grid.max() * (1 - 1e-12)  # exact: never below any sampled value
-    assert_allclose(peak, max(grid.max(), abs(num[-1] / den[-1])), rtol=1e-4)
+    i = int(np.argmax(gain(w)))
+    zoom = np.linspace(w[max(i - 1, 0)], w[min(i + 1, len(w) - 1)], 20001)  # sharp peaks
+    sampled = max(gain(w).max(), gain(zoom).max())
+    assert peak >= sampled * (1 - 1e-12)  # exact: never below any sampled value
+    assert_allclose(peak, max(sampled, abs(num[-1] / den[-1])), rtol=1e-6)
     if math.isfinite(where) and where > 0:
         assert_allclose(
             abs(np.polyval(num, 1j * where) / np.polyval(den, 1j * where)), peak, rtol=1e-9

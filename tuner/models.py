@@ -19,9 +19,12 @@ __all__ = [
     "Constraints",
     "DriveSystem",
     "EfficiencyObjective",
+    "IseObjective",
     "Objective",
     "ObjectiveValue",
     "Options",
+    "PaperOptions",
+    "PaperResult",
     "Pole",
     "RegionCurve",
     "SolverStats",
@@ -31,6 +34,7 @@ __all__ = [
     "StepMetrics",
     "TuneRequest",
     "TuneResult",
+    "UnstableObjectSystem",
     "Verification",
 ]
 
@@ -103,7 +107,24 @@ class DriveSystem(_Request):
         return self.a * self.i12 / self.R3
 
 
-System = DriveSystem
+Signed = Annotated[float, Field(ge=-1e9, le=1e9, allow_inf_nan=False)]
+
+
+class UnstableObjectSystem(_Request):
+    """Seed 001: the unstable object k_oy/(a0*p^3 + a1*p^2 + a2*p - 1) with sensor k_oc,
+    under two-loop (PD + derivative feedback inside, P outside) or three-loop control (plus
+    the integral regulator 1/(T_u*p))."""
+
+    type: Literal["unstable_object"] = "unstable_object"
+    a0: Magnitude = Field(description="a0 > 0, s^3")
+    a1: Signed = Field(description="a1, s^2")
+    a2: Signed = Field(description="a2, s (negative for a levitated mass)")
+    k_oy: Magnitude = Field(description="object gain k_oy")
+    k_oc: Magnitude = Field(description="position sensor gain k_oc")
+    loops: Literal[2, 3] = Field(2, description="2: PD + P; 3: plus the integral regulator")
+
+
+System = Annotated[DriveSystem | UnstableObjectSystem, Field(discriminator="type")]
 
 
 # --- objectives and constraints --------------------------------------------------------------
@@ -130,7 +151,25 @@ class BandEfficiencyObjective(_Request):
         return self
 
 
-Objective = Annotated[EfficiencyObjective | BandEfficiencyObjective, Field(discriminator="name")]
+class IseObjective(_Request):
+    """Minimise the ISE of the normalised step error 1 - x(t)/x(inf) (unstable object)."""
+
+    name: Literal["ise"] = "ise"
+
+
+Objective = Annotated[
+    EfficiencyObjective | BandEfficiencyObjective | IseObjective, Field(discriminator="name")
+]
+
+
+class PaperOptions(_Request):
+    """The article's synthesis for the unstable object (seed 001)."""
+
+    k: Magnitude | None = Field(
+        None, description="k_nd = k_n of the paper design (default: the smaller upper bound)"
+    )
+    xi: float = Field(0.75, gt=0, le=2, description="damping ξ of eq. 9")
+    t_u_factor: float = Field(4.0, ge=1, le=100, description="T_u = factor·T_u.gr (eq. 13)")
 
 
 class Constraints(_Request):
@@ -164,9 +203,18 @@ class Options(_Request):
 Bounds = dict[str, tuple[Gain, Gain]]
 
 
-def _check_frequencies(system: System, objective: Objective | None) -> None:
-    """Program frequencies within MAX_SPREAD of the motor's own 1/tau."""
+def _check_objective(system: System, objective: Objective | None) -> None:
+    """The objective fits the system; program frequencies within MAX_SPREAD of 1/tau."""
     if objective is None:
+        return
+    if isinstance(system, UnstableObjectSystem) != isinstance(objective, IseObjective):
+        fits = (
+            '"ise"'
+            if isinstance(system, UnstableObjectSystem)
+            else '"efficiency" or "efficiency_band"'
+        )
+        raise ValueError(f"objective: a {system.type} system takes {fits}")
+    if isinstance(objective, IseObjective) or isinstance(system, UnstableObjectSystem):
         return
     ends = (
         (objective.omega,)
@@ -192,19 +240,31 @@ class TuneRequest(_Request):
         description="gain -> [lo, hi]; drive defaults: k in [0, 1e4·(s/r)/τ], "
         "k1 in [-s/r, 1e4·(s/r)]",
     )
+    paper: PaperOptions = Field(
+        PaperOptions(), description="the article's own design (unstable object only)"
+    )
     options: Options = Options()
 
     @model_validator(mode="after")
     def _bounds_valid(self) -> TuneRequest:
         from tuner.systems import gain_names
 
-        _check_frequencies(self.system, self.objective)
+        _check_objective(self.system, self.objective)
         names = gain_names(self.system)
         for gain, (lo, hi) in self.bounds.items():
             if gain not in names:
                 raise ValueError(f"bounds: unknown gain {gain!r}; the gains are {list(names)}")
             if lo > hi:
                 raise ValueError(f"bounds: {gain} range [{lo}, {hi}] is empty")
+        if isinstance(self.system, UnstableObjectSystem):
+            for gain in names:
+                if gain in self.bounds and self.bounds[gain][0] < 0:
+                    raise ValueError(f"bounds: {gain} must be >= 0")
+            if not {"k_nd", "k_n"} <= set(self.bounds):
+                raise ValueError(
+                    "bounds: give k_nd and k_n for the unstable object: its continuous model "
+                    "sets no upper limit on them"
+                )
         return self
 
 
@@ -221,7 +281,7 @@ class AnalyzeRequest(_Request):
     def _gains_complete(self) -> AnalyzeRequest:
         from tuner.systems import gain_names
 
-        _check_frequencies(self.system, self.objective)
+        _check_objective(self.system, self.objective)
         names = set(gain_names(self.system))
         if set(self.gains) != names:
             raise ValueError(f"gains: give exactly {sorted(names)}, got {sorted(self.gains)}")
@@ -231,7 +291,7 @@ class AnalyzeRequest(_Request):
 class StabilityRegionRequest(_Request):
     """The stable set in the (k, k1) plane (the article's Fig. 3)."""
 
-    system: System
+    system: DriveSystem
     eta: NonNegative = Field(0.0, description="also draw the region with this stability degree")
     k_range: tuple[Gain, Gain] | None = Field(None, description="window in k (default: auto)")
     k1_range: tuple[Gain, Gain] | None = Field(None, description="window in k1")
@@ -328,6 +388,18 @@ class SolverStats(_Result):
     verify_time: float = Field(description="verification wall time, s")
 
 
+class PaperResult(_Result):
+    """The article's closed-form design, evaluated and verified like the optimum."""
+
+    gains: dict[str, float]
+    objective: ObjectiveValue
+    constraints: list[ConstraintReport]
+    verification: Verification | None
+    notes: list[str] = Field(
+        default_factory=list, description="where the article's formulas are approximate"
+    )
+
+
 class TuneResult(_Result):
     """The outcome of a tuning request (scipy-like: success, status, message)."""
 
@@ -338,8 +410,8 @@ class TuneResult(_Result):
     gains: dict[str, float] | None
     objective: ObjectiveValue | None
     constraints: list[ConstraintReport]
-    paper: dict[str, float | str] | None = Field(
-        None, description="the article's own design, where the article has one"
+    paper: PaperResult | None = Field(
+        None, description="the article's own design and its verification, where it has one"
     )
     verification: Verification | None
     solver: SolverStats

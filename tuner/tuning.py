@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from tuner import unstable_tuning
 from tuner.criteria import peak_gain
 from tuner.models import (
     AnalyzeRequest,
@@ -22,7 +23,8 @@ from tuner.models import (
     BandEfficiencyObjective,
     ConstraintReport,
     DriveSystem,
-    Objective,
+    EfficiencyObjective,
+    IseObjective,
     ObjectiveValue,
     Pole,
     SolverStats,
@@ -30,14 +32,15 @@ from tuner.models import (
     StabilityRegionResult,
     TuneRequest,
     TuneResult,
+    UnstableObjectSystem,
 )
+from tuner.reports import FEASIBILITY_RTOL, constraint_reports
 from tuner.solver import ExchangeOutcome, exchange
 from tuner.systems import drive
 from tuner.verify import Claims, verify_drive
 
 __all__ = ["analyze", "stability_region", "tune"]
 
-FEASIBILITY_RTOL = 1e-6  # M may exceed M_d by this much at a returned point
 AGREE_RTOL = 1e-5  # starts whose objectives differ less than this agree
 
 
@@ -55,7 +58,9 @@ def tune(request: TuneRequest) -> TuneResult:
         ``status`` is "optimal" only when the verification passed; "infeasible" names the
         blocking constraint and carries the best compromise as ``gains``.
     """
-    return _DriveTuning(request).run()
+    if isinstance(request.system, UnstableObjectSystem):
+        return unstable_tuning.tune(request, request.system)
+    return _DriveTuning(request, request.system).run()
 
 
 @dataclass
@@ -66,9 +71,9 @@ class _Candidate:
 
 
 class _DriveTuning:
-    def __init__(self, request: TuneRequest) -> None:
+    def __init__(self, request: TuneRequest, system: DriveSystem) -> None:
         self.request = request
-        self.system: DriveSystem = request.system
+        self.system = system
         self.sc = drive.scaled(self.system)
         bounds = {**drive.default_bounds(self.system), **request.bounds}
         self.bounds = bounds
@@ -77,8 +82,11 @@ class _DriveTuning:
         objective = request.objective
         if isinstance(objective, BandEfficiencyObjective):
             self.kind, self.omega = "efficiency_band", (objective.omega_lo, objective.omega_hi)
-        else:
+        elif isinstance(objective, EfficiencyObjective):
             self.kind, self.omega = "efficiency", (objective.omega, objective.omega)
+        else:  # the request validator pairs the drive with an efficiency objective
+            raise TypeError(f"the drive takes an efficiency objective, not {objective.name!r}")
+        self.objective = objective
         self.eta = request.constraints.eta
         self.M_d = request.constraints.M_d
         self.deadline = time.monotonic() + request.options.max_wall_time
@@ -268,9 +276,7 @@ class _DriveTuning:
                 solver=SolverStats(**stats, verify_time=0.0),
             )
         gains = self.sc.x_to_gains(float(x[0]), float(x[1]))
-        report = _report(
-            self.system, gains, self.request.objective, self.eta, self.M_d, self.bounds
-        )
+        report = _report(self.system, gains, self.objective, self.eta, self.M_d, self.bounds)
         t1 = time.perf_counter()
         verification = None
         if self.request.options.verify:
@@ -326,7 +332,7 @@ class _Report:
 def _report(
     system: DriveSystem,
     gains: dict[str, float],
-    objective: Objective | None,
+    objective: EfficiencyObjective | BandEfficiencyObjective | None,
     eta: float,
     M_d: float,
     bounds: dict[str, tuple[float, float]] | None,
@@ -357,39 +363,9 @@ def _report(
             error_amplitude_open_loop=psi0,
             error_amplitude_program_units=drive.program_units(system, ke * psi0),
         )
-    constraints = [
-        ConstraintReport(
-            name="stability degree",
-            value=degree,
-            limit=eta,
-            satisfied=degree > eta,
-            active=degree - eta <= max(1e-4 * eta, 1e-3 / system.tau),
-            description="-max Re(pole) > η (Hurwitz with the stability-degree shift)",
-        ),
-        ConstraintReport(
-            name="oscillation index M",
-            value=M if math.isfinite(M) else None,
-            limit=M_d,
-            satisfied=M <= M_d * (1 + FEASIBILITY_RTOL),
-            active=math.isfinite(M) and M >= M_d * (1 - 1e-5),
-            description="max|Φ(jω)|/|Φ(0)| <= M_d, at the exact peak",
-        ),
-    ]
-    scales = drive.gain_scales(system)
-    for name, (lo, hi) in (bounds or {}).items():
-        v = gains[name]
-        for side, limit in (("lower", lo), ("upper", hi)):
-            gap = v - limit if side == "lower" else limit - v
-            constraints.append(
-                ConstraintReport(
-                    name=f"{name} {side} bound",
-                    value=v,
-                    limit=limit,
-                    satisfied=gap >= -1e-9 * (abs(limit) + scales[name]),
-                    active=abs(gap) <= 1e-7 * (abs(limit) + scales[name]),
-                    description=f"{name} {'>=' if side == 'lower' else '<='} {limit:g}",
-                )
-            )
+    constraints = constraint_reports(
+        degree, M, eta, M_d, 1.0 / system.tau, gains, bounds or {}, drive.gain_scales(system)
+    )
     claims = Claims(
         efficiency=value.value if value else None,
         omega=omega,
@@ -413,9 +389,14 @@ def _report(
 def analyze(request: AnalyzeRequest) -> AnalyzeResult:
     """Stability, poles, M, K_E and the verification of given gains (no optimisation)."""
     system = request.system
+    if isinstance(system, UnstableObjectSystem):
+        return unstable_tuning.analyze(request, system)
     gains = dict(request.gains)
     c = request.constraints
-    report = _report(system, gains, request.objective, c.eta, c.M_d, None)
+    objective = request.objective
+    if isinstance(objective, IseObjective):  # the request validator rules this out
+        raise TypeError("the drive takes an efficiency objective")
+    report = _report(system, gains, objective, c.eta, c.M_d, None)
     verification = None
     if request.options.verify:
         # the check is that the formulas and the block diagram agree; whether the limits

@@ -9,8 +9,10 @@ __all__ = ["gain_names"]
 
 def gain_names(system: Any) -> tuple[str, ...]:
     """The tunable gains of a system model."""
-    from tuner.systems import drive
+    from tuner.systems import drive, unstable
 
     if system.type == "drive":
         return drive.GAINS
+    if system.type == "unstable_object":
+        return unstable.GAINS_THREE_LOOP if system.loops == 3 else unstable.GAINS_TWO_LOOP
     raise ValueError(f"unknown system type {system.type!r}")

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Hashable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import casadi as ca
@@ -300,6 +300,7 @@ class Design:
     ise: float
     M: float
     stability_degree: float
+    converged: bool = False  # the end point of a converged local solve
 
 
 def evaluate(obj: Object, gains: dict[str, float]) -> Design:
@@ -324,13 +325,24 @@ def optimise(
     starts: list[dict[str, float]],
     deadline: float,
 ) -> Design | None:
-    """The least-ISE design found from the starts that meets every constraint, or None."""
+    """The least-ISE design that meets every constraint, or None.
+
+    The starts inside the bounds count as candidates too, so the result is never worse than
+    the best of them (the article's design, when it is a start); ``converged`` says whether
+    the returned design is the end of a converged local solve.
+    """
     form = UnstableFormulation(obj, loops, eta, M_d, lo, hi)
     best = None
-    for start in starts:
-        out = exchange(form, form.initial_x(start), deadline)
-        design = evaluate(obj, form.gains(out.x))
+
+    def consider(design: Design, converged: bool) -> None:
+        nonlocal best
+        inside = all(lo[n] <= v <= hi[n] for n, v in design.gains.items())
         meets = design.stability_degree > eta and design.M <= M_d * (1 + 1e-6)
-        if meets and (best is None or design.ise < best.ise):
-            best = design
+        if inside and meets and (best is None or design.ise < best.ise):
+            best = replace(design, converged=converged)
+
+    for start in starts:
+        consider(evaluate(obj, start), converged=False)
+        out = exchange(form, form.initial_x(start), deadline)
+        consider(evaluate(obj, form.gains(out.x)), converged=out.converged)
     return best

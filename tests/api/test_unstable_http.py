@@ -1,0 +1,94 @@
+"""The unstable object (seed 001) over real HTTP: the paper design beside the optimum."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import httpx
+import pytest
+
+BEARING = {
+    "type": "unstable_object",
+    "a0": 5e-8,
+    "a1": 1e-5,
+    "a2": -0.005,
+    "k_oy": 5e-6,
+    "k_oc": 1e4,
+}
+
+
+def tune_body(loops: int, **kw: Any) -> dict[str, Any]:
+    return {
+        "system": BEARING | {"loops": loops},
+        "objective": {"name": "ise"},
+        "constraints": {"M_d": 1.2, "eta": 100.0},
+        "bounds": {"k_nd": [1, 32], "k_n": [1, 32]},
+    } | kw
+
+
+@pytest.mark.parametrize("loops", [2, 3])
+def test_tune_beside_the_paper(client: httpx.Client, loops: int) -> None:
+    r = client.post("/v1/tune", json=tune_body(loops))
+    assert r.status_code == 200
+    body = r.json()
+    assert body["status"] == "optimal", body["message"]
+    assert body["verification"]["passed"] is True
+    paper = body["paper"]
+    assert paper["verification"]["passed"] is True
+    assert paper["gains"]["k_nd"] == 32 and abs(paper["gains"]["T_nd"] - 1 / 316.227766) < 1e-8
+    # the paper design meets these constraints, so the optimum can only be better
+    assert body["objective"]["value"] <= paper["objective"]["value"]
+    static = next(c for c in body["verification"]["checks"] if c["name"].startswith("static"))
+    if loops == 3:  # the integral regulator removes the static error
+        assert abs(static["measured"] - 1e-4) < 1e-12
+    else:
+        k_p2 = 32 * 32 * 5e-6 * 1e4
+        assert abs(static["measured"] - k_p2 / (1e4 * (k_p2 - 1))) < 1e-12
+
+
+def test_analyze_the_paper_design(client: httpx.Client) -> None:
+    gains = {"k_nd": 32.0, "k_n": 32.0, "T_nd": 1 / 316.2277660168, "k_dif": 0.027822767612978614}
+    r = client.post(
+        "/v1/analyze", json={"system": BEARING, "gains": gains, "objective": {"name": "ise"}}
+    )
+    assert r.status_code == 200
+    body = r.json()
+    assert body["stable"] is True and body["verification"]["passed"] is True
+    assert abs(body["stability_degree"] - 316.2277660168) < 1e-6
+
+
+BAD = [
+    ("no gain bounds", tune_body(2, bounds={}), "body"),
+    (
+        "efficiency for the object",
+        tune_body(2, objective={"name": "efficiency", "omega": 1.0}),
+        "body",
+    ),
+    ("negative bound", tune_body(2, bounds={"k_nd": [-1, 32], "k_n": [1, 32]}), "body"),
+    ("four loops", tune_body(4), "body.system.loops"),
+    (
+        "T_u for two loops",
+        tune_body(2, bounds={"k_nd": [1, 32], "k_n": [1, 32], "T_u": [0.001, 1]}),
+        "body",
+    ),
+    (
+        "ise for the drive",
+        {
+            "system": {"type": "drive", "tau": 0.05, "tau_m": 0.2, "r_over_s": 1.0},
+            "objective": {"name": "ise"},
+        },
+        "body",
+    ),
+]
+
+
+@pytest.mark.parametrize(("why", "body", "path"), BAD, ids=[b[0] for b in BAD])
+def test_bad_input(client: httpx.Client, why: str, body: dict[str, Any], path: str) -> None:
+    r = client.post("/v1/tune", json=body)
+    assert r.status_code == 422, r.text
+    assert any(e["path"].startswith(path) for e in r.json()["errors"])
+
+
+def test_stability_region_is_for_the_drive_only(client: httpx.Client) -> None:
+    r = client.post("/v1/stability-region", json={"system": BEARING})
+    assert r.status_code == 422

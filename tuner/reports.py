@@ -1,0 +1,61 @@
+"""The constraint report of a result: each constraint's value, limit and whether it is active."""
+
+from __future__ import annotations
+
+import math
+
+from tuner.models import ConstraintReport
+
+__all__ = ["FEASIBILITY_RTOL", "constraint_reports"]
+
+FEASIBILITY_RTOL = 1e-6  # M may exceed M_d by this much at a returned point
+
+
+def constraint_reports(
+    degree: float,
+    M: float,
+    eta: float,
+    M_d: float,
+    rate_scale: float,
+    gains: dict[str, float],
+    bounds: dict[str, tuple[float, float]],
+    scales: dict[str, float],
+) -> list[ConstraintReport]:
+    """The constraints at the gains: stability degree, M and each bound, with activity.
+
+    ``rate_scale`` (1/s) and ``scales`` (a natural size of each gain) set when a constraint
+    counts as active.
+    """
+    reports = [
+        ConstraintReport(
+            name="stability degree",
+            value=degree,
+            limit=eta,
+            satisfied=degree > eta,
+            active=degree - eta <= max(1e-4 * eta, 1e-3 * rate_scale),
+            description="-max Re(pole) > η (Hurwitz with the stability-degree shift)",
+        ),
+        ConstraintReport(
+            name="oscillation index M",
+            value=M if math.isfinite(M) else None,
+            limit=M_d,
+            satisfied=M <= M_d * (1 + FEASIBILITY_RTOL),
+            active=math.isfinite(M) and M >= M_d * (1 - 1e-5),
+            description="max|Φ(jω)|/|Φ(0)| <= M_d, at the exact peak",
+        ),
+    ]
+    for name, (lo, hi) in bounds.items():
+        v = gains[name]
+        for side, limit in (("lower", lo), ("upper", hi)):
+            gap = v - limit if side == "lower" else limit - v
+            reports.append(
+                ConstraintReport(
+                    name=f"{name} {side} bound",
+                    value=v,
+                    limit=limit,
+                    satisfied=gap >= -1e-9 * (abs(limit) + scales[name]),
+                    active=abs(gap) <= 1e-7 * (abs(limit) + scales[name]),
+                    description=f"{name} {'>=' if side == 'lower' else '<='} {limit:g}",
+                )
+            )
+    return reports

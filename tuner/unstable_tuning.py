@@ -1,0 +1,230 @@
+"""Tuning and analysis of the unstable object (seed 001): the article's design beside the
+optimised one, both verified on the block diagram.
+
+Work in progress (issue 3): the ISE objective, Hurwitz with a stability degree, M and the
+gain bounds; the control-effort limit and ITAE are still to come.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from tuner.models import (
+    AnalyzeRequest,
+    AnalyzeResult,
+    ConstraintReport,
+    ObjectiveValue,
+    PaperResult,
+    Pole,
+    SolverStats,
+    TuneRequest,
+    TuneResult,
+    UnstableObjectSystem,
+    Verification,
+)
+from tuner.reports import constraint_reports
+from tuner.systems import gain_names
+from tuner.systems import unstable as u
+from tuner.verify import UnstableClaims, verify_unstable
+
+__all__ = ["analyze", "default_bounds", "tune"]
+
+
+def default_bounds(
+    system: UnstableObjectSystem, given: dict[str, tuple[float, float]]
+) -> dict[str, tuple[float, float]]:
+    """T_nd and T_u within 1e-3..1e3 (1e4 for T_u) of the object's time unit a0^(1/3), and
+    k_dif from 0 to where k_p1 is 1e3 time units; k_nd and k_n the user must give."""
+    t0 = system.a0 ** (1.0 / 3.0)
+    k_max = max(given["k_nd"][1], 1e-12)
+    defaults = {
+        "T_nd": (1e-3 * t0, 1e3 * t0),
+        "k_dif": (0.0, 1e3 * t0 / (k_max * system.k_oy * system.k_oc)),
+        "T_u": (1e-3 * t0, 1e4 * t0),
+    }
+    names = gain_names(system)
+    return {n: given.get(n) or defaults[n] for n in names}
+
+
+def _object(system: UnstableObjectSystem) -> u.Object:
+    return u.Object(system.a0, system.a1, system.a2, system.k_oy, system.k_oc)
+
+
+def _claims(
+    obj: u.Object, design: u.Design, M_d: float | None, eta: float | None
+) -> UnstableClaims:
+    g = design.gains
+    loop = u.closed_loop(obj, g["k_nd"], g["k_n"], g["T_nd"], g["k_dif"], g.get("T_u"))
+    return UnstableClaims(
+        design.ise, design.M, design.stability_degree, loop.num[-1] / loop.den[-1], M_d, eta
+    )
+
+
+def _reports(
+    system: UnstableObjectSystem,
+    design: u.Design,
+    eta: float,
+    M_d: float,
+    bounds: dict[str, tuple[float, float]],
+) -> list[ConstraintReport]:
+    t0 = system.a0 ** (1.0 / 3.0)
+    scales = {
+        n: (t0 if n.startswith("T_") else max(abs(v), 1e-12)) for n, v in design.gains.items()
+    }
+    return constraint_reports(
+        design.stability_degree, design.M, eta, M_d, 1.0 / t0, design.gains, bounds, scales
+    )
+
+
+def _verified(
+    obj: u.Object, design: u.Design, request: TuneRequest
+) -> tuple[Verification | None, float]:
+    if not request.options.verify or not math.isfinite(design.ise):
+        return None, 0.0
+    t = time.perf_counter()
+    c = request.constraints
+    v = verify_unstable(obj, design.gains, _claims(obj, design, c.M_d, c.eta), request.options)
+    return v, time.perf_counter() - t
+
+
+def tune(request: TuneRequest, system: UnstableObjectSystem) -> TuneResult:
+    """The least-ISE gains within the bounds, beside the article's design."""
+    t_start = time.perf_counter()
+    deadline = time.monotonic() + request.options.max_wall_time
+    obj = _object(system)
+    c = request.constraints
+    bounds = default_bounds(system, dict(request.bounds))
+    lo = {n: b[0] for n, b in bounds.items()}
+    hi = {n: b[1] for n, b in bounds.items()}
+    k = request.paper.k or min(hi["k_nd"], hi["k_n"])
+    paper, starts = None, []
+    try:
+        d = u.paper_design(obj, k, request.paper.xi, system.loops, request.paper.t_u_factor)
+        pg = {"k_nd": d.k_nd, "k_n": d.k_n, "T_nd": d.T_nd, "k_dif": d.k_dif}
+        if d.T_u is not None:
+            pg["T_u"] = d.T_u
+        paper_design = u.evaluate(obj, pg)
+        verification, _ = _verified(obj, paper_design, request)
+        paper = PaperResult(
+            gains=pg,
+            objective=ObjectiveValue(name="ise", value=paper_design.ise),
+            constraints=_reports(system, paper_design, c.eta, c.M_d, bounds),
+            verification=verification,
+            notes=[
+                "eq. 7 at the smallest relative error (Δ = 0): T_nd = -1/p of a stable pole "
+                "of the object, whose zero then cancels it",
+                "eq. 9 takes k_p2 - 1 ≈ k_p2: the exact damping of eq. 8 is "
+                f"ξ·sqrt(k_p2/(k_p2 - 1)) = {d.xi_eq8:.6g}",
+            ],
+        )
+        starts = [
+            pg,
+            pg | {"k_dif": 2 * pg["k_dif"]},
+            pg | {"k_dif": pg["k_dif"] / 2},
+            pg | {"T_nd": 1.5 * pg["T_nd"]},
+        ]
+    except (ValueError, ArithmeticError):  # the article's synthesis does not apply
+        starts = [{n: math.sqrt(max(lo[n], 1e-12 * hi[n]) * hi[n]) for n in bounds}]
+    best = u.optimise(obj, system.loops, lo, hi, c.M_d, c.eta, starts, deadline)
+    solve_time = time.perf_counter() - t_start
+    stats = dict(
+        starts=len(starts),
+        starts_converged=0,
+        starts_agreed=0,
+        exchange_rounds=0,
+        iterations=0,
+        solve_time=solve_time,
+    )
+    if best is None:
+        k_p2_max = hi["k_nd"] * hi["k_n"] * system.k_oy * system.k_oc
+        if c.M_d < 1:
+            status, message = (
+                "infeasible",
+                "M >= |W(0)|/|W(0)| = 1 for every gain, so M_d < 1 cannot hold",
+            )
+        elif k_p2_max <= 1:
+            status, message = (
+                "infeasible",
+                (
+                    f"k_p2 = k_n·k_nd·k_oy·k_oc <= {k_p2_max:.6g} within the bounds, but stability "
+                    "needs k_p2 > 1 (eq. 3)"
+                ),
+            )
+        elif time.monotonic() >= deadline:
+            status, message = "timeout", "the time budget ran out"
+        else:
+            status, message = "failed", "no start reached a point that meets every constraint"
+        return TuneResult(
+            success=False,
+            status=status,
+            message=message,
+            system=system.type,
+            gains=None,
+            objective=None,
+            constraints=[],
+            paper=paper,
+            verification=None,
+            solver=SolverStats(**stats, verify_time=0.0),
+        )
+    verification, verify_time = _verified(obj, best, request)
+    reports = _reports(system, best, c.eta, c.M_d, bounds)
+    active = [r.name for r in reports if r.active]
+    status, message = (
+        "optimal",
+        "optimal gains found" + (f"; active: {', '.join(active)}" if active else ""),
+    )
+    if not best.converged:
+        status = "failed"
+        message = (
+            "no local solve converged; the gains are the best start point (the article's "
+            "design, if it meets the constraints)"
+        )
+    if verification is not None and not verification.passed:
+        status = "failed"
+        message = "the independent verification failed: " + ", ".join(
+            ch.name for ch in verification.checks if not ch.passed
+        )
+    return TuneResult(
+        success=status == "optimal",
+        status=status,
+        message=message,
+        system=system.type,
+        gains=best.gains,
+        objective=ObjectiveValue(name="ise", value=best.ise),
+        constraints=reports,
+        paper=paper,
+        verification=verification,
+        solver=SolverStats(**stats, verify_time=verify_time),
+    )
+
+
+def analyze(request: AnalyzeRequest, system: UnstableObjectSystem) -> AnalyzeResult:
+    """Poles, M, ISE and the verification of given gains."""
+    obj = _object(system)
+    gains = dict(request.gains)
+    design = u.evaluate(obj, gains)
+    loop = u.closed_loop(
+        obj, gains["k_nd"], gains["k_n"], gains["T_nd"], gains["k_dif"], gains.get("T_u")
+    )
+    roots = np.roots(np.asarray(loop.den, dtype=float))
+    c = request.constraints
+    verification = None
+    if request.options.verify:
+        claims = _claims(obj, design, None, None)
+        verification = verify_unstable(obj, gains, claims, request.options)
+    stable = design.stability_degree > 0
+    return AnalyzeResult(
+        system=system.type,
+        gains=gains,
+        stable=stable,
+        poles=[Pole(re=float(r.real), im=float(r.imag)) for r in roots],
+        stability_degree=design.stability_degree,
+        M=design.M if stable else None,
+        M_frequency=None,
+        objective=ObjectiveValue(name="ise", value=design.ise if stable else None),
+        constraints=_reports(system, design, c.eta, c.M_d, {}),
+        verification=verification,
+    )
