@@ -172,7 +172,7 @@ def check_beats_paper(obj: Object, loops: int, k: float) -> tuple[Design, Design
     lo = {"k_nd": 1e-3, "k_n": 1e-3, "T_nd": t0 * 1e-3, "k_dif": 1e-9, "T_u": t0 * 1e-3}
     hi = {"k_nd": k, "k_n": k, "T_nd": t0 * 1e3, "k_dif": 1e3, "T_u": t0 * 1e4}
     eta = 0.999 * paper.stability_degree
-    best = optimise(
+    best, _ = optimise(
         obj, loops, lo, hi, paper.M, eta, starts_from(paper.gains), time.monotonic() + 30
     )
     assert best is not None

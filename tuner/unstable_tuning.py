@@ -80,13 +80,15 @@ def _reports(
 
 
 def _verified(
-    obj: u.Object, design: u.Design, request: TuneRequest
+    obj: u.Object, design: u.Design, request: TuneRequest, limits: bool
 ) -> tuple[Verification | None, float]:
+    """The verification of a design; with ``limits`` it also checks M_d and eta."""
     if not request.options.verify or not math.isfinite(design.ise):
         return None, 0.0
     t = time.perf_counter()
     c = request.constraints
-    v = verify_unstable(obj, design.gains, _claims(obj, design, c.M_d, c.eta), request.options)
+    claims = _claims(obj, design, c.M_d if limits else None, c.eta if limits else None)
+    v = verify_unstable(obj, design.gains, claims, request.options)
     return v, time.perf_counter() - t
 
 
@@ -107,7 +109,9 @@ def tune(request: TuneRequest, system: UnstableObjectSystem) -> TuneResult:
         if d.T_u is not None:
             pg["T_u"] = d.T_u
         paper_design = u.evaluate(obj, pg)
-        verification, _ = _verified(obj, paper_design, request)
+        # the paper's design is reported whether or not it meets the limits: its
+        # verification checks the formulas, its constraint report the limits
+        verification, _ = _verified(obj, paper_design, request, limits=False)
         paper = PaperResult(
             gains=pg,
             objective=ObjectiveValue(name="ise", value=paper_design.ise),
@@ -128,14 +132,14 @@ def tune(request: TuneRequest, system: UnstableObjectSystem) -> TuneResult:
         ]
     except (ValueError, ArithmeticError):  # the article's synthesis does not apply
         starts = [{n: math.sqrt(max(lo[n], 1e-12 * hi[n]) * hi[n]) for n in bounds}]
-    best = u.optimise(obj, system.loops, lo, hi, c.M_d, c.eta, starts, deadline)
+    best, totals = u.optimise(obj, system.loops, lo, hi, c.M_d, c.eta, starts, deadline)
     solve_time = time.perf_counter() - t_start
     stats = dict(
         starts=len(starts),
-        starts_converged=0,
-        starts_agreed=0,
-        exchange_rounds=0,
-        iterations=0,
+        starts_converged=totals.converged,
+        starts_agreed=1 if best is not None else 0,
+        exchange_rounds=totals.rounds,
+        iterations=totals.iterations,
         solve_time=solve_time,
     )
     if best is None:
@@ -169,7 +173,7 @@ def tune(request: TuneRequest, system: UnstableObjectSystem) -> TuneResult:
             verification=None,
             solver=SolverStats(**stats, verify_time=0.0),
         )
-    verification, verify_time = _verified(obj, best, request)
+    verification, verify_time = _verified(obj, best, request, limits=True)
     reports = _reports(system, best, c.eta, c.M_d, bounds)
     active = [r.name for r in reports if r.active]
     status, message = (

@@ -324,8 +324,8 @@ def optimise(
     eta: float,
     starts: list[dict[str, float]],
     deadline: float,
-) -> Design | None:
-    """The least-ISE design that meets every constraint, or None.
+) -> tuple[Design | None, ExchangeTotals]:
+    """The least-ISE design that meets every constraint (or None), and the solver's totals.
 
     The starts inside the bounds count as candidates too, so the result is never worse than
     the best of them (the article's design, when it is a start); ``converged`` says whether
@@ -341,8 +341,21 @@ def optimise(
         if inside and meets and (best is None or design.ise < best.ise):
             best = replace(design, converged=converged)
 
+    totals = ExchangeTotals()
     for start in starts:
         consider(evaluate(obj, start), converged=False)
         out = exchange(form, form.initial_x(start), deadline)
+        totals = ExchangeTotals(
+            totals.converged + out.converged,
+            totals.rounds + out.rounds,
+            totals.iterations + out.iterations,
+        )
         consider(evaluate(obj, form.gains(out.x)), converged=out.converged)
-    return best
+    return best, totals
+
+
+@dataclass(frozen=True)
+class ExchangeTotals:
+    converged: int = 0  # starts whose solves and exchange converged
+    rounds: int = 0
+    iterations: int = 0
