@@ -106,6 +106,43 @@ def _measured_peak(
     return best / dc, where
 
 
+def _degree_check(degree: float, claimed: float, eta: float | None) -> Check:
+    return Check(
+        name="stability degree",
+        passed=bool(abs(degree - claimed) <= 1e-6 * max(1.0, abs(degree)))
+        and (eta is None or degree > eta),
+        claimed=claimed,
+        measured=degree,
+        tolerance=1e-6,
+        detail="-max Re(pole) of the block diagram"
+        + ("" if eta is None else f"; required > η = {eta:g}"),
+    )
+
+
+def _peak_check(
+    response: Callable[[np.ndarray], np.ndarray],
+    poles: np.ndarray,
+    claimed: float,
+    M_d: float | None,
+    what: str,
+) -> tuple[Check, float, float]:
+    """The measured M against the claim (and M_d), with the peak and where it is."""
+    stable = bool(np.max(poles.real) < 0)
+    M, w_M = _measured_peak(response, poles) if stable else (math.inf, math.nan)
+    check = Check(
+        name="oscillation index M",
+        passed=stable
+        and abs(M - claimed) <= M_RTOL * claimed
+        and (M_d is None or M <= M_d * (1 + M_RTOL)),
+        claimed=claimed,
+        measured=M if math.isfinite(M) else None,
+        tolerance=M_RTOL,
+        detail=f"peak of {what} on a dense grid, refined locally"
+        + ("" if M_d is None else f"; required <= M_d = {M_d:g}"),
+    )
+    return check, M, w_M
+
+
 def _with_program(loop: ct.InputOutputSystem, omega: float, q_p0: float) -> ct.InputOutputSystem:
     """The loop driven by q_P = q_p0*sin(omega*t) from a generator inside the model.
 
@@ -199,38 +236,11 @@ def verify_drive(
     loop = drive_loop(system, k, k1)
     poles = np.asarray(ct.poles(loop))
     degree = float(-np.max(poles.real))
-    checks: list[Check] = []
-    checks.append(
-        Check(
-            name="stability degree",
-            passed=bool(abs(degree - claims.stability_degree) <= 1e-6 * max(1.0, abs(degree)))
-            and (claims.eta is None or degree > claims.eta),
-            claimed=claims.stability_degree,
-            measured=degree,
-            tolerance=1e-6,
-            detail="-max Re(pole) of the block diagram"
-            + ("" if claims.eta is None else f"; required > η = {claims.eta:g}"),
-        )
-    )
     stable = degree > 0
-    M, w_M = (
-        _measured_peak(lambda w: _program_response(loop, w), poles)
-        if stable
-        else (math.inf, math.nan)
+    peak_check, M, w_M = _peak_check(
+        lambda w: _program_response(loop, w), poles, claims.M, claims.M_d, "|q/q_P|"
     )
-    checks.append(
-        Check(
-            name="oscillation index M",
-            passed=stable
-            and abs(M - claims.M) <= M_RTOL * claims.M
-            and (claims.M_d is None or M <= claims.M_d * (1 + M_RTOL)),
-            claimed=claims.M,
-            measured=M if math.isfinite(M) else None,
-            tolerance=M_RTOL,
-            detail="peak of |q/q_P| on a dense grid, refined locally"
-            + ("" if claims.M_d is None else f"; required <= M_d = {claims.M_d:g}"),
-        )
-    )
+    checks = [_degree_check(degree, claims.stability_degree, claims.eta), peak_check]
     series: dict[str, dict[str, list[float]]] = {}
     measured_ke = None
     step = None
@@ -310,19 +320,12 @@ def verify_unstable(
     poles = np.asarray(loop.poles())
     degree = float(-np.max(poles.real))
     stable = degree > 0
-    checks = [
-        Check(
-            name="stability degree",
-            passed=bool(abs(degree - claims.stability_degree) <= 1e-6 * max(1.0, abs(degree)))
-            and (claims.eta is None or degree > claims.eta),
-            claimed=claims.stability_degree,
-            measured=degree,
-            tolerance=1e-6,
-            detail="-max Re(pole) of the block diagram",
-        )
-    ]
+    peak_check, M, w_M = _peak_check(
+        lambda w: np.asarray(loop(1j * w)), poles, claims.M, claims.M_d, "|W(jw)|/|W(0)|"
+    )
     static = float(np.real(loop(0)))
-    checks.append(
+    checks = [
+        _degree_check(degree, claims.stability_degree, claims.eta),
         Check(
             name="static gain x(inf)/x_set",
             passed=abs(static - claims.static_gain) <= 1e-9 * abs(claims.static_gain),
@@ -330,25 +333,9 @@ def verify_unstable(
             measured=static,
             tolerance=1e-9,
             detail=f"1/k_oc = {1 / obj.k_oc:g} would be no static error",
-        )
-    )
-    M, w_M = (
-        _measured_peak(lambda w: np.asarray(loop(1j * w)), poles)
-        if stable
-        else (math.inf, math.nan)
-    )
-    checks.append(
-        Check(
-            name="oscillation index M",
-            passed=stable
-            and abs(M - claims.M) <= M_RTOL * claims.M
-            and (claims.M_d is None or M <= claims.M_d * (1 + M_RTOL)),
-            claimed=claims.M,
-            measured=M if math.isfinite(M) else None,
-            tolerance=M_RTOL,
-            detail="peak of |W(jw)|/|W(0)| on a dense grid, refined locally",
-        )
-    )
+        ),
+        peak_check,
+    ]
     step = None
     series: dict[str, dict[str, list[float]]] = {}
     if stable:
