@@ -35,6 +35,8 @@ __all__ = [
     "TuneRequest",
     "TuneResult",
     "UnstableObjectSystem",
+    "UnstableRegionCurve",
+    "UnstableRegionResult",
     "Verification",
 ]
 
@@ -289,20 +291,59 @@ class AnalyzeRequest(_Request):
 
 
 class StabilityRegionRequest(_Request):
-    """The stable set in the (k, k1) plane (the article's Fig. 3)."""
+    """The boundary of the stable set.
 
-    system: DriveSystem
-    eta: NonNegative = Field(0.0, description="also draw the region with this stability degree")
-    k_range: tuple[Gain, Gain] | None = Field(None, description="window in k (default: auto)")
-    k1_range: tuple[Gain, Gain] | None = Field(None, description="window in k1")
+    The drive: the (k, k1) plane (the article's Fig. 3), and the region with stability
+    degree eta. The unstable object: the two-loop system's (k_nd, k_n) plane for given T_nd
+    and k_dif (eq. 3), and T_u.gr of eq. 12 at a point (k_nd, k_n) when one is given.
+    """
+
+    system: System
     points: int = Field(200, ge=10, le=5000, description="samples per boundary curve")
-    gains: dict[str, Gain] | None = Field(None, description="a point to locate in the region")
+    # the drive
+    eta: NonNegative = Field(0.0, description="drive: also the region with this degree")
+    k_range: tuple[Gain, Gain] | None = Field(None, description="drive: window in k")
+    k1_range: tuple[Gain, Gain] | None = Field(None, description="drive: window in k1")
+    gains: dict[str, Gain] | None = Field(None, description="drive: a point to locate")
+    # the unstable object
+    T_nd: Magnitude | None = Field(None, description="unstable object: T_nd, s (required)")
+    k_dif: Magnitude | None = Field(None, description="unstable object: k_dif (required)")
+    k_nd_range: tuple[Magnitude, Magnitude] | None = Field(None, description="window in k_nd")
+    k_n_range: tuple[Magnitude, Magnitude] | None = Field(None, description="window in k_n")
+    k_nd: Magnitude | None = Field(None, description="unstable object: a point, with k_n")
+    k_n: Magnitude | None = None
 
     @model_validator(mode="after")
-    def _ranges_valid(self) -> StabilityRegionRequest:
-        for name, r in (("k_range", self.k_range), ("k1_range", self.k1_range)):
+    def _fields_fit(self) -> StabilityRegionRequest:
+        ranges = {
+            "k_range": self.k_range,
+            "k1_range": self.k1_range,
+            "k_nd_range": self.k_nd_range,
+            "k_n_range": self.k_n_range,
+        }
+        for name, r in ranges.items():
             if r is not None and not r[0] < r[1]:
                 raise ValueError(f"{name} [{r[0]}, {r[1]}] is empty")
+        drive_only = {"k_range": self.k_range, "k1_range": self.k1_range, "gains": self.gains}
+        unstable_only = {
+            "T_nd": self.T_nd,
+            "k_dif": self.k_dif,
+            "k_nd_range": self.k_nd_range,
+            "k_n_range": self.k_n_range,
+            "k_nd": self.k_nd,
+            "k_n": self.k_n,
+        }
+        wrong = drive_only if isinstance(self.system, UnstableObjectSystem) else unstable_only
+        given = [name for name, v in wrong.items() if v is not None]
+        if isinstance(self.system, UnstableObjectSystem) and self.eta:
+            given.append("eta")
+        if given:
+            raise ValueError(f"{', '.join(given)}: not a field for a {self.system.type} system")
+        if isinstance(self.system, UnstableObjectSystem):
+            if self.T_nd is None or self.k_dif is None:
+                raise ValueError("give T_nd and k_dif: the region is drawn for fixed values")
+            if (self.k_nd is None) != (self.k_n is None):
+                raise ValueError("give both k_nd and k_n to locate a point, or neither")
         return self
 
 
@@ -446,6 +487,26 @@ class StabilityRegion(_Result):
     curves: list[RegionCurve]
     bounded: bool
     description: str
+
+
+class UnstableRegionCurve(_Result):
+    kind: Literal["k_p2 = 1", "hurwitz determinant", "coefficient of p"] = Field(
+        description="which condition of eq. 3 holds with equality there"
+    )
+    k_nd: list[float]
+    k_n: list[float]
+
+
+class UnstableRegionResult(_Result):
+    system: Literal["unstable_object"] = "unstable_object"
+    k_nd_range: tuple[float, float]
+    k_n_range: tuple[float, float]
+    curves: list[UnstableRegionCurve]
+    description: str
+    point: dict[str, float | bool] | None = None
+    T_u_boundary: float | None = Field(
+        None, description="T_u.gr (eq. 12) at the point: the three-loop system is stable above it"
+    )
 
 
 class StabilityRegionResult(_Result):

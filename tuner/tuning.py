@@ -33,6 +33,7 @@ from tuner.models import (
     TuneRequest,
     TuneResult,
     UnstableObjectSystem,
+    UnstableRegionResult,
 )
 from tuner.reports import FEASIBILITY_RTOL, constraint_reports
 from tuner.solver import ExchangeOutcome, exchange
@@ -417,6 +418,11 @@ def analyze(request: AnalyzeRequest) -> AnalyzeResult:
     )
 
 
-def stability_region(request: StabilityRegionRequest) -> StabilityRegionResult:
-    """The boundary of the stable set in the (k, k1) plane, and of the set with degree η."""
-    return drive.stability_region(request)
+def stability_region(
+    request: StabilityRegionRequest,
+) -> StabilityRegionResult | UnstableRegionResult:
+    """The boundary of the stable set: the drive's (k, k1) plane with degree η, or the
+    unstable object's (k_nd, k_n) plane."""
+    if isinstance(request.system, UnstableObjectSystem):
+        return unstable_tuning.stability_region(request, request.system)
+    return drive.stability_region(request, request.system)

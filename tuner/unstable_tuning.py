@@ -20,9 +20,12 @@ from tuner.models import (
     PaperResult,
     Pole,
     SolverStats,
+    StabilityRegionRequest,
     TuneRequest,
     TuneResult,
     UnstableObjectSystem,
+    UnstableRegionCurve,
+    UnstableRegionResult,
     Verification,
 )
 from tuner.reports import constraint_reports
@@ -30,7 +33,7 @@ from tuner.systems import gain_names
 from tuner.systems import unstable as u
 from tuner.verify import UnstableClaims, verify_unstable
 
-__all__ = ["analyze", "default_bounds", "tune"]
+__all__ = ["analyze", "default_bounds", "stability_region", "tune"]
 
 
 def default_bounds(
@@ -231,4 +234,49 @@ def analyze(request: AnalyzeRequest, system: UnstableObjectSystem) -> AnalyzeRes
         objective=ObjectiveValue(name="ise", value=design.ise if stable else None),
         constraints=_reports(system, design, c.eta, c.M_d, {}),
         verification=verification,
+    )
+
+
+def stability_region(
+    request: StabilityRegionRequest, system: UnstableObjectSystem
+) -> UnstableRegionResult:
+    """The boundary of (3) in the (k_nd, k_n) plane, and T_u.gr at a given point."""
+    if request.T_nd is None or request.k_dif is None:  # the request validator requires both
+        raise ValueError("give T_nd and k_dif")
+    obj = _object(system)
+    scale = 1.0 / math.sqrt(system.k_oy * system.k_oc)  # k_p2 = 1 at k_nd = k_n = scale
+    k_nd_range = request.k_nd_range or (1e-2 * scale, 1e2 * scale)
+    k_n_range = request.k_n_range or (1e-2 * scale, 1e2 * scale)
+    curves = u.region_curves(
+        obj, request.T_nd, request.k_dif, k_nd_range, k_n_range, request.points
+    )
+    point, t_u = None, None
+    if request.k_nd is not None and request.k_n is not None:
+        design = u.evaluate(
+            obj,
+            {
+                "k_nd": request.k_nd,
+                "k_n": request.k_n,
+                "T_nd": request.T_nd,
+                "k_dif": request.k_dif,
+            },
+        )
+        point = {
+            "k_nd": request.k_nd,
+            "k_n": request.k_n,
+            "stability_degree": design.stability_degree,
+            "stable": design.stability_degree > 0,
+        }
+        if design.stability_degree > 0:
+            t_u = u.t_u_boundary(obj, request.k_nd, request.k_n, request.T_nd, request.k_dif)
+    return UnstableRegionResult(
+        k_nd_range=(float(k_nd_range[0]), float(k_nd_range[1])),
+        k_n_range=(float(k_n_range[0]), float(k_n_range[1])),
+        curves=[
+            UnstableRegionCurve(kind=kind, k_nd=a.tolist(), k_n=b.tolist()) for kind, a, b in curves
+        ],
+        description="the two-loop system is stable where k_p2 > 1 and the Hurwitz "
+        "determinant of eq. 3 is positive; only the boundary points are returned",
+        point=point,
+        T_u_boundary=t_u,
     )

@@ -7,7 +7,11 @@ from starlette.concurrency import run_in_threadpool
 
 import tuner
 from api.problems import PROBLEM_RESPONSES
-from tuner.models import StabilityRegionRequest, StabilityRegionResult
+from tuner.models import (
+    StabilityRegionRequest,
+    StabilityRegionResult,
+    UnstableRegionResult,
+)
 
 __all__ = ["router"]
 
@@ -15,8 +19,13 @@ router = APIRouter()
 
 
 @router.post(
-    "/v1/stability-region", response_model=StabilityRegionResult, responses=PROBLEM_RESPONSES
+    "/v1/stability-region",
+    response_model=StabilityRegionResult | UnstableRegionResult,
+    responses=PROBLEM_RESPONSES,
 )
-async def stability_region(request: StabilityRegionRequest) -> StabilityRegionResult:
-    """The boundary of the stable set in the (k, k1) plane (the article's Fig. 3)."""
+async def stability_region(
+    request: StabilityRegionRequest,
+) -> StabilityRegionResult | UnstableRegionResult:
+    """The boundary of the stable set: the drive's (k, k1) plane (the article's Fig. 3), or
+    the unstable object's (k_nd, k_n) plane (eq. 3) with T_u.gr."""
     return await run_in_threadpool(tuner.stability_region, request)

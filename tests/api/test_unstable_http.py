@@ -89,6 +89,43 @@ def test_bad_input(client: httpx.Client, why: str, body: dict[str, Any], path: s
     assert any(e["path"].startswith(path) for e in r.json()["errors"])
 
 
-def test_stability_region_is_for_the_drive_only(client: httpx.Client) -> None:
-    r = client.post("/v1/stability-region", json={"system": BEARING})
+def test_stability_region_of_the_bearing(client: httpx.Client) -> None:
+    import numpy as np
+
+    from tuner.systems.unstable import Object, closed_loop, paper_design
+
+    T_nd, k_dif = 1 / 316.2277660168, 0.027822767612978614
+    body = {"system": BEARING | {"loops": 3}, "T_nd": T_nd, "k_dif": k_dif, "k_nd": 32, "k_n": 32}
+    r = client.post("/v1/stability-region", json=body)
+    assert r.status_code == 200
+    result = r.json()
+    curves = {c["kind"]: c for c in result["curves"]}
+    ko = 5e-6 * 1e4
+    edge = curves["k_p2 = 1"]
+    for k_nd, k_n in zip(edge["k_nd"], edge["k_n"], strict=True):
+        assert abs(k_nd * k_n * ko - 1) < 1e-9
+    # the edge starts at the article's k_nd.min: the corner where (3) holds with equality twice
+    obj = Object(5e-8, 1e-5, -0.005, 5e-6, 1e4)
+    k_nd_min = paper_design(obj, 32.0).k_nd_min
+    assert abs(min(edge["k_nd"]) - k_nd_min) < 0.02 * k_nd_min
+    assert result["point"]["stable"] is True
+    t_gr = result["T_u_boundary"]
+
+    def max_re(T_u: float) -> float:
+        return float(np.max(np.roots(closed_loop(obj, 32.0, 32.0, T_nd, k_dif, T_u).den).real))
+
+    assert max_re(1.01 * t_gr) < 0 < max_re(0.99 * t_gr)
+
+
+@pytest.mark.parametrize(
+    "extra",
+    [
+        {},
+        {"T_nd": 0.003, "k_dif": 0.03, "k_range": [0, 10]},
+        {"T_nd": 0.003, "k_dif": 0.03, "eta": 1.0},
+    ],
+    ids=["no T_nd, k_dif", "a drive field", "eta"],
+)
+def test_stability_region_bad_input(client: httpx.Client, extra: dict[str, Any]) -> None:
+    r = client.post("/v1/stability-region", json={"system": BEARING} | extra)
     assert r.status_code == 422

@@ -557,7 +557,7 @@ class Evaluation:
 DEFAULT_WINDOW = 10.0  # default window: tau*alpha and beta up to this
 
 
-def stability_region(request: StabilityRegionRequest) -> StabilityRegionResult:
+def stability_region(request: StabilityRegionRequest, system: DriveSystem) -> StabilityRegionResult:
     """The boundary of {all poles Re < -eta} in the (k, k1) plane, by D-decomposition.
 
     k and k1 enter D only as alpha + beta*l, so a pole at l = -eta + jw (w > 0) fixes both:
@@ -566,8 +566,7 @@ def stability_region(request: StabilityRegionRequest) -> StabilityRegionResult:
     where no other pole lies right of -eta bound the region, and only those are returned.
     With tau_p = 0 and eta = 0 they are the article's lines k = 0 and tau*alpha = 1 + beta.
     """
-    system = request.system
-    k_range, k1_range = _window(request)
+    k_range, k1_range = _window(request, system)
     regions = []
     for eta in sorted({0.0, request.eta}):
         curves = [
@@ -607,8 +606,9 @@ def stability_region(request: StabilityRegionRequest) -> StabilityRegionResult:
     )
 
 
-def _window(request: StabilityRegionRequest) -> tuple[tuple[float, float], tuple[float, float]]:
-    system = request.system
+def _window(
+    request: StabilityRegionRequest, system: DriveSystem
+) -> tuple[tuple[float, float], tuple[float, float]]:
     s_over_r = 1.0 / system.r_over_s
     k_range = request.k_range or (0.0, DEFAULT_WINDOW * s_over_r / system.tau)
     k1_range = request.k1_range or (-s_over_r, DEFAULT_WINDOW * s_over_r)

@@ -359,3 +359,53 @@ class ExchangeTotals:
     converged: int = 0  # starts whose solves and exchange converged
     rounds: int = 0
     iterations: int = 0
+
+
+# --- the stability region in the (k_nd, k_n) plane ---------------------------------------------
+
+
+def region_curves(
+    obj: Object,
+    T_nd: float,
+    k_dif: float,
+    k_nd_range: tuple[float, float],
+    k_n_range: tuple[float, float],
+    points: int,
+) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """The boundary of the stable set of the two-loop system for fixed T_nd and k_dif (eq. 3).
+
+    With k_p1 = k_nd*k_oy*k_dif*k_oc and k_p2 = k_n*k_nd*k_oy*k_oc, the boundaries are
+    k_p2 = 1 (a pole at the origin), the Hurwitz determinant A*B - a0*(k_p2 - 1) = 0 (a pair
+    on the imaginary axis; linear in k_p2 for given k_nd) and B = 0, with A = a1 + k_p1*T_nd,
+    B = a2 + k_p1 + k_p2*T_nd. Each is solved exactly for k_n along k_nd; only the points
+    where no other pole lies in the right half-plane bound the region and are returned.
+    """
+    ko = obj.k_oy * obj.k_oc
+    k_nd = np.geomspace(k_nd_range[0], k_nd_range[1], 8 * points)
+    k_p1 = k_nd * obj.k_oy * k_dif * obj.k_oc
+    A = obj.a1 + k_p1 * T_nd
+    with np.errstate(divide="ignore", invalid="ignore"):
+        candidates = {
+            "k_p2 = 1": np.ones_like(k_nd),
+            "hurwitz determinant": (A * (obj.a2 + k_p1) + obj.a0) / (obj.a0 - A * T_nd),
+            "coefficient of p": -(obj.a2 + k_p1) / T_nd,
+        }
+    curves = []
+    for kind, k_p2 in candidates.items():
+        k_n = k_p2 / (k_nd * ko)
+        keep = np.isfinite(k_n) & (k_n >= k_n_range[0]) & (k_n <= k_n_range[1])
+        keep &= np.array(
+            [
+                ok and _bounds_stable_set(obj, a, b, T_nd, k_dif)
+                for ok, a, b in zip(keep, k_nd, k_n, strict=True)
+            ]
+        )
+        if keep.sum() >= 2:
+            curves.append((kind, k_nd[keep], k_n[keep]))
+    return curves
+
+
+def _bounds_stable_set(obj: Object, k_nd: float, k_n: float, T_nd: float, k_dif: float) -> bool:
+    den = np.asarray(closed_loop(obj, k_nd, k_n, T_nd, k_dif).den, dtype=float)
+    scale = float(np.max(np.abs(np.roots(den))))
+    return max_real_part(den) <= 1e-7 * max(scale, 1e-300)
