@@ -6,6 +6,8 @@ from typing import Any
 
 import httpx
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 BEARING = {
     "type": "unstable_object",
@@ -129,3 +131,48 @@ def test_stability_region_of_the_bearing(client: httpx.Client) -> None:
 def test_stability_region_bad_input(client: httpx.Client, extra: dict[str, Any]) -> None:
     r = client.post("/v1/stability-region", json={"system": BEARING} | extra)
     assert r.status_code == 422
+
+
+@settings(
+    max_examples=6,
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
+@given(
+    st.floats(0.5, 5.0),  # mass, kg
+    st.floats(1e4, 1e6),  # negative stiffness, N/m
+    st.floats(1e-3, 0.05),  # coil inductance, H
+    st.floats(0.5, 10.0),  # resistance, Ohm
+    st.sampled_from([1e3, 1e4, 1e5]),  # sensor gain
+    st.sampled_from([2, 3]),
+)
+def test_random_objects_over_http(
+    client: httpx.Client, m: float, k_x: float, L: float, R: float, k_oc: float, loops: int
+) -> None:
+    system = {
+        "type": "unstable_object",
+        "a0": m * L / (k_x * R),
+        "a1": m / k_x,
+        "a2": -L / R,
+        "k_oy": 1 / k_x,
+        "k_oc": k_oc,
+        "loops": loops,
+    }
+    body = {
+        "system": system,
+        "objective": {"name": "ise"},
+        "constraints": {"M_d": 1.5, "eta": 0.0},
+        "bounds": {"k_nd": [0.1, 32], "k_n": [0.1, 32]},
+        "options": {"series": False},
+    }
+    r = client.post("/v1/tune", json=body)
+    assert r.status_code == 200
+    result = r.json()
+    assert result["status"] in ("optimal", "infeasible", "failed"), result["message"]
+    if result["status"] == "optimal":
+        assert result["verification"]["passed"] is True
+        paper = result["paper"]  # a levitated object always has a stable pole for eq. 7
+        if all(
+            c["satisfied"] for c in paper["constraints"]
+        ):  # the paper design is a candidate: the optimum is never worse
+            assert result["objective"]["value"] <= paper["objective"]["value"] * (1 + 1e-9)
