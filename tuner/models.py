@@ -19,7 +19,6 @@ __all__ = [
     "Constraints",
     "DriveSystem",
     "EfficiencyObjective",
-    "IseObjective",
     "Objective",
     "ObjectiveValue",
     "Options",
@@ -31,6 +30,7 @@ __all__ = [
     "StabilityRegion",
     "StabilityRegionRequest",
     "StabilityRegionResult",
+    "StepErrorObjective",
     "StepMetrics",
     "TuneRequest",
     "TuneResult",
@@ -153,14 +153,16 @@ class BandEfficiencyObjective(_Request):
         return self
 
 
-class IseObjective(_Request):
-    """Minimise the ISE of the normalised step error 1 - x(t)/x(inf) (unstable object)."""
+class StepErrorObjective(_Request):
+    """Minimise an error of the unit step response (unstable object), of e = 1 - x(t)/x(inf):
+    "ise", the integral of e^2 (exact, from a Lyapunov equation), or "itae", the integral of
+    t*|e| (from the exact step response on a fine grid)."""
 
-    name: Literal["ise"] = "ise"
+    name: Literal["ise", "itae"] = "ise"
 
 
 Objective = Annotated[
-    EfficiencyObjective | BandEfficiencyObjective | IseObjective, Field(discriminator="name")
+    EfficiencyObjective | BandEfficiencyObjective | StepErrorObjective, Field(discriminator="name")
 ]
 
 
@@ -209,14 +211,14 @@ def _check_objective(system: System, objective: Objective | None) -> None:
     """The objective fits the system; program frequencies within MAX_SPREAD of 1/tau."""
     if objective is None:
         return
-    if isinstance(system, UnstableObjectSystem) != isinstance(objective, IseObjective):
+    if isinstance(system, UnstableObjectSystem) != isinstance(objective, StepErrorObjective):
         fits = (
-            '"ise"'
+            '"ise" or "itae"'
             if isinstance(system, UnstableObjectSystem)
             else '"efficiency" or "efficiency_band"'
         )
         raise ValueError(f"objective: a {system.type} system takes {fits}")
-    if isinstance(objective, IseObjective) or isinstance(system, UnstableObjectSystem):
+    if isinstance(objective, StepErrorObjective) or isinstance(system, UnstableObjectSystem):
         return
     ends = (
         (objective.omega,)

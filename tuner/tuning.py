@@ -24,12 +24,12 @@ from tuner.models import (
     ConstraintReport,
     DriveSystem,
     EfficiencyObjective,
-    IseObjective,
     ObjectiveValue,
     Pole,
     SolverStats,
     StabilityRegionRequest,
     StabilityRegionResult,
+    StepErrorObjective,
     TuneRequest,
     TuneResult,
     UnstableObjectSystem,
@@ -395,7 +395,7 @@ def analyze(request: AnalyzeRequest) -> AnalyzeResult:
     gains = dict(request.gains)
     c = request.constraints
     objective = request.objective
-    if isinstance(objective, IseObjective):  # the request validator rules this out
+    if isinstance(objective, StepErrorObjective):  # the request validator rules this out
         raise TypeError("the drive takes an efficiency objective")
     report = _report(system, gains, objective, c.eta, c.M_d, None)
     verification = None

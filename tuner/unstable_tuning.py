@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -61,9 +62,14 @@ def _claims(
 ) -> UnstableClaims:
     g = design.gains
     loop = u.closed_loop(obj, g["k_nd"], g["k_n"], g["T_nd"], g["k_dif"], g.get("T_u"))
-    return UnstableClaims(
-        design.ise, design.M, design.stability_degree, loop.num[-1] / loop.den[-1], M_d, eta
-    )
+    itae = design.itae if math.isfinite(design.itae) else None
+    static = loop.num[-1] / loop.den[-1]
+    return UnstableClaims(design.ise, design.M, design.stability_degree, static, M_d, eta, itae)
+
+
+def _objective(name: str, design: u.Design) -> ObjectiveValue:
+    value = design.itae if name == "itae" else design.ise
+    return ObjectiveValue(name=name, value=value if math.isfinite(value) else None)
 
 
 def _reports(
@@ -111,13 +117,13 @@ def tune(request: TuneRequest, system: UnstableObjectSystem) -> TuneResult:
         pg = {"k_nd": d.k_nd, "k_n": d.k_n, "T_nd": d.T_nd, "k_dif": d.k_dif}
         if d.T_u is not None:
             pg["T_u"] = d.T_u
-        paper_design = u.evaluate(obj, pg)
+        paper_design = u.evaluate(obj, pg, with_itae=request.objective.name == "itae")
         # the paper's design is reported whether or not it meets the limits: its
         # verification checks the formulas, its constraint report the limits
         verification, _ = _verified(obj, paper_design, request, limits=False)
         paper = PaperResult(
             gains=pg,
-            objective=ObjectiveValue(name="ise", value=paper_design.ise),
+            objective=_objective(request.objective.name, paper_design),
             constraints=_reports(system, paper_design, c.eta, c.M_d, bounds),
             verification=verification,
             notes=[
@@ -136,6 +142,18 @@ def tune(request: TuneRequest, system: UnstableObjectSystem) -> TuneResult:
     except (ValueError, ArithmeticError):  # the article's synthesis does not apply
         starts = [{n: math.sqrt(max(lo[n], 1e-12 * hi[n]) * hi[n]) for n in bounds}]
     best, totals = u.optimise(obj, system.loops, lo, hi, c.M_d, c.eta, starts, deadline)
+    unconverged = (
+        "no local solve converged; the gains are the best start point (the article's design, "
+        "if it meets the constraints)"
+    )
+    if best is not None and request.objective.name == "itae":  # from the ISE optimum
+        ise_optimum = best
+        best = u.refine_itae(obj, lo, hi, c.M_d, c.eta, best, deadline)
+        best = replace(best, converged=best.converged and ise_optimum.converged)
+        unconverged = (
+            "the ITAE search stopped before its tolerance (budget or time): the gains are the "
+            "best found, not a certified optimum"
+        )
     solve_time = time.perf_counter() - t_start
     stats = dict(
         starts=len(starts),
@@ -184,11 +202,7 @@ def tune(request: TuneRequest, system: UnstableObjectSystem) -> TuneResult:
         "optimal gains found" + (f"; active: {', '.join(active)}" if active else ""),
     )
     if not best.converged:
-        status = "failed"
-        message = (
-            "no local solve converged; the gains are the best start point (the article's "
-            "design, if it meets the constraints)"
-        )
+        status, message = "failed", unconverged
     if verification is not None and not verification.passed:
         status = "failed"
         message = "the independent verification failed: " + ", ".join(
@@ -200,7 +214,7 @@ def tune(request: TuneRequest, system: UnstableObjectSystem) -> TuneResult:
         message=message,
         system=system.type,
         gains=best.gains,
-        objective=ObjectiveValue(name="ise", value=best.ise),
+        objective=_objective(request.objective.name, best),
         constraints=reports,
         paper=paper,
         verification=verification,
@@ -212,7 +226,8 @@ def analyze(request: AnalyzeRequest, system: UnstableObjectSystem) -> AnalyzeRes
     """Poles, M, ISE and the verification of given gains."""
     obj = _object(system)
     gains = dict(request.gains)
-    design = u.evaluate(obj, gains)
+    name = request.objective.name if request.objective is not None else "ise"
+    design = u.evaluate(obj, gains, with_itae=name == "itae")
     loop = u.closed_loop(
         obj, gains["k_nd"], gains["k_n"], gains["T_nd"], gains["k_dif"], gains.get("T_u")
     )
@@ -231,7 +246,7 @@ def analyze(request: AnalyzeRequest, system: UnstableObjectSystem) -> AnalyzeRes
         stability_degree=design.stability_degree,
         M=design.M if stable else None,
         M_frequency=None,
-        objective=ObjectiveValue(name="ise", value=design.ise if stable else None),
+        objective=_objective(name, design) if stable else ObjectiveValue(name=name, value=None),
         constraints=_reports(system, design, c.eta, c.M_d, {}),
         verification=verification,
     )

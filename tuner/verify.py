@@ -297,6 +297,7 @@ class UnstableClaims:
     static_gain: float  # x(inf)/x_set
     M_d: float | None = None
     eta: float | None = None
+    itae: float | None = None  # of the same error, when it is the objective
 
 
 def unstable_loop(obj: Object, gains: dict[str, float]) -> ct.TransferFunction:
@@ -357,6 +358,18 @@ def verify_unstable(
                 detail="trapezoidal integral of (1 - x/x(inf))^2 over the simulated step",
             )
         )
+        if claims.itae is not None:
+            measured_itae = float(np.trapezoid(t * np.abs(error), t))
+            checks.append(
+                Check(
+                    name="ITAE of the normalised step error",
+                    passed=abs(measured_itae - claims.itae) <= ISE_RTOL * claims.itae,
+                    claimed=claims.itae,
+                    measured=measured_itae,
+                    tolerance=ISE_RTOL,
+                    detail="trapezoidal integral of t·|1 - x/x(inf)| over the simulated step",
+                )
+            )
         step = step_metrics(t, x, static, options.settling_band)
         if options.series:
             series["step"] = _sampled(t, x=x, error=error)

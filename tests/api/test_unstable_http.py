@@ -6,7 +6,7 @@ from typing import Any
 
 import httpx
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 BEARING = {
@@ -149,6 +149,7 @@ def test_stability_region_bad_input(client: httpx.Client, extra: dict[str, Any])
 def test_random_objects_over_http(
     client: httpx.Client, m: float, k_x: float, L: float, R: float, k_oc: float, loops: int
 ) -> None:
+    assume(m * L / (k_x * R) >= 1e-9)  # the API's lower limit on a0
     system = {
         "type": "unstable_object",
         "a0": m * L / (k_x * R),
@@ -176,3 +177,23 @@ def test_random_objects_over_http(
             c["satisfied"] for c in paper["constraints"]
         ):  # the paper design is a candidate: the optimum is never worse
             assert result["objective"]["value"] <= paper["objective"]["value"] * (1 + 1e-9)
+
+
+def test_itae_beside_the_paper(client: httpx.Client) -> None:
+    r = client.post(
+        "/v1/tune", json=tune_body(2, objective={"name": "itae"}, options={"series": False})
+    )
+    assert r.status_code == 200
+    body = r.json()
+    # the derivative-free ITAE search does not yet certify its constrained optimum: the
+    # answer says so, and its gains are verified and better than the paper's
+    assert body["status"] in ("optimal", "failed")
+    if body["status"] == "failed":
+        assert "not a certified optimum" in body["message"]
+    checks = {c["name"]: c for c in body["verification"]["checks"]}
+    assert body["verification"]["passed"] is True
+    assert (
+        abs(checks["ITAE of the normalised step error"]["measured"] - body["objective"]["value"])
+        <= 1e-2 * body["objective"]["value"]
+    )
+    assert body["objective"]["value"] < body["paper"]["objective"]["value"]

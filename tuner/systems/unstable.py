@@ -19,12 +19,15 @@ k_p1 = k_nd*k_oy*k_dif*k_oc and k_p2 = k_n*k_nd*k_oy*k_oc:
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Hashable
 from dataclasses import dataclass, replace
 from typing import Any
 
 import casadi as ca
 import numpy as np
+from scipy import signal
+from scipy.optimize import minimize
 
 from tuner.criteria import (
     h2_squared,
@@ -46,8 +49,11 @@ __all__ = [
     "closed_loop",
     "evaluate",
     "ise",
+    "itae",
     "optimise",
     "paper_design",
+    "refine_itae",
+    "step_error",
     "t_u_boundary",
 ]
 
@@ -113,6 +119,23 @@ def ise(loop: Loop) -> Any:
     return h2_squared(error_num, [w0 * c for c in loop.den])
 
 
+def step_error(loop: Loop, points: int) -> tuple[np.ndarray, np.ndarray]:
+    """(t, e) of the normalised step error e = 1 - x/x(inf), from the exact step response
+    (the state transition over each sample is exact) until the slowest pole has decayed."""
+    num = np.asarray(loop.num, dtype=float)
+    den = np.asarray(loop.den, dtype=float)
+    poles = np.roots(den)
+    t = np.linspace(0.0, 25.0 / float(-np.max(poles.real)), points + 1)
+    _, y = signal.step((num, den), T=t)
+    return t, 1.0 - np.asarray(y) * den[-1] / num[-1]
+
+
+def itae(loop: Loop, points: int = 20_000) -> float:
+    """ITAE, the integral of t*|e(t)| of the normalised step error (trapezoidal rule)."""
+    t, e = step_error(loop, points)
+    return float(np.trapezoid(t * np.abs(e), t))
+
+
 def t_u_boundary(obj: Object, k_nd: float, k_n: float, T_nd: float, k_dif: float) -> float:
     """T_u.gr of eqs 11-12: the smallest stable T_u of the three-loop system (eq. 10)."""
     k_p1 = k_nd * obj.k_oy * k_dif * obj.k_oc
@@ -152,7 +175,8 @@ def paper_design(
     fastest stable pole) is taken, as in the magnetic-bearing example of the digest.
     """
     roots = np.roots([1.0, obj.a2, -obj.a1, obj.a0])
-    positive = sorted(float(r.real) for r in roots if abs(r.imag) < 1e-12 * abs(r) and r.real > 0)
+    # a double pole (equal mechanical and electrical poles) splits into a pair ~sqrt(eps) apart
+    positive = sorted(float(r.real) for r in roots if abs(r.imag) < 1e-6 * abs(r) and r.real > 0)
     if not positive:
         raise ValueError("the object has no stable real pole for the PD zero to cancel (eq. 7)")
     T_nd = positive[0]
@@ -301,18 +325,22 @@ class Design:
     M: float
     stability_degree: float
     converged: bool = False  # the end point of a converged local solve
+    itae: float = math.nan  # computed on request (it needs a simulation)
 
 
-def evaluate(obj: Object, gains: dict[str, float]) -> Design:
-    """Exact ISE, M and stability degree of a design (from the closed-loop formulas)."""
+def evaluate(obj: Object, gains: dict[str, float], with_itae: bool = False) -> Design:
+    """Exact ISE, M and stability degree of a design (from the closed-loop formulas), and
+    its ITAE when asked."""
     loop = closed_loop(
         obj, gains["k_nd"], gains["k_n"], gains["T_nd"], gains["k_dif"], gains.get("T_u")
     )
     degree = -max_real_part(np.asarray(loop.den, dtype=float))
     if degree <= 0:
-        return Design(dict(gains), math.inf, math.inf, degree)
+        return Design(dict(gains), math.inf, math.inf, degree, itae=math.inf)
     w0 = abs(loop.num[-1] / loop.den[-1])
-    return Design(dict(gains), float(ise(loop)), peak_gain(loop.num, loop.den)[0] / w0, degree)
+    M = peak_gain(loop.num, loop.den)[0] / w0
+    value = itae(loop) if with_itae else math.nan
+    return Design(dict(gains), float(ise(loop)), M, degree, itae=value)
 
 
 def optimise(
@@ -409,3 +437,42 @@ def _bounds_stable_set(obj: Object, k_nd: float, k_n: float, T_nd: float, k_dif:
     den = np.asarray(closed_loop(obj, k_nd, k_n, T_nd, k_dif).den, dtype=float)
     scale = float(np.max(np.abs(np.roots(den))))
     return max_real_part(den) <= 1e-7 * max(scale, 1e-300)
+
+
+def refine_itae(
+    obj: Object,
+    lo: dict[str, float],
+    hi: dict[str, float],
+    M_d: float,
+    eta: float,
+    start: Design,
+    deadline: float,
+) -> Design:
+    """The ITAE optimum near a feasible start (the ISE optimum, say).
+
+    ITAE has no Lyapunov form and |e| is not smooth, so a derivative-free search
+    (Nelder-Mead in the logarithms of the gains) minimises the ITAE of the exact step
+    response; points outside the constraints count as +inf. ``converged`` says whether it
+    stopped by its tolerance rather than its budget.
+    """
+    names = list(start.gains)
+    log_lo = [math.log(max(lo[n], 1e-300)) for n in names]
+    log_hi = [math.log(hi[n]) for n in names]
+
+    def cost(z: np.ndarray) -> float:
+        if time.monotonic() >= deadline:
+            return math.inf
+        gains = {n: math.exp(v) for n, v in zip(names, np.clip(z, log_lo, log_hi), strict=True)}
+        d = evaluate(obj, gains)
+        if not (d.stability_degree > eta and d.M <= M_d * (1 + 1e-6)):
+            return math.inf
+        return itae(closed_loop(obj, *[gains[n] for n in names]), points=2_000)
+
+    z0 = np.log([start.gains[n] for n in names])
+    res = minimize(
+        cost, z0, method="Nelder-Mead", options={"maxfev": 400, "xatol": 1e-6, "fatol": 0.0}
+    )
+    best = {n: math.exp(v) for n, v in zip(names, np.clip(res.x, log_lo, log_hi), strict=True)}
+    if not math.isfinite(float(res.fun)) or float(res.fun) > cost(z0):
+        best = dict(start.gains)
+    return replace(evaluate(obj, best, with_itae=True), converged=bool(res.success))
