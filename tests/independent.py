@@ -6,6 +6,18 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from hypothesis import strategies as st
+
+# A levitated rotor (seeds.md): mass m, negative stiffness k_x, coil L, R, sensor gain k_oc,
+# and the number of loops; a0 = m*L/(k_x*R), a1 = m/k_x, a2 = -L/R, k_oy = 1/k_x.
+LEVITATED = (
+    st.floats(0.5, 5.0),  # m, kg
+    st.floats(1e4, 1e6),  # k_x, N/m
+    st.floats(1e-3, 0.05),  # L, H
+    st.floats(0.5, 10.0),  # R, Ohm
+    st.sampled_from([1e3, 1e4, 1e5]),  # k_oc
+    st.sampled_from([2, 3]),  # loops
+)
 
 
 def characteristic(tau: float, tau_m: float, tau_p: float, alpha: float, beta: float) -> np.ndarray:

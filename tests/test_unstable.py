@@ -10,9 +10,9 @@ import control as ct
 import numpy as np
 import pytest
 from hypothesis import assume, given, settings
-from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
+from tests.independent import LEVITATED
 from tuner.criteria import peak_gain
 from tuner.systems.unstable import (
     Design,
@@ -196,14 +196,7 @@ def test_optimiser_beats_the_paper_on_the_bearing(loops: int) -> None:
 
 
 @settings(max_examples=6, deadline=None)
-@given(
-    st.floats(0.5, 5.0),  # mass, kg
-    st.floats(1e4, 1e6),  # negative stiffness, N/m
-    st.floats(1e-3, 0.05),  # coil inductance, H
-    st.floats(0.5, 10.0),  # resistance, Ohm
-    st.sampled_from([1e3, 1e4, 1e5]),  # sensor gain
-    st.sampled_from([2, 3]),
-)
+@given(*LEVITATED)
 def test_optimiser_never_worse_than_the_paper(
     m: float, k_x: float, L: float, R: float, k_oc: float, loops: int
 ) -> None:

@@ -7,7 +7,8 @@ from typing import Any
 import httpx
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
-from hypothesis import strategies as st
+
+from tests.independent import LEVITATED
 
 BEARING = {
     "type": "unstable_object",
@@ -138,14 +139,7 @@ def test_stability_region_bad_input(client: httpx.Client, extra: dict[str, Any])
     deadline=None,
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
 )
-@given(
-    st.floats(0.5, 5.0),  # mass, kg
-    st.floats(1e4, 1e6),  # negative stiffness, N/m
-    st.floats(1e-3, 0.05),  # coil inductance, H
-    st.floats(0.5, 10.0),  # resistance, Ohm
-    st.sampled_from([1e3, 1e4, 1e5]),  # sensor gain
-    st.sampled_from([2, 3]),
-)
+@given(*LEVITATED)
 def test_random_objects_over_http(
     client: httpx.Client, m: float, k_x: float, L: float, R: float, k_oc: float, loops: int
 ) -> None:
