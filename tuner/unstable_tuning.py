@@ -158,7 +158,7 @@ def tune(request: TuneRequest, system: UnstableObjectSystem) -> TuneResult:
     stats = dict(
         starts=len(starts),
         starts_converged=totals.converged,
-        starts_agreed=1 if best is not None else 0,
+        starts_agreed=totals.agreed,
         exchange_rounds=totals.rounds,
         iterations=totals.iterations,
         solve_time=solve_time,
@@ -168,7 +168,7 @@ def tune(request: TuneRequest, system: UnstableObjectSystem) -> TuneResult:
         if c.M_d < 1:
             status, message = (
                 "infeasible",
-                "M >= |W(0)|/|W(0)| = 1 for every gain, so M_d < 1 cannot hold",
+                "M >= 1 for every gain (M is normalised by |W(0)|), so M_d < 1 cannot hold",
             )
         elif k_p2_max <= 1:
             status, message = (

@@ -191,3 +191,18 @@ def test_itae_beside_the_paper(client: httpx.Client) -> None:
         <= 1e-2 * body["objective"]["value"]
     )
     assert body["objective"]["value"] < body["paper"]["objective"]["value"]
+
+
+@pytest.mark.parametrize(
+    ("change", "why"),
+    [
+        ({"constraints": {"M_d": 0.9}}, "M_d < 1"),
+        ({"bounds": {"k_nd": [0.1, 1.0], "k_n": [0.1, 1.0]}}, "k_p2"),
+    ],
+)
+def test_impossible_problems_are_infeasible(
+    client: httpx.Client, change: dict[str, Any], why: str
+) -> None:
+    r = client.post("/v1/tune", json=tune_body(2) | change)
+    assert r.status_code == 200
+    assert r.json()["status"] == "infeasible" and why in r.json()["message"]

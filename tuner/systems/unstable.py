@@ -369,24 +369,26 @@ def optimise(
         if inside and meets and (best is None or design.ise < best.ise):
             best = replace(design, converged=converged)
 
-    totals = ExchangeTotals()
+    ends: list[float] = []  # the ISE where each converged solve ended
+    rounds = iterations = 0
     for start in starts:
         consider(evaluate(obj, start), converged=False)
         out = exchange(form, form.initial_x(start), deadline)
-        totals = ExchangeTotals(
-            totals.converged + out.converged,
-            totals.rounds + out.rounds,
-            totals.iterations + out.iterations,
-        )
-        consider(evaluate(obj, form.gains(out.x)), converged=out.converged)
-    return best, totals
+        rounds, iterations = rounds + out.rounds, iterations + out.iterations
+        end = evaluate(obj, form.gains(out.x))
+        consider(end, converged=out.converged)
+        if out.converged:
+            ends.append(end.ise)
+    agreed = sum(best is not None and abs(e - best.ise) <= 1e-5 * best.ise for e in ends)
+    return best, ExchangeTotals(len(ends), agreed, rounds, iterations)
 
 
 @dataclass(frozen=True)
 class ExchangeTotals:
-    converged: int = 0  # starts whose solves and exchange converged
-    rounds: int = 0
-    iterations: int = 0
+    converged: int  # starts whose solves and exchange converged
+    agreed: int  # of those, the ones that ended at the returned ISE (1e-5)
+    rounds: int
+    iterations: int
 
 
 # --- the stability region in the (k_nd, k_n) plane ---------------------------------------------
