@@ -16,6 +16,7 @@ import numpy as np
 from numpy.polynomial import polynomial as P
 
 __all__ = [
+    "bounds_stable_set",
     "eval_jw",
     "h2_squared",
     "lienard_chipart",
@@ -220,6 +221,13 @@ def h2_squared(num: Sequence[Any], den: Sequence[Any]) -> Any:
     else:
         P = np.linalg.solve(np.array(K, dtype=float), np.array(rhs))
     return sum(C[i] * P[i * n + j] * C[j] for i in range(n) for j in range(n))
+
+
+def bounds_stable_set(p: Numeric, eta: float = 0.0) -> bool:
+    """No root of p lies right of -eta (to 1e-7 of the largest root): a point on a
+    D-decomposition curve where this holds bounds the set of stable points."""
+    scale = float(np.max(np.abs(np.roots(np.asarray(p, dtype=float)))))
+    return max_real_part(p) <= -eta + 1e-7 * max(scale, 1e-300)
 
 
 def max_real_part(p: Numeric) -> float:

@@ -60,8 +60,7 @@ def _object(system: UnstableObjectSystem) -> u.Object:
 def _claims(
     obj: u.Object, design: u.Design, M_d: float | None, eta: float | None
 ) -> UnstableClaims:
-    g = design.gains
-    loop = u.closed_loop(obj, g["k_nd"], g["k_n"], g["T_nd"], g["k_dif"], g.get("T_u"))
+    loop = u.loop_of(obj, design.gains)
     itae = design.itae if math.isfinite(design.itae) else None
     static = loop.num[-1] / loop.den[-1]
     return UnstableClaims(design.ise, design.M, design.stability_degree, static, M_d, eta, itae)
@@ -228,9 +227,7 @@ def analyze(request: AnalyzeRequest, system: UnstableObjectSystem) -> AnalyzeRes
     gains = dict(request.gains)
     name = request.objective.name if request.objective is not None else "ise"
     design = u.evaluate(obj, gains, with_itae=name == "itae")
-    loop = u.closed_loop(
-        obj, gains["k_nd"], gains["k_n"], gains["T_nd"], gains["k_dif"], gains.get("T_u")
-    )
+    loop = u.loop_of(obj, gains)
     roots = np.roots(np.asarray(loop.den, dtype=float))
     c = request.constraints
     verification = None

@@ -27,6 +27,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from tuner.criteria import (
+    bounds_stable_set,
     lienard_chipart,
     max_real_part,
     peak_gain,
@@ -619,15 +620,6 @@ def _window(
     return (float(k_range[0]), float(k_range[1])), (float(k1_range[0]), float(k1_range[1]))
 
 
-def _on_boundary(system: DriveSystem, eta: float, alpha: float, beta: float) -> bool:
-    """No pole of D(alpha, beta) lies right of -eta: the point bounds the stable set."""
-    den = np.asarray(
-        closed_loop(system.tau, system.tau_m, system.tau_p, alpha, beta).den, dtype=float
-    )
-    scale = float(np.max(np.abs(np.roots(den))))
-    return max_real_part(den) <= -eta + 1e-7 * max(scale, 1.0)
-
-
 def _curve(
     kind: Literal["real", "complex"],
     system: DriveSystem,
@@ -663,7 +655,10 @@ def _keep(
     )
     return np.array(
         [
-            bool(ok) and _on_boundary(system, eta, a, b)
+            bool(ok)
+            and bounds_stable_set(
+                closed_loop(system.tau, system.tau_m, system.tau_p, a, b).den, eta
+            )
             for ok, a, b in zip(inside, alpha, beta, strict=True)
         ]
     )

@@ -30,6 +30,7 @@ from scipy import signal
 from scipy.optimize import minimize
 
 from tuner.criteria import (
+    bounds_stable_set,
     h2_squared,
     lienard_chipart,
     max_real_part,
@@ -50,6 +51,7 @@ __all__ = [
     "evaluate",
     "ise",
     "itae",
+    "loop_of",
     "optimise",
     "paper_design",
     "refine_itae",
@@ -106,6 +108,13 @@ def closed_loop(
     # u = x * plant / k_oy
     control_num = poly_mul(num, [c / obj.k_oy for c in plant])
     return Loop(den=den, num=num, control_num=control_num)
+
+
+def loop_of(obj: Object, gains: dict[str, float]) -> Loop:
+    """The closed loop of a design given by name (T_u present: three loops)."""
+    return closed_loop(
+        obj, gains["k_nd"], gains["k_n"], gains["T_nd"], gains["k_dif"], gains.get("T_u")
+    )
 
 
 def ise(loop: Loop) -> Any:
@@ -331,9 +340,7 @@ class Design:
 def evaluate(obj: Object, gains: dict[str, float], with_itae: bool = False) -> Design:
     """Exact ISE, M and stability degree of a design (from the closed-loop formulas), and
     its ITAE when asked."""
-    loop = closed_loop(
-        obj, gains["k_nd"], gains["k_n"], gains["T_nd"], gains["k_dif"], gains.get("T_u")
-    )
+    loop = loop_of(obj, gains)
     degree = -max_real_part(np.asarray(loop.den, dtype=float))
     if degree <= 0:
         return Design(dict(gains), math.inf, math.inf, degree, itae=math.inf)
@@ -426,19 +433,13 @@ def region_curves(
         keep = np.isfinite(k_n) & (k_n >= k_n_range[0]) & (k_n <= k_n_range[1])
         keep &= np.array(
             [
-                ok and _bounds_stable_set(obj, a, b, T_nd, k_dif)
+                ok and bounds_stable_set(closed_loop(obj, a, b, T_nd, k_dif).den)
                 for ok, a, b in zip(keep, k_nd, k_n, strict=True)
             ]
         )
         if keep.sum() >= 2:
             curves.append((kind, k_nd[keep], k_n[keep]))
     return curves
-
-
-def _bounds_stable_set(obj: Object, k_nd: float, k_n: float, T_nd: float, k_dif: float) -> bool:
-    den = np.asarray(closed_loop(obj, k_nd, k_n, T_nd, k_dif).den, dtype=float)
-    scale = float(np.max(np.abs(np.roots(den))))
-    return max_real_part(den) <= 1e-7 * max(scale, 1e-300)
 
 
 def refine_itae(
@@ -468,7 +469,7 @@ def refine_itae(
         d = evaluate(obj, gains)
         if not (d.stability_degree > eta and d.M <= M_d * (1 + 1e-6)):
             return math.inf
-        return itae(closed_loop(obj, *[gains[n] for n in names]), points=2_000)
+        return itae(loop_of(obj, gains), points=2_000)
 
     z0 = np.log([start.gains[n] for n in names])
     res = minimize(
