@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
+from dataclasses import replace
 
 import control as ct
 import numpy as np
@@ -16,16 +18,18 @@ from tests.independent import LEVITATED
 from tuner.criteria import peak_gain
 from tuner.systems.unstable import (
     Design,
+    Limits,
     Object,
     PaperDesign,
     closed_loop,
     evaluate,
     ise,
     optimise,
+    optimise_itae,
     paper_design,
     t_u_boundary,
 )
-from tuner.verify import UnstableClaims, unstable_loop, verify_unstable
+from tuner.verify import UnstableClaims, unstable_loops, verify_unstable
 
 # m = 2 kg, k_x = 2e5 N/m, L = 0.01 H, R = 2 Ohm (seeds.md): a0 = mL/(k_x R), a1 = m/k_x, a2 = -L/R
 BEARING = Object(a0=2 * 0.01 / (2e5 * 2), a1=2 / 2e5, a2=-0.01 / 2, k_oy=1 / 2e5, k_oc=1e4)
@@ -33,25 +37,40 @@ BEARING = Object(a0=2 * 0.01 / (2e5 * 2), a1=2 / 2e5, a2=-0.01 / 2, k_oy=1 / 2e5
 
 def block_diagram(
     obj: Object, k_nd: float, k_n: float, T_nd: float, k_dif: float, T_u: float | None
-) -> tuple[ct.TransferFunction, ct.TransferFunction]:
-    """(x/x_set, u/x_set) from the verifier's block diagram; u is what the object turns into x."""
+) -> tuple[Callable[[np.ndarray], np.ndarray], ct.InputOutputSystem]:
+    """The verifier's block diagram: (s -> (x/x_set, u/x_set) at s, the system itself)."""
     gains = {"k_nd": k_nd, "k_n": k_n, "T_nd": T_nd, "k_dif": k_dif} | (
         {} if T_u is None else {"T_u": T_u}
     )
-    x = unstable_loop(obj, gains)
-    return x, x / ct.tf([obj.k_oy], [obj.a0, obj.a1, obj.a2, -1.0])
+    loop = unstable_loops(obj, gains)
+
+    def response(s: np.ndarray) -> np.ndarray:  # with two loops x_set' = s*x_set is an input
+        h = np.asarray(loop(s))
+        return h[:, 0] + (s * h[:, 1] if loop.ninputs == 2 else 0.0)
+
+    return response, loop
 
 
+def step_of_x(loop: ct.InputOutputSystem, t: np.ndarray) -> np.ndarray:
+    """x for a unit step of x_set (and the unit impulse of x_set' with two loops)."""
+    x = np.asarray(ct.step_response(loop[0, 0], t).outputs).ravel()
+    if loop.ninputs == 2:
+        x = x + np.asarray(ct.impulse_response(loop[0, 1], t).outputs).ravel()
+    return x
+
+
+@pytest.mark.parametrize("T_f", [0.0, 2e-4])
 @pytest.mark.parametrize("T_u", [None, 0.002])
-def test_closed_loop_is_the_block_diagram(T_u: float | None) -> None:
+def test_closed_loop_is_the_block_diagram(T_u: float | None, T_f: float) -> None:
+    obj = replace(BEARING, T_f=T_f)
     k_nd, k_n, T_nd, k_dif = 32.0, 16.0, 0.003, 0.03
-    loop = closed_loop(BEARING, k_nd, k_n, T_nd, k_dif, T_u)
-    x, u = block_diagram(BEARING, k_nd, k_n, T_nd, k_dif, T_u)
-    w = np.array([3.0, 30.0, 300.0, 3000.0])
-    s = 1j * w
-    assert_allclose(x(s), np.polyval(loop.num, s) / np.polyval(loop.den, s), rtol=1e-9)
-    assert_allclose(u(s), np.polyval(loop.control_num, s) / np.polyval(loop.den, s), rtol=1e-9)
-    poles = np.sort_complex(x.poles())
+    loop = closed_loop(obj, k_nd, k_n, T_nd, k_dif, T_u)
+    response, system = block_diagram(obj, k_nd, k_n, T_nd, k_dif, T_u)
+    s = 1j * np.array([3.0, 30.0, 300.0, 3000.0])
+    x, u = response(s)
+    assert_allclose(x, np.polyval(loop.num, s) / np.polyval(loop.den, s), rtol=1e-9)
+    assert_allclose(u, np.polyval(loop.control_num, s) / np.polyval(loop.den, s), rtol=1e-9)
+    poles = np.sort_complex(system.poles())
     assert_allclose(poles, np.sort_complex(np.roots(loop.den)), rtol=1e-6)
 
 
@@ -107,11 +126,10 @@ def test_k_nd_min_is_a_corner_of_the_stability_region() -> None:
 def test_ise_is_the_simulated_integral(loops: int) -> None:
     d = paper_design(BEARING, 32.0, loops=loops)
     loop = closed_loop(BEARING, d.k_nd, d.k_n, d.T_nd, d.k_dif, d.T_u)
-    x, _ = block_diagram(BEARING, d.k_nd, d.k_n, d.T_nd, d.k_dif, d.T_u)
+    response, system = block_diagram(BEARING, d.k_nd, d.k_n, d.T_nd, d.k_dif, d.T_u)
     decay = -np.max(np.roots(loop.den).real)
     t = np.linspace(0.0, 30.0 / decay, 200001)
-    y = np.asarray(ct.step_response(x, t).outputs).ravel()
-    e = 1.0 - y / float(np.real(x(0)))
+    e = 1.0 - step_of_x(system, t) / float(np.real(response(np.array([0.0]))[0][0]))
     assert_allclose(ise(loop), np.trapezoid(e**2, t), rtol=1e-4)
 
 
@@ -172,9 +190,8 @@ def check_beats_paper(obj: Object, loops: int, k: float) -> tuple[Design, Design
     lo = {"k_nd": 1e-3, "k_n": 1e-3, "T_nd": t0 * 1e-3, "k_dif": 1e-9, "T_u": t0 * 1e-3}
     hi = {"k_nd": k, "k_n": k, "T_nd": t0 * 1e3, "k_dif": 1e3, "T_u": t0 * 1e4}
     eta = 0.999 * paper.stability_degree
-    best, _ = optimise(
-        obj, loops, lo, hi, paper.M, eta, starts_from(paper.gains), time.monotonic() + 30
-    )
+    limits = Limits(lo, hi, paper.M, eta)
+    best, _ = optimise(obj, loops, limits, starts_from(paper.gains), time.monotonic() + 30)
     assert best is not None
     assert best.ise <= paper.ise * (1 + 1e-9)
     assert best.M <= paper.M * (1 + 1e-6) and best.stability_degree > eta
@@ -206,3 +223,74 @@ def test_optimiser_never_worse_than_the_paper(
     paper = evaluate(obj, paper_gains(d))
     assume(paper.stability_degree > 0 and math.isfinite(paper.M))
     check_beats_paper(obj, loops, k)
+
+
+def bearing_limits(loops: int, **kw: float | None) -> Limits:
+    t0 = BEARING.time_scale
+    lo = {"k_nd": 1e-3, "k_n": 1e-3, "T_nd": t0 * 1e-3, "k_dif": 1e-9, "T_u": t0 * 1e-3}
+    hi = {"k_nd": 32.0, "k_n": 32.0, "T_nd": t0 * 1e3, "k_dif": 1.0, "T_u": t0 * 1e4}
+    names = ("k_nd", "k_n", "T_nd", "k_dif", "T_u")[: 4 if loops == 2 else 5]
+    return Limits({n: lo[n] for n in names}, {n: hi[n] for n in names}, **kw)  # type: ignore[arg-type]
+
+
+def simulated_itae(obj: Object, gains: dict[str, float]) -> float:
+    """ITAE by trapezoidal quadrature of a dense simulation of the block diagram."""
+    response, system = block_diagram(obj, *gains.values(), gains.get("T_u"))  # type: ignore[misc]
+    decay = -float(np.max(system.poles().real))
+    t = np.linspace(0.0, 30.0 / decay, 100_001)
+    e = 1.0 - step_of_x(system, t) / float(np.real(response(np.array([0.0]))[0][0]))
+    return float(np.trapezoid(t * np.abs(e), t))
+
+
+def test_itae_optimum_is_a_certified_local_minimum_below_the_paper() -> None:
+    d = paper_design(BEARING, 32.0, loops=2)
+    paper = evaluate(BEARING, paper_gains(d), with_itae=True)
+    limits = bearing_limits(2, M_d=1.2, eta=100.0)  # the paper: M = 1, degree 316/s
+    deadline = time.monotonic() + 60
+    best, _ = optimise(BEARING, 2, limits, starts_from(paper.gains), deadline)
+    assert best is not None
+    itae_best, _ = optimise_itae(BEARING, 2, limits, best, deadline)
+    assert itae_best.converged and limits.met_by(itae_best)
+    assert itae_best.itae < 0.9 * paper.itae  # clearly better than the article's design
+    # independently: a dense simulation gives the same ITAE, and no feasible small move of
+    # the gains (within the bounds) lowers the simulated ITAE
+    here = simulated_itae(BEARING, itae_best.gains)
+    assert_allclose(itae_best.itae, here, rtol=1e-4)
+    rng = np.random.default_rng(7)
+    for _ in range(8):
+        moved = {
+            n: min(max(v * math.exp(rng.uniform(-1e-2, 1e-2)), limits.lo[n]), limits.hi[n])
+            for n, v in itae_best.gains.items()
+        }
+        if limits.met_by(evaluate(BEARING, moved)):
+            assert simulated_itae(BEARING, moved) >= here * (1 - 1e-6)
+
+
+def test_control_effort_limit_holds_in_the_simulation() -> None:
+    d = paper_design(BEARING, 32.0, loops=3)
+    start = paper_gains(d)
+    free, _ = optimise(
+        BEARING, 3, bearing_limits(3, M_d=1.2, eta=100.0), starts_from(start), time.monotonic() + 60
+    )
+    assert free is not None
+    u_max = 100.0  # of the unconstrained optimum's ~1.4e4; holding x(inf) takes 20
+    assert evaluate(BEARING, free.gains, with_effort=True).u_peak > 100 * u_max
+    limits = bearing_limits(3, M_d=1.2, eta=100.0, u_max=u_max)
+    best, _ = optimise(BEARING, 3, limits, starts_from(start), time.monotonic() + 60)
+    assert best is not None and best.converged
+    assert best.ise >= free.ise  # the limit costs tracking
+    loop = closed_loop(BEARING, *best.gains.values())
+    claims = UnstableClaims(
+        best.ise,
+        best.M,
+        best.stability_degree,
+        loop.num[-1] / loop.den[-1],
+        1.2,
+        100.0,
+        u_peak=best.u_peak,
+        u_max=u_max,
+    )
+    v = verify_unstable(BEARING, best.gains, claims)
+    assert v.passed, v.checks
+    assert v.control_peak is not None
+    assert_allclose(v.control_peak, u_max, rtol=1e-3)  # active, and met

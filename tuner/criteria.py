@@ -17,6 +17,7 @@ from numpy.polynomial import polynomial as P
 
 __all__ = [
     "bounds_stable_set",
+    "companion",
     "eval_jw",
     "h2_squared",
     "lienard_chipart",
@@ -184,6 +185,21 @@ def local_maxima(num: Numeric, den: Numeric) -> list[tuple[float, float]]:
     return out
 
 
+def companion(num: Sequence[Any], den: Sequence[Any]) -> tuple[list[list[Any]], list[Any]]:
+    """(A, C) of the controllable canonical form of num/den strictly proper, with B = e_n:
+    x' = A x + B u, y = C x (generic)."""
+    lead = den[0]
+    a = [c / lead for c in den[1:]]
+    n = len(a)
+    b = list(num)[-n:] if len(num) >= n else [0.0] * (n - len(num)) + list(num)
+    A = [[0.0] * n for _ in range(n)]
+    for i in range(n - 1):
+        A[i][i + 1] = 1.0
+    for j in range(n):
+        A[n - 1][j] = -a[n - 1 - j]
+    return A, [c / lead for c in reversed(b)]
+
+
 def h2_squared(num: Sequence[Any], den: Sequence[Any]) -> Any:
     """The integral of y(t)^2 over t >= 0 for Y(s) = num(s)/den(s) strictly proper and stable
     (the ISE of an error whose transform is Y), from a Lyapunov equation.
@@ -192,18 +208,8 @@ def h2_squared(num: Sequence[Any], den: Sequence[Any]) -> Any:
     the Lyapunov equation is solved as its Kronecker linear system. Generic: floats give a
     float, CasADi SX coefficients an SX expression (the system is small, n <= 5).
     """
-    lead = den[0]
-    a = [c / lead for c in den[1:]]
-    n = len(a)
-    b = list(num)[-n:] if len(num) >= n else [0.0] * (n - len(num)) + list(num)
-    b = [c / lead for c in b]
-    # companion form: x' = A x + B u, A's last row -a_n .. -a_1, B = e_n, C = b reversed
-    A = [[0.0] * n for _ in range(n)]
-    for i in range(n - 1):
-        A[i][i + 1] = 1.0
-    for j in range(n):
-        A[n - 1][j] = -a[n - 1 - j]
-    C = list(reversed(b))
+    A, C = companion(num, den)
+    n = len(A)
     # (I kron A + A kron I) vec(P) = -vec(B B')
     size = n * n
     K = [[0.0] * size for _ in range(size)]

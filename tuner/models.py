@@ -124,6 +124,21 @@ class UnstableObjectSystem(_Request):
     k_oy: Magnitude = Field(description="object gain k_oy")
     k_oc: Magnitude = Field(description="position sensor gain k_oc")
     loops: Literal[2, 3] = Field(2, description="2: PD + P; 3: plus the integral regulator")
+    T_f: NonNegative = Field(
+        0.0,
+        description="derivative filter of the PD regulator, s: k_nd·(T_nd·p + 1)/(T_f·p + 1); "
+        "0 is the article's ideal PD",
+    )
+
+    @model_validator(mode="after")
+    def _filter_in_range(self) -> UnstableObjectSystem:
+        ratio = self.T_f / self.a0 ** (1.0 / 3.0)
+        if self.T_f and not 1 / MAX_SPREAD <= ratio <= MAX_SPREAD:
+            raise ValueError(
+                f"T_f/a0^(1/3) = {ratio:.3g}: the time constants may differ by at most a "
+                f"factor {MAX_SPREAD:g}"
+            )
+        return self
 
 
 System = Annotated[DriveSystem | UnstableObjectSystem, Field(discriminator="type")]
@@ -187,6 +202,12 @@ class Constraints(_Request):
     )
     eta: NonNegative = Field(
         0.0, description="stability degree η, 1/s: every closed-loop pole has Re <= -η"
+    )
+    u_max: Magnitude | None = Field(
+        None,
+        description="unstable object: largest |u(t)| of the PD regulator's output for a unit "
+        "set-point step (needs T_f > 0 with two loops: an ideal PD turns the step into an "
+        "impulse)",
     )
 
 
@@ -260,10 +281,19 @@ class TuneRequest(_Request):
                 raise ValueError(f"bounds: unknown gain {gain!r}; the gains are {list(names)}")
             if lo > hi:
                 raise ValueError(f"bounds: {gain} range [{lo}, {hi}] is empty")
+        if self.constraints.u_max is not None and not isinstance(self.system, UnstableObjectSystem):
+            raise ValueError("constraints.u_max applies to the unstable_object system only")
         if isinstance(self.system, UnstableObjectSystem):
             for gain in names:
                 if gain in self.bounds and self.bounds[gain][0] < 0:
                     raise ValueError(f"bounds: {gain} must be >= 0")
+            s = self.system
+            if self.constraints.u_max is not None and s.loops == 2 and s.T_f == 0:
+                raise ValueError(
+                    "constraints.u_max: with two loops and an ideal PD regulator (T_f = 0) a "
+                    "set-point step makes u an impulse k_nd·k_n·T_nd·δ(t), so no peak limit "
+                    "can hold; give the derivative filter T_f > 0"
+                )
             if not {"k_nd", "k_n"} <= set(self.bounds):
                 raise ValueError(
                     "bounds: give k_nd and k_n for the unstable object: its continuous model "
@@ -346,6 +376,11 @@ class StabilityRegionRequest(_Request):
                 raise ValueError("give T_nd and k_dif: the region is drawn for fixed values")
             if (self.k_nd is None) != (self.k_n is None):
                 raise ValueError("give both k_nd and k_n to locate a point, or neither")
+            if self.system.T_f:
+                raise ValueError(
+                    "system.T_f: the region of eq. 3 and T_u.gr are for the ideal PD regulator "
+                    "(T_f = 0)"
+                )
         return self
 
 
@@ -414,6 +449,11 @@ class Verification(_Result):
     M: float | None = Field(description="measured oscillation index (null when unstable)")
     M_frequency: float | None
     efficiency: float | None = Field(None, description="K_E measured from the simulations")
+    control_peak: float | None = Field(
+        None,
+        description="unstable object: simulated peak |u| of the regulator output for a unit "
+        "set-point step (null with an ideal PD in two loops: u is then an impulse)",
+    )
     step: StepMetrics | None = None
     article_conditions: list[ArticleCondition] = []
     series: dict[str, dict[str, list[float]]] = Field(

@@ -136,6 +136,10 @@ class SemiInfinite(Protocol):
     def tracked(self, x: np.ndarray) -> list[float]:
         """The peaks worth tracking at x."""
 
+    def refresh(self, x: np.ndarray) -> np.ndarray:
+        """The point to solve from at the start of a round: x itself, or x with variables of
+        the problem's own re-picked (``n_base`` may change with them)."""
+
     def worst(self, x: np.ndarray) -> tuple[float | None, ...]:
         """Per fixed set, a frequency where its constraint is violated at x (None: holds)."""
 
@@ -193,6 +197,8 @@ def exchange(
     for rounds in range(1, MAX_ROUNDS + 1):
         if time.monotonic() >= deadline:
             return ExchangeOutcome(x, False, True, rounds - 1, iterations)
+        x = problem.refresh(x)
+        n = problem.n_base
         sizes = tuple(len(s) for s in sets)
         lbx, ubx = problem.x_bounds(sizes[-1])
         start = np.concatenate([x, np.log(sets[-1])]) if sets[-1] else x

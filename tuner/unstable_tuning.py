@@ -1,8 +1,8 @@
 """Tuning and analysis of the unstable object (seed 001): the article's design beside the
 optimised one, both verified on the block diagram.
 
-Work in progress (issue 3): the ISE objective, Hurwitz with a stability degree, M and the
-gain bounds; the control-effort limit and ITAE are still to come.
+The objective is the ISE (or ITAE) of the normalised step error; the constraints Hurwitz
+with a stability degree, M <= M_d, the gain bounds and optionally the peak |u| <= u_max.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from tuner.models import (
     AnalyzeRequest,
     AnalyzeResult,
     ConstraintReport,
+    Constraints,
     ObjectiveValue,
     PaperResult,
     Pole,
@@ -29,7 +30,7 @@ from tuner.models import (
     UnstableRegionResult,
     Verification,
 )
-from tuner.reports import constraint_reports
+from tuner.reports import FEASIBILITY_RTOL, constraint_reports
 from tuner.systems import gain_names
 from tuner.systems import unstable as u
 from tuner.verify import UnstableClaims, verify_unstable
@@ -54,16 +55,26 @@ def default_bounds(
 
 
 def _object(system: UnstableObjectSystem) -> u.Object:
-    return u.Object(system.a0, system.a1, system.a2, system.k_oy, system.k_oc)
+    return u.Object(system.a0, system.a1, system.a2, system.k_oy, system.k_oc, system.T_f)
 
 
-def _claims(
-    obj: u.Object, design: u.Design, M_d: float | None, eta: float | None
-) -> UnstableClaims:
+def _claims(obj: u.Object, design: u.Design, limits: Constraints | None) -> UnstableClaims:
+    """The formulas' values; with ``limits`` the verification also checks them."""
     loop = u.loop_of(obj, design.gains)
     itae = design.itae if math.isfinite(design.itae) else None
+    u_peak = design.u_peak if math.isfinite(design.u_peak) else None
     static = loop.num[-1] / loop.den[-1]
-    return UnstableClaims(design.ise, design.M, design.stability_degree, static, M_d, eta, itae)
+    return UnstableClaims(
+        design.ise,
+        design.M,
+        design.stability_degree,
+        static,
+        limits.M_d if limits else None,
+        limits.eta if limits else None,
+        itae,
+        u_peak,
+        limits.u_max if limits else None,
+    )
 
 
 def _objective(name: str, design: u.Design) -> ObjectiveValue:
@@ -74,17 +85,31 @@ def _objective(name: str, design: u.Design) -> ObjectiveValue:
 def _reports(
     system: UnstableObjectSystem,
     design: u.Design,
-    eta: float,
-    M_d: float,
+    c: Constraints,
     bounds: dict[str, tuple[float, float]],
 ) -> list[ConstraintReport]:
     t0 = system.a0 ** (1.0 / 3.0)
     scales = {
         n: (t0 if n.startswith("T_") else max(abs(v), 1e-12)) for n, v in design.gains.items()
     }
-    return constraint_reports(
-        design.stability_degree, design.M, eta, M_d, 1.0 / t0, design.gains, bounds, scales
+    reports = constraint_reports(
+        design.stability_degree, design.M, c.eta, c.M_d, 1.0 / t0, design.gains, bounds, scales
     )
+    if c.u_max is not None:
+        peak = design.u_peak
+        reports.insert(
+            2,
+            ConstraintReport(
+                name="control effort |u|",
+                value=peak if math.isfinite(peak) else None,
+                limit=c.u_max,
+                satisfied=peak <= c.u_max * (1 + FEASIBILITY_RTOL),
+                active=peak >= c.u_max * (1 - 1e-5),
+                description="peak |u(t)| of the PD regulator's output for a unit set-point "
+                "step <= u_max",
+            ),
+        )
+    return reports
 
 
 def _verified(
@@ -94,44 +119,93 @@ def _verified(
     if not request.options.verify or not math.isfinite(design.ise):
         return None, 0.0
     t = time.perf_counter()
-    c = request.constraints
-    claims = _claims(obj, design, c.M_d if limits else None, c.eta if limits else None)
+    claims = _claims(obj, design, request.constraints if limits else None)
     v = verify_unstable(obj, design.gains, claims, request.options)
     return v, time.perf_counter() - t
 
 
+def _paper(
+    obj: u.Object,
+    system: UnstableObjectSystem,
+    request: TuneRequest,
+    bounds: dict[str, tuple[float, float]],
+) -> tuple[PaperResult, dict[str, float]]:
+    """The article's design with its verification, and its gains."""
+    hi = {n: b[1] for n, b in bounds.items()}
+    k = request.paper.k or min(hi["k_nd"], hi["k_n"])
+    d = u.paper_design(obj, k, request.paper.xi, system.loops, request.paper.t_u_factor)
+    gains = {"k_nd": d.k_nd, "k_n": d.k_n, "T_nd": d.T_nd, "k_dif": d.k_dif}
+    if d.T_u is not None:
+        gains["T_u"] = d.T_u
+    design = u.evaluate(
+        obj, gains, with_itae=request.objective.name == "itae", with_effort=_proper(system)
+    )
+    # the paper's design is reported whether or not it meets the limits: its verification
+    # checks the formulas, its constraint report the limits
+    verification, _ = _verified(obj, design, request, limits=False)
+    notes = [
+        "eq. 7 at the smallest relative error (Δ = 0): T_nd = -1/p of a stable pole of the "
+        "object, whose zero then cancels it",
+        "eq. 9 takes k_p2 - 1 ≈ k_p2: the exact damping of eq. 8 is "
+        f"ξ·sqrt(k_p2/(k_p2 - 1)) = {d.xi_eq8:.6g}",
+    ]
+    if system.T_f:
+        notes.append("the article's formulas are for the ideal PD: they ignore T_f")
+    paper = PaperResult(
+        gains=gains,
+        objective=_objective(request.objective.name, design),
+        constraints=_reports(system, design, request.constraints, bounds),
+        verification=verification,
+        notes=notes,
+    )
+    return paper, gains
+
+
+def _proper(system: UnstableObjectSystem) -> bool:
+    """Whether u/x_set is proper (a finite peak |u|): not with an ideal PD in two loops."""
+    return system.loops == 3 or system.T_f > 0
+
+
+def _infeasibility(system: UnstableObjectSystem, c: Constraints, hi: dict[str, float]) -> str:
+    """The reason no gains within the bounds can meet the limits, when one is exact."""
+    ko = system.k_oy * system.k_oc
+    k_p2_max = hi["k_nd"] * hi["k_n"] * ko
+    if c.M_d < 1:
+        return "M >= 1 for every gain (M is normalised by |W(0)|), so M_d < 1 cannot hold"
+    if k_p2_max <= 1:
+        return (
+            f"k_p2 = k_n·k_nd·k_oy·k_oc <= {k_p2_max:.6g} within the bounds, but stability "
+            "needs k_p2 > 1 (eq. 3)"
+        )
+    if c.u_max is not None:
+        # holding x(inf) against the unstable object takes u(inf) = -x(inf)/k_oy, and
+        # x(inf) = k_p2/(k_oc*(k_p2 - 1)) in two loops, 1/k_oc in three
+        hold = 1.0 / ko if system.loops == 3 else k_p2_max / ((k_p2_max - 1) * ko)
+        if c.u_max < hold * (1 - 1e-12):
+            return (
+                f"holding the set point takes |u(∞)| >= {hold:.6g} within the bounds "
+                f"(|u(∞)| = x(∞)/k_oy), above u_max = {c.u_max:g}"
+            )
+    return ""
+
+
 def tune(request: TuneRequest, system: UnstableObjectSystem) -> TuneResult:
-    """The least-ISE gains within the bounds, beside the article's design."""
+    """The least-ISE (or ITAE) gains within the limits, beside the article's design."""
     t_start = time.perf_counter()
     deadline = time.monotonic() + request.options.max_wall_time
     obj = _object(system)
     c = request.constraints
     bounds = default_bounds(system, dict(request.bounds))
-    lo = {n: b[0] for n, b in bounds.items()}
-    hi = {n: b[1] for n, b in bounds.items()}
-    k = request.paper.k or min(hi["k_nd"], hi["k_n"])
-    paper, starts = None, []
+    limits = u.Limits(
+        lo={n: b[0] for n, b in bounds.items()},
+        hi={n: b[1] for n, b in bounds.items()},
+        M_d=c.M_d,
+        eta=c.eta,
+        u_max=c.u_max,
+    )
+    paper = None
     try:
-        d = u.paper_design(obj, k, request.paper.xi, system.loops, request.paper.t_u_factor)
-        pg = {"k_nd": d.k_nd, "k_n": d.k_n, "T_nd": d.T_nd, "k_dif": d.k_dif}
-        if d.T_u is not None:
-            pg["T_u"] = d.T_u
-        paper_design = u.evaluate(obj, pg, with_itae=request.objective.name == "itae")
-        # the paper's design is reported whether or not it meets the limits: its
-        # verification checks the formulas, its constraint report the limits
-        verification, _ = _verified(obj, paper_design, request, limits=False)
-        paper = PaperResult(
-            gains=pg,
-            objective=_objective(request.objective.name, paper_design),
-            constraints=_reports(system, paper_design, c.eta, c.M_d, bounds),
-            verification=verification,
-            notes=[
-                "eq. 7 at the smallest relative error (Δ = 0): T_nd = -1/p of a stable pole "
-                "of the object, whose zero then cancels it",
-                "eq. 9 takes k_p2 - 1 ≈ k_p2: the exact damping of eq. 8 is "
-                f"ξ·sqrt(k_p2/(k_p2 - 1)) = {d.xi_eq8:.6g}",
-            ],
-        )
+        paper, pg = _paper(obj, system, request, bounds)
         starts = [
             pg,
             pg | {"k_dif": 2 * pg["k_dif"]},
@@ -139,44 +213,42 @@ def tune(request: TuneRequest, system: UnstableObjectSystem) -> TuneResult:
             pg | {"T_nd": 1.5 * pg["T_nd"]},
         ]
     except (ValueError, ArithmeticError):  # the article's synthesis does not apply
-        starts = [{n: math.sqrt(max(lo[n], 1e-12 * hi[n]) * hi[n]) for n in bounds}]
-    best, totals = u.optimise(obj, system.loops, lo, hi, c.M_d, c.eta, starts, deadline)
+        starts = [
+            {n: math.sqrt(max(limits.lo[n], 1e-12 * limits.hi[n]) * limits.hi[n]) for n in bounds}
+        ]
+    reason = _infeasibility(system, c, limits.hi)
+    best, totals = None, u.ExchangeTotals(0, 0, 0, 0)
+    if not reason:
+        best, totals = u.optimise(obj, system.loops, limits, starts, deadline)
     unconverged = (
         "no local solve converged; the gains are the best start point (the article's design, "
         "if it meets the constraints)"
     )
-    if best is not None and request.objective.name == "itae":  # from the ISE optimum
-        ise_optimum = best
-        best = u.refine_itae(obj, lo, hi, c.M_d, c.eta, best, deadline)
-        best = replace(best, converged=best.converged and ise_optimum.converged)
+    iterations = totals.iterations
+    if best is not None and request.objective.name == "itae":
+        # a local descent, from the ISE optimum and from the article's design
+        seeds = [best]
+        if paper is not None:
+            article = u.evaluate(obj, starts[0], with_effort=limits.u_max is not None)
+            seeds += [article] if limits.met_by(article) else []
+        descents = [u.optimise_itae(obj, system.loops, limits, d, deadline) for d in seeds]
+        iterations += sum(n for _, n in descents)
+        best = min((d for d, _ in descents), key=lambda d: d.itae)
         unconverged = (
-            "the ITAE search stopped before its tolerance (budget or time): the gains are the "
-            "best found, not a certified optimum"
+            "the ITAE descent stopped before a local solve stayed at its start (time budget "
+            "or no further decrease): the gains are the best found, not a certified optimum"
         )
-    solve_time = time.perf_counter() - t_start
     stats = dict(
         starts=len(starts),
         starts_converged=totals.converged,
         starts_agreed=totals.agreed,
         exchange_rounds=totals.rounds,
-        iterations=totals.iterations,
-        solve_time=solve_time,
+        iterations=iterations,
+        solve_time=time.perf_counter() - t_start,
     )
     if best is None:
-        k_p2_max = hi["k_nd"] * hi["k_n"] * system.k_oy * system.k_oc
-        if c.M_d < 1:
-            status, message = (
-                "infeasible",
-                "M >= 1 for every gain (M is normalised by |W(0)|), so M_d < 1 cannot hold",
-            )
-        elif k_p2_max <= 1:
-            status, message = (
-                "infeasible",
-                (
-                    f"k_p2 = k_n·k_nd·k_oy·k_oc <= {k_p2_max:.6g} within the bounds, but stability "
-                    "needs k_p2 > 1 (eq. 3)"
-                ),
-            )
+        if reason:
+            status, message = "infeasible", reason
         elif time.monotonic() >= deadline:
             status, message = "timeout", "the time budget ran out"
         else:
@@ -193,15 +265,18 @@ def tune(request: TuneRequest, system: UnstableObjectSystem) -> TuneResult:
             verification=None,
             solver=SolverStats(**stats, verify_time=0.0),
         )
+    if math.isnan(best.u_peak) and _proper(system):
+        best = replace(best, u_peak=u.evaluate(obj, best.gains, with_effort=True).u_peak)
     verification, verify_time = _verified(obj, best, request, limits=True)
-    reports = _reports(system, best, c.eta, c.M_d, bounds)
+    reports = _reports(system, best, c, bounds)
     active = [r.name for r in reports if r.active]
     status, message = (
         "optimal",
         "optimal gains found" + (f"; active: {', '.join(active)}" if active else ""),
     )
     if not best.converged:
-        status, message = "failed", unconverged
+        status = "timeout" if time.monotonic() >= deadline else "failed"
+        message = unconverged
     if verification is not None and not verification.passed:
         status = "failed"
         message = "the independent verification failed: " + ", ".join(
@@ -226,13 +301,13 @@ def analyze(request: AnalyzeRequest, system: UnstableObjectSystem) -> AnalyzeRes
     obj = _object(system)
     gains = dict(request.gains)
     name = request.objective.name if request.objective is not None else "ise"
-    design = u.evaluate(obj, gains, with_itae=name == "itae")
+    design = u.evaluate(obj, gains, with_itae=name == "itae", with_effort=_proper(system))
     loop = u.loop_of(obj, gains)
     roots = np.roots(np.asarray(loop.den, dtype=float))
     c = request.constraints
     verification = None
     if request.options.verify:
-        claims = _claims(obj, design, None, None)
+        claims = _claims(obj, design, None)
         verification = verify_unstable(obj, gains, claims, request.options)
     stable = design.stability_degree > 0
     return AnalyzeResult(
@@ -244,7 +319,7 @@ def analyze(request: AnalyzeRequest, system: UnstableObjectSystem) -> AnalyzeRes
         M=design.M if stable else None,
         M_frequency=None,
         objective=_objective(name, design) if stable else ObjectiveValue(name=name, value=None),
-        constraints=_reports(system, design, c.eta, c.M_d, {}),
+        constraints=_reports(system, design, c, {}),
         verification=verification,
     )
 

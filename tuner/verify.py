@@ -15,18 +15,20 @@ from dataclasses import dataclass
 
 import control as ct
 import numpy as np
+from scipy.linalg import matrix_balance
 from scipy.optimize import minimize_scalar
 
 from tuner.models import Check, DriveSystem, Options, Pole, StepMetrics, Verification
 from tuner.systems import drive
 from tuner.systems.unstable import Object
+from tuner.timedomain import PIECE_STEPS, time_pieces
 
 __all__ = [
     "Claims",
     "UnstableClaims",
     "drive_loop",
     "step_metrics",
-    "unstable_loop",
+    "unstable_loops",
     "verify_drive",
     "verify_unstable",
 ]
@@ -282,7 +284,7 @@ def verify_drive(
     )
 
 
-# --- seed 001: the unstable object (work in progress, issue 3) --------------------------------
+# --- seed 001: the unstable object --------------------------------------------------------------
 
 ISE_RTOL = 1e-2  # simulated ISE against claimed (1 %)
 
@@ -298,18 +300,95 @@ class UnstableClaims:
     M_d: float | None = None
     eta: float | None = None
     itae: float | None = None  # of the same error, when it is the objective
+    u_peak: float | None = None  # peak |u| for a unit set-point step (None: not finite)
+    u_max: float | None = None
 
 
-def unstable_loop(obj: Object, gains: dict[str, float]) -> ct.TransferFunction:
-    """x/x_set of Fig. 1 (or Fig. 2 with T_u) by transfer-function algebra of its blocks."""
-    s = ct.tf("s")
-    plant = ct.tf([obj.k_oy], [obj.a0, obj.a1, obj.a2, -1.0])
-    pd = gains["k_nd"] * (gains["T_nd"] * s + 1)
-    inner = ct.feedback(pd * plant, obj.k_oc * gains["k_dif"] * s)  # derivative feedback of k_oc*x
-    loop = ct.feedback(gains["k_n"] * inner, obj.k_oc)  # P regulator on x_set - k_oc*x
-    if "T_u" in gains:  # the integral regulator in front, on x_set - k_oc*x again
-        loop = ct.feedback(loop / (gains["T_u"] * s), obj.k_oc)
-    return loop  # no minreal: a pole that the PD zero cancels is still a pole of the loop
+def unstable_loops(obj: Object, gains: dict[str, float]) -> ct.InputOutputSystem:
+    """Fig. 1 (or Fig. 2 with T_u) interconnected from its blocks; outputs x and u (the PD
+    regulator's output), inputs x_set and, with two loops, its derivative x_set'.
+
+    The object a0*x^(3) + a1*x'' + a2*x' - x = k_oy*u has x, x', x'' as outputs, so the PD
+    regulator k_nd*(v + T_nd*v') on v = k_n*(x_set - k_oc*x) - k_dif*k_oc*x' is a static
+    block (with the filter: T_f*u' + u = k_nd*(v + T_nd*v')). With two loops the set point's
+    derivative is an input of its own, so an ideal PD needs no improper block: a step of
+    x_set comes with a unit impulse of x_set'. With three, T_u*q' = x_set - k_oc*x feeds
+    the two-loop system with q and q'.
+    """
+    a0, a1, a2 = obj.a0, obj.a1, obj.a2
+    plant = ct.ss(
+        [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0 / a0, -a2 / a0, -a1 / a0]],
+        [[0.0], [0.0], [obj.k_oy / a0]],
+        np.eye(3),
+        np.zeros((3, 1)),
+        inputs=["u"],
+        outputs=["x", "xd", "xdd"],
+        name="object",
+    )
+    k_nd, k_n, T_nd, k_dif = gains["k_nd"], gains["k_n"], gains["T_nd"], gains["k_dif"]
+    # v and v' as rows over the regulator's inputs (r, rd, x, xd, xdd)
+    v = np.array([k_n, 0.0, -k_n * obj.k_oc, -k_dif * obj.k_oc, 0.0])
+    vd = np.array([0.0, k_n, 0.0, -k_n * obj.k_oc, -k_dif * obj.k_oc])
+    row = k_nd * (v + T_nd * vd)
+    io = {"inputs": ["r", "rd", "x", "xd", "xdd"], "outputs": ["u"], "name": "pd"}
+    if obj.T_f > 0:
+        pd = ct.ss([[-1.0 / obj.T_f]], [row / obj.T_f], [[1.0]], np.zeros((1, 5)), **io)
+    else:
+        pd = ct.ss(np.zeros((0, 0)), np.zeros((0, 5)), np.zeros((1, 0)), [row], **io)
+    if "T_u" not in gains:
+        return ct.interconnect([plant, pd], inputs=["r", "rd"], outputs=["x", "u"])
+    T_u = gains["T_u"]
+    integral = ct.ss(
+        [[0.0]],
+        [[1.0 / T_u, -obj.k_oc / T_u]],
+        [[1.0], [0.0]],
+        [[0.0, 0.0], [1.0 / T_u, -obj.k_oc / T_u]],
+        inputs=["x_set", "x"],
+        outputs=["r", "rd"],
+        name="integral",
+    )
+    return ct.interconnect([plant, pd, integral], inputs=["x_set"], outputs=["x", "u"])
+
+
+def _set_point_step(
+    loop: ct.InputOutputSystem, poles: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """t, x(t) and u(t) for a unit step of x_set (None for u when it is an impulse), until
+    the slowest mode has decayed by e^-20: python-control's exact state transitions over
+    uniform pieces whose step grows as the fast modes die out. With two loops the impulse of
+    x_set' enters as the state it leaves behind.
+    """
+    # in a diagonally balanced realisation: the object's phase variables x, x', x'' span
+    # many decades, and their rounding would excite a slow mode that a zero nearly cancels
+    A, B, C, D = (np.asarray(m) for m in (loop.A, loop.B, loop.C, loop.D))
+    A, (scale, _) = matrix_balance(A, permute=False, separate=True)
+    B, C = B / scale[:, None], C * scale[None, :]
+    loop = ct.ss(A, B, C, D)
+    state = B[:, 1].copy() if loop.ninputs == 2 else np.zeros(B.shape[0])
+    t_parts, y_parts = [], []
+    for start, step in time_pieces(poles, 20.0 / float(-np.max(poles.real))):
+        local = np.arange(PIECE_STEPS + 1) * step
+        U = np.zeros((loop.ninputs, len(local)))
+        U[0] = 1.0
+        r = ct.forced_response(loop, T=local, U=U, X0=state, return_x=True)
+        t_parts.append(start + local[:-1])
+        y_parts.append(np.asarray(r.outputs)[:, :-1])
+        state = np.asarray(r.states)[:, -1]
+    y = np.concatenate(y_parts, axis=1)
+    impulsive_u = loop.ninputs == 2 and D[1, 1] != 0.0
+    return np.concatenate(t_parts), y[0], None if impulsive_u else y[1]
+
+
+def _simulated_check(name: str, claimed: float, measured: float, detail: str) -> Check:
+    """A formula's value against its value from the simulation (1 %)."""
+    return Check(
+        name=name,
+        passed=abs(measured - claimed) <= ISE_RTOL * abs(claimed),
+        claimed=claimed,
+        measured=measured,
+        tolerance=ISE_RTOL,
+        detail=detail,
+    )
 
 
 def verify_unstable(
@@ -317,14 +396,20 @@ def verify_unstable(
 ) -> Verification:
     """Check the claims about a design on the loop rebuilt from its blocks, and simulate it."""
     options = options or Options()
-    loop = unstable_loop(obj, gains)
+    loop = unstable_loops(obj, gains)
     poles = np.asarray(loop.poles())
     degree = float(-np.max(poles.real))
     stable = degree > 0
+
+    def response(w: np.ndarray) -> np.ndarray:
+        """(x/x_set, u/x_set) at jw: with two loops x_set' enters as jw*x_set."""
+        h = np.asarray(loop(1j * w))
+        return h[:, 0] + (1j * w * h[:, 1] if loop.ninputs == 2 else 0.0)
+
     peak_check, M, w_M = _peak_check(
-        lambda w: np.asarray(loop(1j * w)), poles, claims.M, claims.M_d, "|W(jw)|/|W(0)|"
+        lambda w: response(w)[0], poles, claims.M, claims.M_d, "|W(jw)|/|W(0)|"
     )
-    static = float(np.real(loop(0)))
+    static = float(np.real(response(np.array([0.0]))[0][0]))
     checks = [
         _degree_check(degree, claims.stability_degree, claims.eta),
         Check(
@@ -338,41 +423,55 @@ def verify_unstable(
         peak_check,
     ]
     step = None
+    u_peak = None
     series: dict[str, dict[str, list[float]]] = {}
     if stable:
-        # the step response is exact at the samples; the grid serves the ISE quadrature
-        fastest = float(np.max(np.abs(poles)))
-        horizon = 20.0 / degree
-        n = int(min(max(20 * horizon * fastest, 20_000), 400_000))
-        t = np.linspace(0.0, horizon, n + 1)
-        x = np.asarray(ct.step_response(loop, t).outputs).ravel()
+        t, x, u = _set_point_step(loop, poles)
         error = 1.0 - x / static
-        measured_ise = float(np.trapezoid(error**2, t))
         checks.append(
-            Check(
-                name="ISE of the normalised step error",
-                passed=abs(measured_ise - claims.ise) <= ISE_RTOL * claims.ise,
-                claimed=claims.ise,
-                measured=measured_ise,
-                tolerance=ISE_RTOL,
-                detail="trapezoidal integral of (1 - x/x(inf))^2 over the simulated step",
+            _simulated_check(
+                "ISE of the normalised step error",
+                claims.ise,
+                float(np.trapezoid(error**2, t)),
+                "trapezoidal integral of (1 - x/x(inf))^2 over the simulated step",
             )
         )
         if claims.itae is not None:
-            measured_itae = float(np.trapezoid(t * np.abs(error), t))
             checks.append(
-                Check(
-                    name="ITAE of the normalised step error",
-                    passed=abs(measured_itae - claims.itae) <= ISE_RTOL * claims.itae,
-                    claimed=claims.itae,
-                    measured=measured_itae,
-                    tolerance=ISE_RTOL,
-                    detail="trapezoidal integral of t·|1 - x/x(inf)| over the simulated step",
+                _simulated_check(
+                    "ITAE of the normalised step error",
+                    claims.itae,
+                    float(np.trapezoid(t * np.abs(error), t)),
+                    "trapezoidal integral of t·|1 - x/x(inf)| over the simulated step",
                 )
             )
+        columns = {"x": x, "error": error}
+        if u is not None:
+            u_peak = float(np.max(np.abs(u)))
+            columns["u"] = u
+            if claims.u_peak is not None:
+                checks.append(
+                    _simulated_check(
+                        "peak |u| of the regulator output",
+                        claims.u_peak,
+                        u_peak,
+                        "largest |u| over the simulated set-point step",
+                    )
+                )
+            if claims.u_max is not None:
+                checks.append(
+                    Check(
+                        name="control effort limit",
+                        passed=u_peak <= claims.u_max * (1 + ISE_RTOL),
+                        claimed=claims.u_max,
+                        measured=u_peak,
+                        tolerance=ISE_RTOL,
+                        detail="simulated peak |u| <= u_max",
+                    )
+                )
         step = step_metrics(t, x, static, options.settling_band)
         if options.series:
-            series["step"] = _sampled(t, x=x, error=error)
+            series["step"] = _sampled(t, **columns)
     return Verification(
         passed=all(c.passed for c in checks),
         checks=checks,
@@ -381,5 +480,6 @@ def verify_unstable(
         M=M if math.isfinite(M) else None,
         M_frequency=w_M if math.isfinite(w_M) else None,
         step=step,
+        control_peak=u_peak,
         series=series,
     )

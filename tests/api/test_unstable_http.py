@@ -75,6 +75,22 @@ BAD = [
         "body",
     ),
     (
+        "u_max with an ideal PD in two loops",
+        tune_body(2, constraints={"u_max": 100.0}),
+        "body",
+    ),
+    (
+        "u_max for the drive",
+        {
+            "system": {"type": "drive", "tau": 0.05, "tau_m": 0.2, "r_over_s": 1.0},
+            "objective": {"name": "efficiency", "omega": 1.0},
+            "constraints": {"u_max": 1.0},
+        },
+        "body",
+    ),
+    ("negative T_f", tune_body(2) | {"system": BEARING | {"T_f": -1e-4}}, "body.system.T_f"),
+    ("huge T_f", tune_body(2) | {"system": BEARING | {"T_f": 1e4}}, "body.system"),
+    (
         "ise for the drive",
         {
             "system": {"type": "drive", "tau": 0.05, "tau_m": 0.2, "r_over_s": 1.0},
@@ -120,14 +136,30 @@ def test_stability_region_of_the_bearing(client: httpx.Client) -> None:
     assert max_re(1.01 * t_gr) < 0 < max_re(0.99 * t_gr)
 
 
+def test_control_effort_limit(client: httpx.Client) -> None:
+    body = tune_body(3, constraints={"M_d": 1.2, "eta": 100.0, "u_max": 100.0})
+    r = client.post("/v1/tune", json=body | {"options": {"series": True}})
+    assert r.status_code == 200
+    result = r.json()
+    assert result["status"] == "optimal", result["message"]
+    effort = next(c for c in result["constraints"] if c["name"] == "control effort |u|")
+    assert effort["active"] and effort["value"] <= 100.0 * (1 + 1e-6)
+    v = result["verification"]
+    assert v["passed"] and v["control_peak"] <= 100.0 * (1 + 1e-3)
+    assert max(abs(u) for u in v["series"]["step"]["u"]) <= 100.0 * (1 + 1e-3)
+    # the article's design needs far more
+    assert result["paper"]["verification"]["control_peak"] > 1000.0
+
+
 @pytest.mark.parametrize(
     "extra",
     [
         {},
         {"T_nd": 0.003, "k_dif": 0.03, "k_range": [0, 10]},
         {"T_nd": 0.003, "k_dif": 0.03, "eta": 1.0},
+        {"T_nd": 0.003, "k_dif": 0.03, "system": BEARING | {"T_f": 1e-4}},
     ],
-    ids=["no T_nd, k_dif", "a drive field", "eta"],
+    ids=["no T_nd, k_dif", "a drive field", "eta", "a derivative filter"],
 )
 def test_stability_region_bad_input(client: httpx.Client, extra: dict[str, Any]) -> None:
     r = client.post("/v1/stability-region", json={"system": BEARING} | extra)
@@ -179,11 +211,7 @@ def test_itae_beside_the_paper(client: httpx.Client) -> None:
     )
     assert r.status_code == 200
     body = r.json()
-    # the derivative-free ITAE search does not yet certify its constrained optimum: the
-    # answer says so, and its gains are verified and better than the paper's
-    assert body["status"] in ("optimal", "failed")
-    if body["status"] == "failed":
-        assert "not a certified optimum" in body["message"]
+    assert body["status"] == "optimal", body["message"]  # a KKT point of the exact ITAE
     checks = {c["name"]: c for c in body["verification"]["checks"]}
     assert body["verification"]["passed"] is True
     assert (
@@ -198,6 +226,9 @@ def test_itae_beside_the_paper(client: httpx.Client) -> None:
     [
         ({"constraints": {"M_d": 0.9}}, "M_d < 1"),
         ({"bounds": {"k_nd": [0.1, 1.0], "k_n": [0.1, 1.0]}}, "k_p2"),
+        # holding x(inf) = 1/k_oc against the unstable object takes |u| = 1/(k_oy k_oc) = 20
+        ({"system": BEARING | {"loops": 3}, "constraints": {"u_max": 19.0}}, "|u(∞)|"),
+        ({"system": BEARING | {"T_f": 1e-4}, "constraints": {"u_max": 19.0}}, "|u(∞)|"),
     ],
 )
 def test_impossible_problems_are_infeasible(

@@ -375,6 +375,9 @@ class DriveFormulation:
         loop = self._loop(x)
         return resonances(loop.num, loop.den, self.M_d, (grid[0], grid[-1]))
 
+    def refresh(self, x: np.ndarray) -> np.ndarray:
+        return x
+
     def scan_starts(self, n: int, least_M: bool = False) -> list[tuple[float, float]]:
         """Start points from a coarse scan of the whole box, best first, in distinct places.
 

@@ -1,7 +1,8 @@
 """Seed 001: two- and three-loop control of an unstable third-order object.
 
-Work in progress (issue 3): the closed loops and the article's closed-form synthesis; the
-optimiser and the API come next. Not yet part of the public request models.
+The closed loops, the article's closed-form synthesis, the optimisation problem (ISE or
+ITAE of the step error under stability degree, M, gain bounds and a control-effort limit)
+and the stability region in the (k_nd, k_n) plane.
 
 Object W_oy = k_oy / (a0*p^3 + a1*p^2 + a2*p - 1) with position sensor k_oc. Inner loop: PD
 regulator k_nd*(T_nd*p + 1) with the derivative feedback k_dif*p of the measured position;
@@ -13,7 +14,8 @@ k_p1 = k_nd*k_oy*k_dif*k_oc and k_p2 = k_n*k_nd*k_oy*k_oc:
     D2 = a0*p^3 + (a1 + k_p1*T_nd)*p^2 + (a2 + k_p1 + k_p2*T_nd)*p + (k_p2 - 1)      (eq. 2)
     W3 = (T_nd*p + 1) / (k_oc*D3),   D3 = D2*T_u*p/k_p2 + T_nd*p + 1
 
-(D3 is the article's fourth-order denominator, written as that product.)
+(D3 is the article's fourth-order denominator, written as that product.) A derivative
+filter T_f > 0 (not in the article) makes the PD regulator k_nd*(T_nd*p + 1)/(T_f*p + 1).
 """
 
 from __future__ import annotations
@@ -26,9 +28,8 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-from scipy import signal
-from scipy.optimize import minimize
 
+from tuner import timedomain as td
 from tuner.criteria import (
     bounds_stable_set,
     h2_squared,
@@ -39,23 +40,26 @@ from tuner.criteria import (
     poly_mul,
     poly_shift,
 )
-from tuner.solver import NlpSpec, exchange, peak_rows, resonances
+from tuner.solver import MAX_TRACKED, TRACK_FRACTION, NlpSpec, exchange, peak_rows, resonances
 
 __all__ = [
     "Design",
+    "Limits",
     "Loop",
     "Object",
     "PaperDesign",
     "UnstableFormulation",
     "closed_loop",
+    "control_deviation",
+    "control_peak",
+    "error_transform",
     "evaluate",
     "ise",
     "itae",
     "loop_of",
     "optimise",
+    "optimise_itae",
     "paper_design",
-    "refine_itae",
-    "step_error",
     "t_u_boundary",
 ]
 
@@ -65,13 +69,15 @@ GAINS_THREE_LOOP = (*GAINS_TWO_LOOP, "T_u")
 
 @dataclass(frozen=True)
 class Object:
-    """The unstable object and its sensor (floats, or CasADi symbols inside the NLP)."""
+    """The unstable object, its sensor and the PD regulator's derivative filter T_f
+    (floats, or CasADi symbols inside the NLP; T_f = 0 is the article's ideal PD)."""
 
     a0: Any
     a1: Any
     a2: Any
     k_oy: Any
     k_oc: Any
+    T_f: Any = 0.0
 
     @property
     def time_scale(self) -> float:
@@ -81,7 +87,7 @@ class Object:
     def in_time_scale(self) -> Object:
         """The same object with time in units of time_scale (a0 becomes 1)."""
         t0 = self.time_scale
-        return Object(1.0, self.a1 / t0**2, self.a2 / t0, self.k_oy, self.k_oc)
+        return Object(1.0, self.a1 / t0**2, self.a2 / t0, self.k_oy, self.k_oc, self.T_f / t0)
 
 
 @dataclass(frozen=True)
@@ -96,12 +102,16 @@ class Loop:
 def closed_loop(
     obj: Object, k_nd: Any, k_n: Any, T_nd: Any, k_dif: Any, T_u: Any | None = None
 ) -> Loop:
-    """W2 (T_u None) or W3, and the regulator output, from the article's eqs 2 and W3."""
-    k_p1 = k_nd * obj.k_oy * k_dif * obj.k_oc
+    """W2 (T_u None) or W3, and the regulator output, from the article's eqs 2 and W3.
+
+    With the filter the regulator is k_nd*(T_nd*p + 1)/(T_f*p + 1) and D2 becomes
+    (a0*p^3 + a1*p^2 + a2*p - 1)*(T_f*p + 1) + k_nd*k_oy*k_oc*(T_nd*p + 1)*(k_dif*p + k_n).
+    """
     k_p2 = k_n * k_nd * obj.k_oy * obj.k_oc
-    d2 = [obj.a0, obj.a1 + k_p1 * T_nd, obj.a2 + k_p1 + k_p2 * T_nd, k_p2 - 1.0]
-    zero = [T_nd, 1.0]
     plant = [obj.a0, obj.a1, obj.a2, -1.0]
+    zero = [T_nd, 1.0]
+    feedback = [c * k_nd * obj.k_oy * obj.k_oc for c in poly_mul(zero, [k_dif, k_n])]
+    d2 = poly_add(poly_mul(plant, [obj.T_f, 1.0]), feedback)
     num = [k_p2 * c / obj.k_oc for c in zero]
     # W3 = (T_nd p + 1)/(k_oc D3), with numerator and denominator multiplied by k_p2
     den = d2 if T_u is None else poly_add(poly_mul(d2, [T_u, 0.0]), [k_p2 * c for c in zero])
@@ -117,32 +127,48 @@ def loop_of(obj: Object, gains: dict[str, float]) -> Loop:
     )
 
 
-def ise(loop: Loop) -> Any:
-    """ISE of the normalised step error e(t) = 1 - x(t)/x(inf), exactly (generic).
+def error_transform(loop: Loop) -> tuple[list[Any], list[Any]]:
+    """(num, den) of E(s), the transform of the normalised step error e = 1 - x/x(inf)
+    (generic; e(0) = 1).
 
     E(s) = (W(0)*D(s) - N(s)) / (W(0)*s*D(s)); the numerator vanishes at s = 0, so dropping
     its constant term divides it by s.
     """
     w0 = loop.num[-1] / loop.den[-1]
     error_num = poly_add([w0 * c for c in loop.den], [-c for c in loop.num])[:-1]
-    return h2_squared(error_num, [w0 * c for c in loop.den])
+    return error_num, [w0 * c for c in loop.den]
 
 
-def step_error(loop: Loop, points: int) -> tuple[np.ndarray, np.ndarray]:
-    """(t, e) of the normalised step error e = 1 - x/x(inf), from the exact step response
-    (the state transition over each sample is exact) until the slowest pole has decayed."""
-    num = np.asarray(loop.num, dtype=float)
-    den = np.asarray(loop.den, dtype=float)
-    poles = np.roots(den)
-    t = np.linspace(0.0, 25.0 / float(-np.max(poles.real)), points + 1)
-    _, y = signal.step((num, den), T=t)
-    return t, 1.0 - np.asarray(y) * den[-1] / num[-1]
+def control_deviation(loop: Loop) -> tuple[list[Any], Any] | None:
+    """(num, u(inf)) such that u(t) - u(inf) is the impulse response of num/den, for a unit
+    set-point step; None when u/x_set is improper (an ideal PD regulator turns the step into
+    an impulse in u, so no peak limit can hold)."""
+    if len(loop.control_num) > len(loop.den):
+        return None
+    u_inf = loop.control_num[-1] / loop.den[-1]
+    return poly_add(loop.control_num, [-u_inf * c for c in loop.den])[:-1], u_inf
 
 
-def itae(loop: Loop, points: int = 20_000) -> float:
-    """ITAE, the integral of t*|e(t)| of the normalised step error (trapezoidal rule)."""
-    t, e = step_error(loop, points)
-    return float(np.trapezoid(t * np.abs(e), t))
+def ise(loop: Loop) -> Any:
+    """ISE of the normalised step error, exactly from a Lyapunov equation (generic)."""
+    return h2_squared(*error_transform(loop))
+
+
+def itae(loop: Loop) -> float:
+    """ITAE, the integral of t*|e(t)| of the normalised step error, exact between its sign
+    changes."""
+    num, den = error_transform(loop)
+    return td.itae([float(c) for c in num], [float(c) for c in den])
+
+
+def control_peak(loop: Loop) -> float:
+    """The largest |u(t)| of the regulator output for a unit set-point step (inf for an
+    ideal PD regulator in the two-loop system)."""
+    deviation = control_deviation(loop)
+    if deviation is None:
+        return math.inf
+    num, u_inf = deviation
+    return td.peak_abs([float(c) for c in num], [float(c) for c in loop.den], float(u_inf))[0]
 
 
 def t_u_boundary(obj: Object, k_nd: float, k_n: float, T_nd: float, k_dif: float) -> float:
@@ -216,71 +242,172 @@ def paper_design(
     )
 
 
-# --- the optimisation problem (work in progress) ---------------------------------------------
+# --- the optimisation problem ----------------------------------------------------------------
 
 MARGIN = 1e-5  # extra stability degree in the NLP, in units of 1/time_scale
 EXCHANGE_TOL = 1e-7
+LIMIT_RTOL = 1e-6  # a design meets M_d and u_max within this
 TINY = 1e-30
+TIME_SLOTS = 4
+MAX_CROSSINGS = 12  # sign changes of e followed by the ITAE objective
+ITAE_ROUNDS = 30
+ITAE_TRUST_RADIUS = 0.25  # initial half-width of the trust box, in log-gains
+ITAE_TAIL = 1e-6  # lobes of t*|e| adding up to less than this (relative) are merged
+
+
+@dataclass(frozen=True)
+class Design:
+    """A design with its exact values: ISE and ITAE (s, s^2), M, the stability degree (1/s)
+    and the peak |u| for a unit set-point step."""
+
+    gains: dict[str, float]
+    ise: float
+    M: float
+    stability_degree: float
+    converged: bool = False  # the end point of a converged local solve
+    itae: float = math.nan  # computed on request
+    u_peak: float = math.nan  # computed on request
+
+
+@dataclass(frozen=True)
+class Limits:
+    """What a design must meet: the gain box, M_d, eta and optionally u_max."""
+
+    lo: dict[str, float]
+    hi: dict[str, float]
+    M_d: float
+    eta: float
+    u_max: float | None = None
+
+    def met_by(self, design: Design) -> bool:
+        inside = all(self.lo[n] <= v <= self.hi[n] for n, v in design.gains.items())
+        effort = self.u_max is None or design.u_peak <= self.u_max * (1 + LIMIT_RTOL)
+        return (
+            inside
+            and effort
+            and design.stability_degree > self.eta
+            and design.M <= self.M_d * (1 + LIMIT_RTOL)
+        )
+
+
+def evaluate(
+    obj: Object, gains: dict[str, float], with_itae: bool = False, with_effort: bool = False
+) -> Design:
+    """Exact ISE, M and stability degree of a design (from the closed-loop formulas), and
+    its ITAE and peak |u| when asked."""
+    loop = loop_of(obj, gains)
+    degree = -max_real_part(np.asarray(loop.den, dtype=float))
+    if degree <= 0:
+        return Design(dict(gains), math.inf, math.inf, degree, itae=math.inf, u_peak=math.inf)
+    w0 = abs(loop.num[-1] / loop.den[-1])
+    M = peak_gain(loop.num, loop.den)[0] / w0
+    return Design(
+        dict(gains),
+        float(ise(loop)),
+        M,
+        degree,
+        itae=itae(loop) if with_itae else math.nan,
+        u_peak=control_peak(loop) if with_effort else math.nan,
+    )
 
 
 class UnstableFormulation:
-    """min log ISE over x = log(k_nd, k_n, T_nd, k_dif[, T_u]) in the object's time scale,
-    with every pole left of -eta and |W(jw)|/|W(0)| <= M_d (fixed and tracked frequencies)."""
+    """min log ISE, or the ITAE between the sign changes of e found at the start, over
+    x = log(k_nd, k_n, T_nd, k_dif[, T_u]) in the object's time scale; every pole left of
+    -eta, |W(jw)|/|W(0)| <= M_d at fixed and tracked frequencies and, with u_max,
+    |u(t)| <= u_max at fixed times.
 
-    def __init__(
-        self,
-        obj: Object,
-        loops: int,
-        eta: float,
-        M_d: float,
-        lo: dict[str, float],
-        hi: dict[str, float],
-    ) -> None:
-        self.obj, self.loops, self.M_d = obj, loops, M_d
+    With the sign changes held fixed the ITAE expression has the true value and gradient at
+    the start (e vanishes at each of them), so repeated solves from each new point converge
+    to a stationary point of the ITAE itself.
+    """
+
+    def __init__(self, obj: Object, loops: int, limits: Limits, objective: str = "ise") -> None:
+        if limits.u_max is not None and loops == 2 and obj.T_f == 0:
+            raise ValueError("u_max needs T_f > 0 in the two-loop system (u has an impulse)")
+        self.obj, self.loops, self.limits, self.objective = obj, loops, limits, objective
         self.t0 = obj.time_scale
         self.scaled = obj.in_time_scale()
-        self.eta = eta * self.t0 + MARGIN
+        self.eta = limits.eta * self.t0 + MARGIN
         self.names = GAINS_THREE_LOOP if loops == 3 else GAINS_TWO_LOOP
-        self.lo = np.array([self._to_scaled(n, lo[n]) for n in self.names])
-        self.hi = np.array([self._to_scaled(n, hi[n]) for n in self.names])
+        self.lo = np.array([self._to_scaled(n, limits.lo[n]) for n in self.names])
+        self.hi = np.array([self._to_scaled(n, limits.hi[n]) for n in self.names])
+        self.crossings: list[float] = []  # ITAE: sign changes of e at the start, scaled time
+        self.itae_scale = 1.0  # ITAE: the objective is divided by this
+        self.trust: tuple[np.ndarray, np.ndarray] | None = None  # ITAE: box on the log-gains
+        self.u_peaks: list[float] = []  # u_max: times of the peaks of |u| the NLP follows
 
     def _to_scaled(self, name: str, value: float) -> float:
         """T_nd, T_u and k_dif (a gain on a derivative) carry time: divide by time_scale."""
         return value / self.t0 if name in ("T_nd", "T_u", "k_dif") else value
 
     @property
+    def n_crossings(self) -> int:
+        return len(self.crossings) if self.objective == "itae" else 0
+
+    @property
     def n_base(self) -> int:
-        return len(self.names)
+        """The gains, then (ITAE) the sign-change times, then the tracked peak times of u."""
+        return len(self.names) + self.n_crossings + len(self.u_peaks)
 
     def gains(self, x: np.ndarray) -> dict[str, float]:
         """Physical gains of an NLP point."""
         return {
             n: float(math.exp(v)) * (self.t0 if n in ("T_nd", "T_u", "k_dif") else 1.0)
-            for n, v in zip(self.names, x[: self.n_base], strict=True)
+            for n, v in zip(self.names, x[: len(self.names)], strict=True)
         }
 
     def initial_x(self, gains: dict[str, float]) -> np.ndarray:
+        """The NLP point of the gains (with the start's sign changes of e, for ITAE)."""
         scaled = np.array([self._to_scaled(n, gains[n]) for n in self.names])
-        return np.asarray(np.log(np.maximum(np.clip(scaled, self.lo, self.hi), TINY)))
+        log_gains = np.log(np.maximum(np.clip(scaled, self.lo, self.hi), TINY))
+        return self.refresh(np.concatenate([log_gains, self.crossings[: self.n_crossings]]))
+
+    def refresh(self, x: np.ndarray) -> np.ndarray:
+        """x with the peaks of |u| near u_max at its gains as the tracked peak times."""
+        loop = self.numeric_loop(x)
+        deviation = control_deviation(loop)
+        stable = max_real_part(np.asarray(loop.den, dtype=float)) < 0
+        self.u_peaks = []
+        if self.limits.u_max is not None and deviation is not None and stable:
+            num, u_inf = deviation
+            peaks = td.local_peaks(num, loop.den, u_inf)
+            near = [(v, t) for t, v in peaks if v >= TRACK_FRACTION * self.limits.u_max]
+            self.u_peaks = [t for _, t in sorted(near, reverse=True)[:MAX_TRACKED]]
+        return np.concatenate([x[: len(self.names) + self.n_crossings], self.u_peaks])
 
     def _loop(self, values: Any, obj: Object) -> Loop:
         T_u = values[4] if self.loops == 3 else None
         return closed_loop(obj, values[0], values[1], values[2], values[3], T_u)
 
+    @staticmethod
+    def _slots(n_u: int) -> int:
+        """Constraint times come in slots of TIME_SLOTS (the last repeated): an NLP with the
+        matrix exponentials takes about a second to build, so fewer sizes are built."""
+        return -(-n_u // TIME_SLOTS) * TIME_SLOTS
+
     def key(self, sizes: tuple[int, ...]) -> Hashable:
-        return ("unstable_object", self.loops, sizes)
+        sizes = (sizes[0], self._slots(sizes[1]), *sizes[2:])
+        limited = self.limits.u_max is not None
+        structure = (
+            self.loops,
+            self.obj.T_f > 0,
+            self.objective,
+            self.n_crossings,
+            len(self.u_peaks),
+            limited,
+        )
+        return ("unstable_object", *structure, sizes)
 
     def build(self, sizes: tuple[int, ...]) -> NlpSpec:
-        n_m, _, n_t = sizes
+        n_m, n_u, n_t = sizes[0], self._slots(sizes[1]), sizes[2]
+        n_g, n_c = len(self.names), self.n_crossings
         x = ca.SX.sym("x", self.n_base + n_t)
-        a1, a2, k_oy, k_oc, eta, log_md2 = (
-            ca.SX.sym(n) for n in ("a1", "a2", "k_oy", "k_oc", "eta", "log_md2")
-        )
-        w_m = ca.SX.sym("w_m", n_m)
-        p = ca.vertcat(a1, a2, k_oy, k_oc, eta, log_md2, w_m)
-        loop = self._loop(
-            [ca.exp(x[i]) for i in range(self.n_base)], Object(1.0, a1, a2, k_oy, k_oc)
-        )
+        head = ca.SX.sym("head", 9)
+        a1, a2, k_oy, k_oc, T_f, eta, log_md2, u_max, scale = (head[i] for i in range(9))
+        w_m, t_u = ca.SX.sym("w_m", n_m), ca.SX.sym("t_u", n_u)
+        obj = Object(1.0, a1, a2, k_oy, k_oc, T_f if self.obj.T_f > 0 else 0.0)
+        loop = self._loop([ca.exp(x[i]) for i in range(n_g)], obj)
         rows = [
             (c, 0.0, ca.inf)
             for c in lienard_chipart(poly_shift(loop.den, eta))
@@ -289,105 +416,112 @@ class UnstableFormulation:
         w0 = loop.num[-1] / loop.den[-1]
         z = [x[self.n_base + j] for j in range(n_t)]
         rows += peak_rows(loop.num, loop.den, log_md2 + ca.log(w0**2), w_m, z)
+        deviation = control_deviation(loop)
+        if self.limits.u_max is not None and deviation is not None:
+            num, u_inf = deviation
+            rows += [
+                ((u_inf + td.sx_impulse(num, loop.den, t_u[i])) / u_max, -1.0, 1.0)
+                for i in range(n_u)
+            ]
+            # a tracked peak: its time is a variable held where du/dt = 0 (local reduction)
+            for k in range(len(self.u_peaks)):
+                t = x[n_g + n_c + k]
+                value = (u_inf + td.sx_impulse(num, loop.den, t)) / u_max
+                rows += [(ca.jacobian(value, t), 0.0, 0.0), (value, -1.0, 1.0)]
+        if self.objective == "itae":
+            # the sign changes of e are variables held at its zeros, in order (local
+            # reduction), so the sum below is the exact ITAE while their number holds
+            e_num, e_den = error_transform(loop)
+            tau = [x[n_g + k] for k in range(n_c)]
+            rows += [(td.sx_impulse(e_num, e_den, t), 0.0, 0.0) for t in tau]
+            rows += [(tau[k + 1] - tau[k], 0.0, ca.inf) for k in range(n_c - 1)]
+            F: list[Any] = [td.sx_moment_antiderivative(e_num, e_den, t) for t in [0.0, *tau]]
+            F.append(0.0)  # F(inf)
+            f = sum((-1) ** k * (F[k + 1] - F[k]) for k in range(n_c + 1)) / scale
+        else:
+            f = ca.log(ise(loop))
         g, lbg, ubg = zip(*rows, strict=True)
-        return NlpSpec(x, p, ca.log(ise(loop)), ca.vertcat(*g), np.array(lbg), np.array(ubg))
+        p = ca.vertcat(head, w_m, t_u)
+        return NlpSpec(x, p, f, ca.vertcat(*g), np.array(lbg), np.array(ubg))
 
     def params(self, sets: tuple[list[float], ...]) -> np.ndarray:
         o = self.scaled
-        head = [o.a1, o.a2, o.k_oy, o.k_oc, self.eta, 2.0 * math.log(self.M_d)]
-        return np.array(head + list(sets[0]), dtype=float)
+        head = [
+            o.a1,
+            o.a2,
+            o.k_oy,
+            o.k_oc,
+            o.T_f,
+            self.eta,
+            2.0 * math.log(self.limits.M_d),
+            self.limits.u_max or 1.0,
+            self.itae_scale,
+        ]
+        times = list(sets[1])
+        times += times[-1:] * (self._slots(len(times)) - len(times))
+        return np.array(head + list(sets[0]) + times, dtype=float)
 
     def x_bounds(self, n_t: int) -> tuple[np.ndarray, np.ndarray]:
         grid = self.m_grid()
         lo = np.log(np.maximum(self.lo, TINY))
         hi = np.log(np.maximum(self.hi, TINY))
+        if self.trust is not None:
+            lo, hi = np.maximum(lo, self.trust[0]), np.minimum(hi, self.trust[1])
+        c_lo, c_hi = self.crossing_brackets()
+        lo, hi = np.concatenate([lo, c_lo]), np.concatenate([hi, c_hi])
+        n_p = len(self.u_peaks)
+        lo, hi = np.append(lo, [0.0] * n_p), np.append(hi, [ca.inf] * n_p)
         return (np.append(lo, [math.log(grid[0])] * n_t), np.append(hi, [math.log(grid[-1])] * n_t))
+
+    def crossing_brackets(self) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds that keep each sign-change variable between the midpoints to its
+        neighbours at the start: e also vanishes far in its tail, where a variable must not
+        wander."""
+        times = np.array(self.crossings[: self.n_crossings])
+        if not len(times):
+            return np.zeros(0), np.zeros(0)
+        edges = np.concatenate(
+            [[0.0], times, [2 * times[-1] - (times[-2] if len(times) > 1 else 0.0)]]
+        )
+        return 0.5 * (edges[:-2] + edges[1:-1]), 0.5 * (edges[1:-1] + edges[2:])
 
     def m_grid(self) -> list[float]:
         return [float(w) for w in np.logspace(-3, 3, 37)]
 
-    def _numeric_loop(self, x: np.ndarray) -> Loop:
-        return self._loop([math.exp(v) for v in x[: self.n_base]], self.scaled)
+    def numeric_loop(self, x: np.ndarray) -> Loop:
+        """The loop at x, in the object's time scale."""
+        return self._loop([math.exp(v) for v in x[: len(self.names)]], self.scaled)
+
+    def _effort_peak(self, loop: Loop) -> tuple[float, float]:
+        """(peak |u|, its time) for a unit set-point step."""
+        deviation = control_deviation(loop)
+        if deviation is None:
+            return math.inf, 0.0
+        num, u_inf = deviation
+        return td.peak_abs(num, loop.den, u_inf)
 
     def initial_sets(self, x0: np.ndarray) -> tuple[list[float], ...]:
-        return (self.m_grid(), [], self.tracked(x0))
+        loop = self.numeric_loop(x0)
+        stable = max_real_part(np.asarray(loop.den, dtype=float)) < 0
+        times = [self._effort_peak(loop)[1] if stable else 0.0] if self.limits.u_max else []
+        return (self.m_grid(), times, self.tracked(x0))
 
     def tracked(self, x: np.ndarray) -> list[float]:
-        loop = self._numeric_loop(x)
+        loop = self.numeric_loop(x)
         grid = self.m_grid()
         w0 = abs(loop.num[-1] / loop.den[-1])
-        return resonances(loop.num, loop.den, self.M_d * w0, (grid[0], grid[-1]))
+        return resonances(loop.num, loop.den, self.limits.M_d * w0, (grid[0], grid[-1]))
 
     def worst(self, x: np.ndarray) -> tuple[float | None, ...]:
-        loop = self._numeric_loop(x)
+        loop = self.numeric_loop(x)
         w0 = abs(loop.num[-1] / loop.den[-1])
         m, w = peak_gain(loop.num, loop.den)
-        return (w if m > self.M_d * w0 * (1 + EXCHANGE_TOL) and math.isfinite(w) else None, None)
-
-
-@dataclass(frozen=True)
-class Design:
-    """A design with its exact values: ISE (s), M and the stability degree (1/s)."""
-
-    gains: dict[str, float]
-    ise: float
-    M: float
-    stability_degree: float
-    converged: bool = False  # the end point of a converged local solve
-    itae: float = math.nan  # computed on request (it needs a simulation)
-
-
-def evaluate(obj: Object, gains: dict[str, float], with_itae: bool = False) -> Design:
-    """Exact ISE, M and stability degree of a design (from the closed-loop formulas), and
-    its ITAE when asked."""
-    loop = loop_of(obj, gains)
-    degree = -max_real_part(np.asarray(loop.den, dtype=float))
-    if degree <= 0:
-        return Design(dict(gains), math.inf, math.inf, degree, itae=math.inf)
-    w0 = abs(loop.num[-1] / loop.den[-1])
-    M = peak_gain(loop.num, loop.den)[0] / w0
-    value = itae(loop) if with_itae else math.nan
-    return Design(dict(gains), float(ise(loop)), M, degree, itae=value)
-
-
-def optimise(
-    obj: Object,
-    loops: int,
-    lo: dict[str, float],
-    hi: dict[str, float],
-    M_d: float,
-    eta: float,
-    starts: list[dict[str, float]],
-    deadline: float,
-) -> tuple[Design | None, ExchangeTotals]:
-    """The least-ISE design that meets every constraint (or None), and the solver's totals.
-
-    The starts inside the bounds count as candidates too, so the result is never worse than
-    the best of them (the article's design, when it is a start); ``converged`` says whether
-    the returned design is the end of a converged local solve.
-    """
-    form = UnstableFormulation(obj, loops, eta, M_d, lo, hi)
-    best = None
-
-    def consider(design: Design, converged: bool) -> None:
-        nonlocal best
-        inside = all(lo[n] <= v <= hi[n] for n, v in design.gains.items())
-        meets = design.stability_degree > eta and design.M <= M_d * (1 + 1e-6)
-        if inside and meets and (best is None or design.ise < best.ise):
-            best = replace(design, converged=converged)
-
-    ends: list[float] = []  # the ISE where each converged solve ended
-    rounds = iterations = 0
-    for start in starts:
-        consider(evaluate(obj, start), converged=False)
-        out = exchange(form, form.initial_x(start), deadline)
-        rounds, iterations = rounds + out.rounds, iterations + out.iterations
-        end = evaluate(obj, form.gains(out.x))
-        consider(end, converged=out.converged)
-        if out.converged:
-            ends.append(end.ise)
-    agreed = sum(best is not None and abs(e - best.ise) <= 1e-5 * best.ise for e in ends)
-    return best, ExchangeTotals(len(ends), agreed, rounds, iterations)
+        too_high = m > self.limits.M_d * w0 * (1 + EXCHANGE_TOL) and math.isfinite(w)
+        t_worst = None
+        if self.limits.u_max is not None:
+            u_peak, t = self._effort_peak(loop)
+            t_worst = t if u_peak > self.limits.u_max * (1 + EXCHANGE_TOL) else None
+        return (w if too_high else None, t_worst)
 
 
 @dataclass(frozen=True)
@@ -396,6 +530,94 @@ class ExchangeTotals:
     agreed: int  # of those, the ones that ended at the returned ISE (1e-5)
     rounds: int
     iterations: int
+
+
+def optimise(
+    obj: Object,
+    loops: int,
+    limits: Limits,
+    starts: list[dict[str, float]],
+    deadline: float,
+) -> tuple[Design | None, ExchangeTotals]:
+    """The least-ISE design that meets every limit (or None), and the solver's totals.
+
+    The starts inside the limits count as candidates too, so the result is never worse than
+    the best of them (the article's design, when it is a start); ``converged`` says whether
+    the returned design is the end of a converged local solve.
+    """
+    form = UnstableFormulation(obj, loops, limits)
+    effort = limits.u_max is not None
+    best = None
+
+    def consider(design: Design, converged: bool) -> None:
+        nonlocal best
+        if limits.met_by(design) and (best is None or design.ise < best.ise):
+            best = replace(design, converged=converged)
+
+    ends: list[float] = []  # the ISE where each converged solve ended
+    rounds = iterations = 0
+    for start in starts:
+        consider(evaluate(obj, start, with_effort=effort), converged=False)
+        out = exchange(form, form.initial_x(start), deadline)
+        rounds, iterations = rounds + out.rounds, iterations + out.iterations
+        end = evaluate(obj, form.gains(out.x), with_effort=effort)
+        consider(end, converged=out.converged)
+        if out.converged:
+            ends.append(end.ise)
+    agreed = sum(best is not None and abs(e - best.ise) <= 1e-5 * best.ise for e in ends)
+    return best, ExchangeTotals(len(ends), agreed, rounds, iterations)
+
+
+def optimise_itae(
+    obj: Object, loops: int, limits: Limits, start: Design, deadline: float
+) -> tuple[Design, int]:
+    """The least-ITAE design reached from a design that meets the limits (the ISE optimum),
+    and the IPOPT iterations spent.
+
+    A trust-region method. Each round solves the ITAE NLP with as many sign-change variables
+    as e has sign changes at the round's start, within a box on the log-gains around it;
+    that NLP is the exact ITAE only while the number of sign changes holds, so its end point
+    is taken only if its exact ITAE is lower (and the box grows when the step reached it),
+    otherwise the box shrinks. ``converged``: a converged solve ended inside its box with
+    the same number of sign changes, a KKT point of the exact ITAE problem.
+    """
+    form = UnstableFormulation(obj, loops, limits, objective="itae")
+    effort = limits.u_max is not None
+    n_g = len(form.names)
+    current = evaluate(obj, start.gains, with_itae=True, with_effort=effort)
+    radius = ITAE_TRUST_RADIUS
+    iterations = 0
+    for _ in range(ITAE_ROUNDS):
+        if time.monotonic() >= deadline:
+            break
+        form.crossings = []
+        x0 = form.initial_x(current.gains)
+        found = td.itae_crossings(*error_transform(form.numeric_loop(x0)), ITAE_TAIL)
+        # beyond MAX_CROSSINGS the NLP's ITAE is approximate: such a round only descends
+        form.crossings = found[:MAX_CROSSINGS]
+        x0 = form.initial_x(current.gains)
+        form.trust = (x0[:n_g] - radius, x0[:n_g] + radius)
+        form.itae_scale = current.itae / form.t0**2
+        out = exchange(form, x0, deadline)
+        iterations += out.iterations
+        end = evaluate(obj, form.gains(out.x), with_itae=True, with_effort=effort)
+        step = float(np.max(np.abs(out.x[:n_g] - x0[:n_g])))
+        if limits.met_by(end) and end.itae <= current.itae * (1 + 1e-12):
+            end_found = td.itae_crossings(*error_transform(form.numeric_loop(out.x)), ITAE_TAIL)
+            exact = len(found) == len(end_found) == form.n_crossings
+            c_lo, c_hi = form.crossing_brackets()
+            tau = out.x[n_g : n_g + form.n_crossings]
+            free = np.all((tau - c_lo > 1e-9 * c_hi) & (c_hi - tau > 1e-9 * c_hi))
+            inside = step < radius * (1 - 1e-6) and bool(free)
+            current = replace(end, converged=out.converged and exact and inside)
+            if current.converged:
+                break
+            radius = 2.0 * radius if not inside else radius
+        else:
+            radius = 0.25 * min(radius, step)
+            if radius <= 1e-9:
+                break
+    return current, iterations
 
 
 # --- the stability region in the (k_nd, k_n) plane ---------------------------------------------
@@ -440,42 +662,3 @@ def region_curves(
         if keep.sum() >= 2:
             curves.append((kind, k_nd[keep], k_n[keep]))
     return curves
-
-
-def refine_itae(
-    obj: Object,
-    lo: dict[str, float],
-    hi: dict[str, float],
-    M_d: float,
-    eta: float,
-    start: Design,
-    deadline: float,
-) -> Design:
-    """The ITAE optimum near a feasible start (the ISE optimum, say).
-
-    ITAE has no Lyapunov form and |e| is not smooth, so a derivative-free search
-    (Nelder-Mead in the logarithms of the gains) minimises the ITAE of the exact step
-    response; points outside the constraints count as +inf. ``converged`` says whether it
-    stopped by its tolerance rather than its budget.
-    """
-    names = list(start.gains)
-    log_lo = [math.log(max(lo[n], 1e-300)) for n in names]
-    log_hi = [math.log(hi[n]) for n in names]
-
-    def cost(z: np.ndarray) -> float:
-        if time.monotonic() >= deadline:
-            return math.inf
-        gains = {n: math.exp(v) for n, v in zip(names, np.clip(z, log_lo, log_hi), strict=True)}
-        d = evaluate(obj, gains)
-        if not (d.stability_degree > eta and d.M <= M_d * (1 + 1e-6)):
-            return math.inf
-        return itae(loop_of(obj, gains), points=2_000)
-
-    z0 = np.log([start.gains[n] for n in names])
-    res = minimize(
-        cost, z0, method="Nelder-Mead", options={"maxfev": 400, "xatol": 1e-6, "fatol": 0.0}
-    )
-    best = {n: math.exp(v) for n, v in zip(names, np.clip(res.x, log_lo, log_hi), strict=True)}
-    if not math.isfinite(float(res.fun)) or float(res.fun) > cost(z0):
-        best = dict(start.gains)
-    return replace(evaluate(obj, best, with_itae=True), converged=bool(res.success))

@@ -1,0 +1,66 @@
+"""Exact time-domain values (tuner.timedomain) against dense simulations by SciPy."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from scipy import signal
+
+from tuner import timedomain as td
+
+# strictly proper, stable: fast and slow, lightly damped, a non-minimum-phase zero, stiff
+CASES = [
+    ([1.0], [1.0, 0.2, 1.0]),
+    ([2.0, 1.0], [1.0, 3.0, 3.0, 1.0]),
+    ([1.0, -2.0, 1.0], [1.0, 1.5, 2.0, 1.2]),
+    ([1.0, 1.0], list(np.poly([-1e3, -1e-2, -1 + 3j, -1 - 3j]).real)),
+]
+
+
+def dense(num: list[float], den: list[float]) -> tuple[np.ndarray, np.ndarray]:
+    slowest = float(np.min(-np.roots(den).real))
+    t = np.linspace(0.0, 35.0 / slowest, 1_000_001)
+    _, y = signal.impulse((num, den), T=t)
+    return t, np.asarray(y)
+
+
+@pytest.mark.parametrize(("num", "den"), CASES)
+def test_itae_crossings_and_peak_against_a_dense_simulation(
+    num: list[float], den: list[float]
+) -> None:
+    t, y = dense(num, den)
+    assert_allclose(td.itae(num, den), np.trapezoid(t * np.abs(y), t), rtol=1e-6)
+    for c in td.crossings(num, den):
+        assert abs(td.impulse(num, den, c)) < 1e-12 * float(np.max(np.abs(y)))
+    offset = 0.3
+    peak, where = td.peak_abs(num, den, offset)
+    assert_allclose(peak, float(np.max(np.abs(offset + y))), rtol=1e-6)
+    assert_allclose(abs(offset + td.impulse(num, den, where)), peak, rtol=1e-12)
+
+
+@pytest.mark.parametrize(("num", "den"), CASES)
+def test_merged_lobes_move_the_itae_by_less_than_their_budget(
+    num: list[float], den: list[float]
+) -> None:
+    rtol = 1e-3
+    kept = td.itae_crossings(num, den, rtol)
+    assert len(kept) <= len(td.crossings(num, den))
+    F = [td.moment_antiderivative(num, den, c) for c in [0.0, *kept]] + [0.0]
+    alternating = abs(sum((-1) ** k * (F[k + 1] - F[k]) for k in range(len(kept) + 1)))
+    full = td.itae(num, den)
+    assert full - 2 * rtol * full <= alternating <= full * (1 + 1e-12)
+
+
+@pytest.mark.parametrize(("num", "den"), CASES)
+def test_symbolic_values_are_the_numeric_ones(num: list[float], den: list[float]) -> None:
+    t = ca.SX.sym("t")
+    f = ca.Function(
+        "f", [t], [td.sx_impulse(num, den, t), td.sx_moment_antiderivative(num, den, t)]
+    )
+    for when in (0.0, 0.37, 3.7, 37.0):
+        y, F = (float(v) for v in f(when))
+        scale = max(abs(td.impulse(num, den, 0.0)), 1.0)
+        assert abs(y - td.impulse(num, den, when)) <= 1e-9 * scale
+        assert_allclose(F, td.moment_antiderivative(num, den, when), rtol=1e-7, atol=1e-12)

@@ -1,0 +1,210 @@
+"""Exact time-domain values of a strictly proper, stable transfer function Y = num/den.
+
+With the controllable canonical form (A, B = e_n, C) of Y, its impulse response is
+y(t) = C e^{At} B, and G(t) = (t A^-1 - A^-2) e^{At} is an antiderivative of t e^{At}, so
+the integral of t*y(t) over [a, b] is F(b) - F(a) with F(t) = C G(t) B and F(inf) = 0.
+Between the sign changes of y this gives the ITAE integral of t*|y| exactly. The symbolic
+forms (CasADi SX) put these values into an NLP; the numeric ones evaluate them with SciPy.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from scipy.linalg import expm
+from scipy.optimize import brentq
+
+from tuner.criteria import companion
+
+__all__ = [
+    "crossings",
+    "impulse",
+    "itae",
+    "itae_crossings",
+    "local_peaks",
+    "moment_antiderivative",
+    "peak_abs",
+    "sx_impulse",
+    "sx_moment_antiderivative",
+    "time_pieces",
+]
+
+PADE_ORDER = 6
+# e^{At} = (e^{At/2^s})^(2^s); with ||A t|| <= 3e4 (time in the object's own units) the
+# scaled argument stays below 1/2, where the [6/6] Padé approximant is exact to rounding
+SQUARINGS = 16
+PIECE_STEPS = 500  # samples per uniform piece of the grid that brackets sign changes and peaks
+STEPS_PER_TIME_CONSTANT = 20
+
+
+def _sx_realization(num: Sequence[Any], den: Sequence[Any]) -> tuple[ca.SX, ca.SX]:
+    A, C = companion(num, den)
+    return ca.SX(ca.vertcat(*[ca.horzcat(*row) for row in A])), ca.SX(ca.horzcat(*C))
+
+
+def _sx_expm_b(A: ca.SX, t: Any) -> ca.SX:
+    """e^{At} e_n by scaling and squaring of the [6/6] Padé approximant (symbolic)."""
+    n = A.shape[0]
+    X = A * t / 2.0**SQUARINGS
+    coef = [1.0]
+    for k in range(1, PADE_ORDER + 1):
+        coef.append(coef[-1] * (PADE_ORDER - k + 1) / (k * (2 * PADE_ORDER - k + 1)))
+    power = ca.SX.eye(n)
+    N = ca.SX.zeros(n, n)
+    D = ca.SX.zeros(n, n)
+    for k, c in enumerate(coef):
+        N += c * power
+        D += (-1) ** k * c * power
+        power = ca.mtimes(power, X)
+    E = ca.solve(D, N)
+    for _ in range(SQUARINGS):
+        E = ca.mtimes(E, E)
+    return E[:, n - 1]
+
+
+def sx_impulse(num: Sequence[Any], den: Sequence[Any], t: Any) -> ca.SX:
+    """y(t) (symbolic in the coefficients and t)."""
+    A, C = _sx_realization(num, den)
+    return ca.mtimes(C, _sx_expm_b(A, t))
+
+
+def sx_moment_antiderivative(num: Sequence[Any], den: Sequence[Any], t: Any) -> ca.SX:
+    """F(t), the antiderivative of t*y(t) that vanishes at infinity (symbolic)."""
+    A, C = _sx_realization(num, den)
+    v = _sx_expm_b(A, t)
+    w = ca.solve(A, v)
+    return ca.mtimes(C, t * w - ca.solve(A, w))
+
+
+def _realization(num: Sequence[float], den: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    A, C = companion([float(c) for c in num], [float(c) for c in den])
+    return np.array(A, dtype=float), np.array(C, dtype=float)
+
+
+def impulse(num: Sequence[float], den: Sequence[float], t: float) -> float:
+    """y(t)."""
+    A, C = _realization(num, den)
+    return float(C @ expm(A * t)[:, -1])
+
+
+def moment_antiderivative(num: Sequence[float], den: Sequence[float], t: float) -> float:
+    """F(t)."""
+    A, C = _realization(num, den)
+    w = np.linalg.solve(A, expm(A * t)[:, -1])
+    return float(C @ (t * w - np.linalg.solve(A, w)))
+
+
+def time_pieces(poles: np.ndarray, horizon: float) -> list[tuple[float, float]]:
+    """(start, step) of uniform pieces of PIECE_STEPS samples that cover [0, horizon]: the
+    step starts at 1/20 of the fastest time constant and doubles as the fast modes die
+    out, never above 1/20 of the time constant of the modes still alive (decayed by less
+    than e^-30), so a stiff loop and its slow tail are both resolved."""
+    fastest = float(np.max(np.abs(poles)))
+    step = 1.0 / (STEPS_PER_TIME_CONSTANT * fastest)
+    start, pieces = 0.0, []
+    while start < horizon:
+        pieces.append((start, step))
+        start += PIECE_STEPS * step
+        alive = np.abs(poles[poles.real * start > -30.0])
+        cap = 1.0 / (STEPS_PER_TIME_CONSTANT * float(np.max(alive))) if len(alive) else step
+        step = max(step, min(2.0 * step, cap))
+    return pieces
+
+
+def _samples(num: Sequence[float], den: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    """y until the slowest pole has decayed by e^-30 (exact transitions between samples)."""
+    A, C = _realization(num, den)
+    poles = np.linalg.eigvals(A)
+    state = np.zeros(len(C))
+    state[-1] = 1.0
+    times, values = [], []
+    for start, step in time_pieces(poles, 30.0 / float(-np.max(poles.real))):
+        # the states of a piece by doubling: [s, P s] -> [s, P s, P^2 s, P^3 s] -> ...
+        power = expm(A * step)
+        states = state[:, None]
+        while states.shape[1] < PIECE_STEPS:
+            states = np.hstack([states, power @ states])
+            power = power @ power
+        states = states[:, :PIECE_STEPS]
+        state = expm(A * step) @ states[:, -1]
+        times.append(start + step * np.arange(PIECE_STEPS))
+        values.append(C @ states)
+    return np.concatenate(times), np.concatenate(values)
+
+
+def crossings(num: Sequence[float], den: Sequence[float]) -> list[float]:
+    """The times where y changes sign, each located to rounding by Brent's method."""
+    t, y = _samples(num, den)
+    floor = 1e-12 * float(np.max(np.abs(y)))  # below this y is rounding, not a sign
+    out = []
+    for i in np.flatnonzero(np.sign(y[:-1]) * np.sign(y[1:]) < 0):
+        if max(abs(y[i]), abs(y[i + 1])) > floor:
+            out.append(float(brentq(lambda s: impulse(num, den, s), t[i], t[i + 1], xtol=1e-14)))
+    return out
+
+
+def _lobes(num: Sequence[float], den: Sequence[float], times: Sequence[float]) -> np.ndarray:
+    """The integrals of t*|y| between consecutive sign changes (and after the last)."""
+    F = [moment_antiderivative(num, den, t) for t in [0.0, *times]] + [0.0]
+    return np.abs(np.diff(F))
+
+
+def itae(num: Sequence[float], den: Sequence[float]) -> float:
+    """The integral of t*|y(t)| over t >= 0, exact between the sign changes of y."""
+    return float(np.sum(_lobes(num, den, crossings(num, den))))
+
+
+def itae_crossings(num: Sequence[float], den: Sequence[float], rtol: float) -> list[float]:
+    """The sign changes that matter to the ITAE. A lobe of t*|y| smaller than rtol of the
+    ITAE is merged into its neighbours by dropping the sign changes around it (the last
+    lobe: the last sign change), smallest first while the merged lobes add up to less than
+    rtol; taking y with one sign there moves the ITAE by at most twice that."""
+    times = crossings(num, den)
+    total = float(np.sum(_lobes(num, den, times)))
+    budget = rtol * total
+    while times:
+        lobes = _lobes(num, den, times)[1:]  # the first lobe, from t = 0, always stays
+        k = int(np.argmin(lobes))
+        if lobes[k] > budget:
+            break
+        budget -= float(lobes[k])
+        # lobe k + 1 lies between times[k] and times[k + 1] (after times[-1] for the last)
+        del times[k : k + 2]
+    return times
+
+
+def _golden_max(f: Any, lo: float, hi: float) -> float:
+    """Where the unimodal f is largest on [lo, hi] (golden-section search)."""
+    ratio = (math.sqrt(5.0) - 1.0) / 2.0
+    for _ in range(60):
+        a, b = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
+        if f(a) > f(b):
+            hi = b
+        else:
+            lo = a
+    return 0.5 * (lo + hi)
+
+
+def local_peaks(
+    num: Sequence[float], den: Sequence[float], offset: float
+) -> list[tuple[float, float]]:
+    """Every interior local maximum (t, |offset + y(t)|) over t > 0, refined."""
+    t, y = _samples(num, den)
+    values = np.abs(offset + y)
+    out = []
+    for i in np.flatnonzero((values[1:-1] > values[:-2]) & (values[1:-1] >= values[2:])) + 1:
+        where = _golden_max(
+            lambda s: abs(offset + impulse(num, den, s)), float(t[i - 1]), float(t[i + 1])
+        )
+        out.append((where, abs(offset + impulse(num, den, where))))
+    return out
+
+
+def peak_abs(num: Sequence[float], den: Sequence[float], offset: float) -> tuple[float, float]:
+    """The largest |offset + y(t)| over t >= 0 and where it is."""
+    start = abs(offset + impulse(num, den, 0.0))
+    return max([(start, 0.0), *((v, w) for w, v in local_peaks(num, den, offset))])
