@@ -1,0 +1,236 @@
+"""Seed 003: a digital tracking system with pure delay and combined (feed-forward) control.
+
+The continuous part K*R(p)/(p*Q(p)) (R(0) = Q(0) = 1, so K is the velocity gain; the
+article's example is Q = (T1*p + 1)(T2*p + 1), R = 1) sits behind a zero-order hold of
+period T; the error e_k = v_k - y(kT) reaches it delayed by exactly l periods, and the loop
+is driven by the reference through the feed-forward filter, v = (1 + phi(z))*theta_in:
+
+    phi = c1*(1 - z^-1) + c2*(1 - z^-1)^2
+
+with c1 = c2 = 0 (none), c1 = 1/(K*T) (velocity, eq. 4), and c2 = (tau + T + q1 - r1)/(K*T^2)
+as well (acceleration, eqs. 25/27); q1, r1 are the coefficients of p in Q and R.
+
+Everything here is exact for the discrete model: the loop W(z) = K*z^-l*N(z)/D(z) from the
+matrix exponential of the continuous part, its critical gain from the phase crossings of
+W on the unit circle, M on a dense grid of the unit circle refined locally, and the output
+between the samples from the same matrix exponential over fractions of a period.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import signal
+from scipy.linalg import expm
+from scipy.optimize import brentq, minimize_scalar
+
+__all__ = [
+    "Plant",
+    "Response",
+    "critical_gain",
+    "feedforward",
+    "oscillation_index",
+    "paper_values",
+    "reference",
+    "simulate",
+]
+
+SUBSTEPS = 20  # output samples per period between the sampling instants
+GRID_PER_ORDER = 64  # unit-circle points per order of the loop (the phase winds l times)
+
+
+@dataclass(frozen=True)
+class Plant:
+    """The continuous part R(p)/(p*Q(p)) (coefficients in descending powers, constant terms
+    1), the period T and the delay of l periods."""
+
+    R: tuple[float, ...]
+    Q: tuple[float, ...]
+    T: float
+    l: int
+
+    @property
+    def tau(self) -> float:
+        return self.l * self.T
+
+    @property
+    def r1(self) -> float:
+        return self.R[-2] if len(self.R) > 1 else 0.0
+
+    @property
+    def q1(self) -> float:
+        return self.Q[-2] if len(self.Q) > 1 else 0.0
+
+    def continuous(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(A, B, C) of R(p)/(p*Q(p)), strictly proper."""
+        A, B, C, _ = signal.tf2ss(list(self.R), np.polymul(list(self.Q), [1.0, 0.0]))
+        return np.asarray(A), np.asarray(B).ravel(), np.asarray(C).ravel()
+
+    def sampled(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(A_d, B_d, C_sub, D_sub): one period of the held input, and the output at the
+        SUBSTEPS fractions j/SUBSTEPS of the period, y = C_sub x_k + D_sub u_k."""
+        A, B, C = self.continuous()
+        n = len(B)
+        aug = np.zeros((n + 1, n + 1))
+        aug[:n, :n], aug[:n, n] = A, B
+        C_sub, D_sub = np.empty((SUBSTEPS, n)), np.empty(SUBSTEPS)
+        for j in range(SUBSTEPS):
+            E = expm(aug * self.T * j / SUBSTEPS)
+            C_sub[j], D_sub[j] = C @ E[:n, :n], C @ E[:n, n]
+        E = expm(aug * self.T)
+        return E[:n, :n], E[:n, n], C_sub, D_sub
+
+    def pulse_transfer(self) -> tuple[np.ndarray, np.ndarray]:
+        """(N, D) in descending powers of z: W_c(z) = N/D for K = 1, without the delay."""
+        A_d, B_d, C_sub, _ = self.sampled()
+        num, den = signal.ss2tf(A_d, B_d[:, None], C_sub[:1], np.zeros((1, 1)))
+        return np.trim_zeros(np.asarray(num).ravel(), "f"), np.asarray(den).ravel()
+
+
+def feedforward(kind: str, plant: Plant, K: float) -> tuple[float, float]:
+    """(c1, c2) of the article's filters."""
+    if kind == "none":
+        return 0.0, 0.0
+    c1 = 1.0 / (K * plant.T)
+    if kind == "velocity":
+        return c1, 0.0
+    if kind == "acceleration":
+        return c1, (plant.tau + plant.T + plant.q1 - plant.r1) / (K * plant.T**2)
+    raise ValueError(f"unknown feed-forward {kind!r}")
+
+
+def _open_loop(plant: Plant, theta: np.ndarray) -> np.ndarray:
+    """W(e^{j theta}) for K = 1, delay included."""
+    N, D = plant.pulse_transfer()
+    z = np.exp(1j * theta)
+    return np.polyval(N, z) / np.polyval(D, z) * z ** (-plant.l)
+
+
+def _grid(plant: Plant) -> np.ndarray:
+    order = plant.l + len(plant.Q) + 1
+    return np.linspace(1e-9, math.pi, GRID_PER_ORDER * order + 1)
+
+
+def critical_gain(plant: Plant) -> tuple[float, float]:
+    """(K_cr, omega_cr): the smallest K that puts a closed-loop pole on the unit circle, where
+    K*W(e^{j omega T}) = -1 (W real and negative), and that frequency."""
+    theta = _grid(plant)
+    W = _open_loop(plant, theta)
+    candidates = []
+    for i in np.flatnonzero(np.sign(W.imag[:-1]) * np.sign(W.imag[1:]) < 0):
+
+        def im(t: float) -> float:
+            return float(_open_loop(plant, np.array([t]))[0].imag)
+
+        t = brentq(im, theta[i], theta[i + 1], xtol=1e-15)
+        w = _open_loop(plant, np.array([t]))[0]
+        if w.real < 0:
+            candidates.append((-1.0 / w.real, t / plant.T))
+    return min(candidates)
+
+
+def closed_loop_poles(plant: Plant, K: float) -> np.ndarray:
+    """Roots of z^l*D(z) + K*N(z)."""
+    N, D = plant.pulse_transfer()
+    return np.roots(np.polyadd(np.polymul(D, np.r_[1.0, np.zeros(plant.l)]), K * N))
+
+
+def _combined(plant: Plant, K: float, c: tuple[float, float], theta: np.ndarray) -> np.ndarray:
+    """Phi^k = (1 + phi)*Phi on e^{j theta}."""
+    W = K * _open_loop(plant, theta)
+    d = 1.0 - np.exp(-1j * theta)
+    return (1.0 + c[0] * d + c[1] * d**2) * W / (1.0 + W)
+
+
+def oscillation_index(plant: Plant, K: float, c: tuple[float, float]) -> tuple[float, float]:
+    """(M, omega_M): the peak of |Phi^k| on the unit circle (|Phi^k(1)| = 1), from a dense
+    grid refined locally around its best points."""
+    theta = _grid(plant)
+    mag = np.abs(_combined(plant, K, c, theta))
+    best, where = float(mag[0]), float(theta[0])
+    for i in np.argsort(mag)[-3:]:
+        lo, hi = theta[max(i - 1, 0)], theta[min(i + 1, len(theta) - 1)]
+        res = minimize_scalar(
+            lambda t: -float(np.abs(_combined(plant, K, c, np.array([t])))[0]),
+            bounds=(lo, hi),
+            method="bounded",
+            options={"xatol": 1e-13},
+        )
+        for value, at in ((-float(res.fun), float(res.x)), (float(mag[i]), float(theta[i]))):
+            if value > best:
+                best, where = value, at
+    return best, where / plant.T
+
+
+def reference(kind: str, size: float, t: np.ndarray) -> np.ndarray:
+    """Step of height ``size``, ramp of rate ``size``, parabola of acceleration ``size``."""
+    if kind == "step":
+        return np.full_like(t, size)
+    if kind == "ramp":
+        return size * t
+    if kind == "parabola":
+        return 0.5 * size * t**2
+    raise ValueError(f"unknown reference {kind!r}")
+
+
+@dataclass(frozen=True)
+class Response:
+    t: np.ndarray  # SUBSTEPS points a period
+    reference: np.ndarray
+    output: np.ndarray
+
+    @property
+    def error(self) -> np.ndarray:
+        return self.reference - self.output
+
+
+def simulate(
+    plant: Plant, K: float, c: tuple[float, float], kind: str, size: float, horizon: float
+) -> Response:
+    """The output between the samples for a reference from rest: the exact state transition
+    over each period, with the error sampled at kT, delayed l periods and held."""
+    A_d, B_d, C_sub, D_sub = plant.sampled()
+    samples = int(math.ceil(horizon / plant.T))
+    r_k = reference(kind, size, plant.T * np.arange(samples))
+    # v = (1 + phi) r with phi = c1 (1 - z^-1) + c2 (1 - z^-1)^2, from rest
+    v = signal.lfilter([1.0 + c[0] + c[1], -c[0] - 2.0 * c[1], c[1]], [1.0], r_k)
+    x = np.zeros(len(B_d))
+    held = np.zeros(samples)  # K*e_k, applied l periods later
+    out = np.empty((samples, SUBSTEPS))
+    for k in range(samples):
+        held[k] = K * (v[k] - C_sub[0] @ x)
+        u = held[k - plant.l] if k >= plant.l else 0.0
+        out[k] = C_sub @ x + D_sub * u
+        x = A_d @ x + B_d * u
+    t = plant.T * (np.arange(samples)[:, None] + np.arange(SUBSTEPS)[None, :] / SUBSTEPS)
+    t = t.ravel()
+    return Response(t, reference(kind, size, t), out.ravel())
+
+
+def paper_values(plant: Plant, M: float) -> dict[str, float]:
+    """The article's approximations for the example form Q = (T1 p + 1)(T2 p + 1): lambda_cr
+    and K_cr, and the largest K of eq. 15 for oscillation index M (lambda_c = 1/tau)."""
+    T1, T2 = _time_constants(plant)
+    lam = math.pi / (2.0 * (plant.tau + T1 + T2 + plant.T / 2.0))
+    k_cr = (
+        lam
+        * math.sqrt(1 + (lam * T1) ** 2)
+        * math.sqrt(1 + (lam * T2) ** 2)
+        / math.sqrt(1 + (lam * plant.T / 2) ** 2)
+    )
+    return {"lambda_cr": lam, "K_cr": k_cr, "K_max_eq15": (1.0 / plant.tau) * (M - 1.0) / M}
+
+
+def _time_constants(plant: Plant) -> tuple[float, float]:
+    """T1, T2 of Q = (T1 p + 1)(T2 p + 1) (a first-order Q: T2 = 0)."""
+    roots = np.roots(list(plant.Q)) if len(plant.Q) > 1 else np.array([])
+    times = sorted((float(-1.0 / r.real) for r in roots), reverse=True) + [0.0, 0.0]
+    return times[0], times[1]
+
+
+def m_d_from_overshoot(sigma: float) -> float:
+    """Eq. 17: M_d = sqrt(1 + sigma)/(2 - sqrt(1 + sigma))."""
+    s = math.sqrt(1.0 + sigma)
+    return s / (2.0 - s)
