@@ -5,8 +5,10 @@ Requests reject unknown fields and non-finite numbers; results are frozen.
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Literal
 
+import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
 __all__ = [
@@ -17,14 +19,17 @@ __all__ = [
     "Check",
     "ConstraintReport",
     "Constraints",
+    "DigitalTrackingSystem",
     "DriveSystem",
     "EfficiencyObjective",
     "Objective",
     "ObjectiveValue",
     "Options",
+    "PaperApproximations",
     "PaperOptions",
     "PaperResult",
     "Pole",
+    "Reference",
     "RegionCurve",
     "SolverStats",
     "StabilityRegion",
@@ -32,12 +37,16 @@ __all__ = [
     "StabilityRegionResult",
     "StepErrorObjective",
     "StepMetrics",
+    "TrackingAnalysis",
+    "TrackingMetrics",
+    "TrackingObjective",
     "TuneRequest",
     "TuneResult",
     "UnstableObjectSystem",
     "UnstableRegionCurve",
     "UnstableRegionResult",
     "Verification",
+    "m_d_of",
 ]
 
 
@@ -141,7 +150,71 @@ class UnstableObjectSystem(_Request):
         return self
 
 
-System = Annotated[DriveSystem | UnstableObjectSystem, Field(discriminator="type")]
+MAX_DELAY = 1000  # periods
+Coefficients = Annotated[list[Signed], Field(min_length=1, max_length=6)]
+
+
+class DigitalTrackingSystem(_Request):
+    """Seed 003: the continuous part K/(p*(T1*p + 1)*(T2*p + 1)), or K*R(p)/(p*Q(p)), behind
+    a zero-order hold of period T, a pure delay of l periods, unity feedback and the
+    feed-forward filter phi(z) on the reference."""
+
+    type: Literal["digital_tracking"] = "digital_tracking"
+    T: Magnitude = Field(description="sampling period T, s")
+    l: int = Field(ge=0, le=MAX_DELAY, description="pure delay in periods (tau = l*T)")
+    T1: NonNegative | None = Field(None, description="time constant T1, s")
+    T2: NonNegative | None = Field(None, description="time constant T2, s")
+    R: Coefficients | None = Field(
+        None, description="numerator R(p), descending powers, R(0) = 1 (instead of T1, T2)"
+    )
+    Q: Coefficients | None = Field(
+        None, description="denominator Q(p), descending powers, Q(0) = 1 (instead of T1, T2)"
+    )
+    feedforward: Literal["none", "velocity", "acceleration", "optimised"] = Field(
+        "none",
+        description="phi(z): none; velocity (eq. 4); velocity + acceleration (eqs. 25/27); "
+        "optimised: c1*(1 - z^-1) + c2*(1 - z^-1)^2 tuned with K",
+    )
+
+    @model_validator(mode="after")
+    def _plant_given_once(self) -> DigitalTrackingSystem:
+        by_constants = self.T1 is not None or self.T2 is not None
+        if by_constants == (self.Q is not None) or (self.R is not None and self.Q is None):
+            raise ValueError("give T1 (and T2), or Q (and R): one form of the continuous part")
+        for name, poly in (("R", self.R), ("Q", self.Q)):
+            if poly is not None and poly[-1] != 1.0:
+                raise ValueError(f"{name}(0) must be 1, so that K is the velocity gain")
+        Q = self.q_poly()
+        if len(self.r_poly()) > len(Q):
+            raise ValueError("R may not be of higher degree than Q")
+        roots = [complex(r) for r in np.roots(Q)] if len(Q) > 1 else []
+        if any(r.real >= 0 for r in roots):
+            raise ValueError("Q(p) must be Hurwitz: an integrator and stable lags")
+        for r in roots:
+            if not 1 / MAX_SPREAD <= 1 / (abs(r) * self.T) <= MAX_SPREAD:
+                raise ValueError(
+                    f"a time constant of Q is {1 / abs(r):.3g} s: it may differ from T by at "
+                    f"most a factor {MAX_SPREAD:g}"
+                )
+        return self
+
+    def q_poly(self) -> list[float]:
+        """Q(p), descending: (T1*p + 1)(T2*p + 1) unless given."""
+        if self.Q is not None:
+            return list(self.Q)
+        out = np.array([1.0])
+        for t in (self.T1, self.T2):
+            if t:
+                out = np.polymul(out, [t, 1.0])
+        return [float(c) for c in out]
+
+    def r_poly(self) -> list[float]:
+        return list(self.R) if self.R is not None else [1.0]
+
+
+System = Annotated[
+    DriveSystem | UnstableObjectSystem | DigitalTrackingSystem, Field(discriminator="type")
+]
 
 
 # --- objectives and constraints --------------------------------------------------------------
@@ -176,8 +249,49 @@ class StepErrorObjective(_Request):
     name: Literal["ise", "itae"] = "ise"
 
 
+MAX_SAMPLES = 200_000  # periods in a simulated horizon
+
+
+class Reference(_Request):
+    """A reference signal from rest: a step of ``height``, a ramp of ``rate`` (units/s) or a
+    parabola of ``acceleration`` (units/s^2)."""
+
+    type: Literal["step", "ramp", "parabola"]
+    height: Signed | None = Field(None, description="step: height (default 1)")
+    rate: Signed | None = Field(None, description="ramp: rate, units/s (default 1)")
+    acceleration: Signed | None = Field(
+        None, description="parabola: acceleration, units/s^2 (default 1)"
+    )
+
+    @model_validator(mode="after")
+    def _size_fits(self) -> Reference:
+        field = {"step": "height", "ramp": "rate", "parabola": "acceleration"}[self.type]
+        for other in ("height", "rate", "acceleration"):
+            if other != field and getattr(self, other) is not None:
+                raise ValueError(f"{other}: not a field of a {self.type} reference")
+        return self
+
+    @property
+    def size(self) -> float:
+        value = {"step": self.height, "ramp": self.rate, "parabola": self.acceleration}[self.type]
+        return 1.0 if value is None else value
+
+
+class TrackingObjective(_Request):
+    """Minimise the tracking error of the digital tracking system for a reference: "ise",
+    the integral of the squared error over the horizon, or "max", its largest magnitude."""
+
+    name: Literal["tracking_error"] = "tracking_error"
+    reference: Reference
+    measure: Literal["ise", "max"] = "ise"
+    horizon: Magnitude | None = Field(
+        None, description="s; default 100*(tau + T + q1), q1 the sum of the lags"
+    )
+
+
 Objective = Annotated[
-    EfficiencyObjective | BandEfficiencyObjective | StepErrorObjective, Field(discriminator="name")
+    EfficiencyObjective | BandEfficiencyObjective | StepErrorObjective | TrackingObjective,
+    Field(discriminator="name"),
 ]
 
 
@@ -203,12 +317,33 @@ class Constraints(_Request):
     eta: NonNegative = Field(
         0.0, description="stability degree η, 1/s: every closed-loop pole has Re <= -η"
     )
+    sigma_d: float | None = Field(
+        None,
+        gt=0,
+        lt=3,
+        description="digital tracking: overshoot allowance σ_d (0.2 = 20 %) in place of "
+        "M_d, which then is sqrt(1 + σ_d)/(2 - sqrt(1 + σ_d)) (eq. 17)",
+    )
+    gain_margin_min: float | None = Field(
+        None, ge=1, le=1e6, description="digital tracking: least gain margin ΔA = K_cr/K"
+    )
+    overshoot_max: NonNegative | None = Field(
+        None, description="digital tracking: largest overshoot of the step response, %"
+    )
     u_max: Magnitude | None = Field(
         None,
         description="unstable object: largest |u(t)| of the PD regulator's output for a unit "
         "set-point step (needs T_f > 0 with two loops: an ideal PD turns the step into an "
         "impulse)",
     )
+
+
+def m_d_of(c: Constraints) -> float:
+    """M_d, or the M_d of σ_d by eq. 17."""
+    if c.sigma_d is None:
+        return c.M_d
+    root = math.sqrt(1.0 + c.sigma_d)
+    return root / (2.0 - root)
 
 
 class Options(_Request):
@@ -228,30 +363,66 @@ class Options(_Request):
 Bounds = dict[str, tuple[Gain, Gain]]
 
 
+OBJECTIVES = {
+    "drive": (EfficiencyObjective, BandEfficiencyObjective),
+    "unstable_object": (StepErrorObjective,),
+    "digital_tracking": (TrackingObjective,),
+}
+OBJECTIVE_NAMES = {
+    "drive": '"efficiency" or "efficiency_band"',
+    "unstable_object": '"ise" or "itae"',
+    "digital_tracking": '"tracking_error"',
+}
+
+
 def _check_objective(system: System, objective: Objective | None) -> None:
     """The objective fits the system; program frequencies within MAX_SPREAD of 1/tau."""
     if objective is None:
         return
-    if isinstance(system, UnstableObjectSystem) != isinstance(objective, StepErrorObjective):
-        fits = (
-            '"ise" or "itae"'
-            if isinstance(system, UnstableObjectSystem)
-            else '"efficiency" or "efficiency_band"'
-        )
-        raise ValueError(f"objective: a {system.type} system takes {fits}")
-    if isinstance(objective, StepErrorObjective) or isinstance(system, UnstableObjectSystem):
+    if not isinstance(objective, OBJECTIVES[system.type]):
+        raise ValueError(f"objective: a {system.type} system takes {OBJECTIVE_NAMES[system.type]}")
+    if isinstance(objective, TrackingObjective):
+        _check_horizon(system, objective.horizon)
+    if isinstance(objective, EfficiencyObjective):
+        ends: tuple[float, ...] = (objective.omega,)
+    elif isinstance(objective, BandEfficiencyObjective):
+        ends = (objective.omega_lo, objective.omega_hi)
+    else:
         return
-    ends = (
-        (objective.omega,)
-        if isinstance(objective, EfficiencyObjective)
-        else (objective.omega_lo, objective.omega_hi)
-    )
+    assert isinstance(system, DriveSystem)
     for w in ends:
         if not 1 / MAX_SPREAD <= w * system.tau <= MAX_SPREAD:
             raise ValueError(
                 f"objective: omega*tau = {w * system.tau:.3g} is outside "
                 f"[{1 / MAX_SPREAD:g}, {MAX_SPREAD:g}]"
             )
+
+
+def _check_horizon(system: System, horizon: float | None) -> None:
+    if not isinstance(system, DigitalTrackingSystem) or horizon is None:
+        return
+    if horizon / system.T > MAX_SAMPLES:
+        raise ValueError(
+            f"horizon: {horizon:g} s is {horizon / system.T:.0f} periods; at most "
+            f"{MAX_SAMPLES} are simulated"
+        )
+
+
+def _check_constraints(system: System, c: Constraints) -> None:
+    """The digital tracking system's constraints only for it, and M_d or σ_d, not both."""
+    digital = isinstance(system, DigitalTrackingSystem)
+    own = {
+        "sigma_d": c.sigma_d,
+        "gain_margin_min": c.gain_margin_min,
+        "overshoot_max": c.overshoot_max,
+    }
+    if not digital and any(v is not None for v in own.values()):
+        given = [n for n, v in own.items() if v is not None]
+        raise ValueError(f"constraints.{given[0]}: only for the digital_tracking system")
+    if digital and c.eta:
+        raise ValueError("constraints.eta: the discrete loop takes gain_margin_min instead")
+    if c.sigma_d is not None and "M_d" in c.model_fields_set:
+        raise ValueError("constraints: give M_d or sigma_d, not both")
 
 
 class TuneRequest(_Request):
@@ -275,6 +446,7 @@ class TuneRequest(_Request):
         from tuner.systems import gain_names
 
         _check_objective(self.system, self.objective)
+        _check_constraints(self.system, self.constraints)
         names = gain_names(self.system)
         for gain, (lo, hi) in self.bounds.items():
             if gain not in names:
@@ -283,6 +455,8 @@ class TuneRequest(_Request):
                 raise ValueError(f"bounds: {gain} range [{lo}, {hi}] is empty")
         if self.constraints.u_max is not None and not isinstance(self.system, UnstableObjectSystem):
             raise ValueError("constraints.u_max applies to the unstable_object system only")
+        if "K" in self.bounds and self.bounds["K"][0] < 0:
+            raise ValueError("bounds: K must be >= 0")
         if isinstance(self.system, UnstableObjectSystem):
             for gain in names:
                 if gain in self.bounds and self.bounds[gain][0] < 0:
@@ -309,6 +483,17 @@ class AnalyzeRequest(_Request):
     gains: dict[str, Gain]
     objective: Objective | None = None
     constraints: Constraints = Constraints()
+    references: list[Reference] = Field(
+        default_factory=list,
+        max_length=8,
+        description="digital tracking: references to simulate, each with its metrics",
+    )
+    tolerance: Positive | None = Field(
+        None, description="digital tracking: error tolerance of below_tolerance_after"
+    )
+    horizon: Magnitude | None = Field(
+        None, description="digital tracking: simulated time, s (default as for the objective)"
+    )
     options: Options = Options()
 
     @model_validator(mode="after")
@@ -316,6 +501,12 @@ class AnalyzeRequest(_Request):
         from tuner.systems import gain_names
 
         _check_objective(self.system, self.objective)
+        _check_constraints(self.system, self.constraints)
+        _check_horizon(self.system, self.horizon)
+        if not isinstance(self.system, DigitalTrackingSystem) and (
+            self.references or self.tolerance is not None or self.horizon is not None
+        ):
+            raise ValueError("references, tolerance, horizon: only for digital_tracking")
         names = set(gain_names(self.system))
         if set(self.gains) != names:
             raise ValueError(f"gains: give exactly {sorted(names)}, got {sorted(self.gains)}")
@@ -371,6 +562,11 @@ class StabilityRegionRequest(_Request):
             given.append("eta")
         if given:
             raise ValueError(f"{', '.join(given)}: not a field for a {self.system.type} system")
+        if isinstance(self.system, DigitalTrackingSystem):
+            raise ValueError(
+                "system: the stable gains of the digital tracking system are 0 < K < K_cr; "
+                "POST /v1/analyze reports K_cr"
+            )
         if isinstance(self.system, UnstableObjectSystem):
             if self.T_nd is None or self.k_dif is None:
                 raise ValueError("give T_nd and k_dif: the region is drawn for fixed values")
@@ -500,6 +696,44 @@ class TuneResult(_Result):
     solver: SolverStats
 
 
+class TrackingMetrics(_Result):
+    """Metrics of one simulated reference (times in s, errors in the reference's units)."""
+
+    reference: Reference
+    overshoot_pct: float | None = Field(description="step: overshoot over the height, %")
+    settling_time: float | None = Field(description="step: last exit from the ±5 % band")
+    peak_time: float | None = Field(description="step: time of the largest output")
+    max_error: float
+    max_error_time: float
+    below_tolerance_after: float | None = Field(
+        description="the time after which |error| stays below the tolerance (null: never)"
+    )
+    final_error: float = Field(description="the error at the end of the horizon")
+    series: dict[str, list[float]] = Field(default_factory=dict)
+
+
+class PaperApproximations(_Result):
+    """The article's approximate formulas (for Q = (T1 p + 1)(T2 p + 1))."""
+
+    lambda_cr: float = Field(description="π/(2(τ + T1 + T2 + T/2)), 1/s")
+    K_cr: float = Field(description="the approximate critical gain, 1/s")
+    M_d: float = Field(description="the M_d in use (from σ_d by eq. 17 when given)")
+    K_max: float = Field(description="eq. 15: λ_c(M_d - 1)/M_d with λ_c = 1/τ, 1/s")
+    phi: str = Field(description="the feed-forward filter at the gains")
+
+
+class TrackingAnalysis(_Result):
+    """Exact values of the discrete loop beside the article's approximations."""
+
+    K_cr: float = Field(description="critical gain: a pole on the unit circle, exact, 1/s")
+    omega_cr: float = Field(description="its frequency, rad/s")
+    gain_margin: float = Field(description="ΔA = K_cr/K")
+    c1: float
+    c2: float
+    paper: PaperApproximations
+    responses: list[TrackingMetrics]
+
+
 class AnalyzeResult(_Result):
     system: str
     gains: dict[str, float]
@@ -511,6 +745,7 @@ class AnalyzeResult(_Result):
     objective: ObjectiveValue | None
     constraints: list[ConstraintReport]
     verification: Verification | None
+    tracking: TrackingAnalysis | None = Field(None, description="digital tracking system")
 
 
 class RegionCurve(_Result):

@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Hashable, Sequence
+from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass
+from functools import partial
 from typing import Any, Protocol
 
 import casadi as ca
@@ -31,6 +32,7 @@ __all__ = [
     "nlp_cache_size",
     "peak_rows",
     "resonances",
+    "solve",
 ]
 
 IPOPT_OPTIONS: dict[str, Any] = {
@@ -162,13 +164,24 @@ def nlp_cache_size() -> int:
     return len(_CACHE)
 
 
-def _compiled(problem: SemiInfinite, sizes: tuple[int, ...]) -> _Compiled:
-    key = problem.key(sizes)
-    if key not in _CACHE:
-        spec = problem.build(sizes)
-        nlp = {"x": spec.x, "p": spec.p, "f": spec.f, "g": spec.g}
-        _CACHE[key] = _Compiled(ca.nlpsol("nlp", "ipopt", nlp, IPOPT_OPTIONS), spec.lbg, spec.ubg)
-    return _CACHE[key]
+def solve(
+    key: Hashable,
+    build: Callable[[], NlpSpec],
+    x0: np.ndarray,
+    p: np.ndarray,
+    lbx: np.ndarray,
+    ubx: np.ndarray,
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Solve the NLP of ``key`` (built by ``build`` the first time) from x0: (x, stats)."""
+    with _LOCK:
+        if key not in _CACHE:
+            spec = build()
+            nlp = {"x": spec.x, "p": spec.p, "f": spec.f, "g": spec.g}
+            solver = ca.nlpsol("nlp", "ipopt", nlp, IPOPT_OPTIONS)
+            _CACHE[key] = _Compiled(solver, spec.lbg, spec.ubg)
+        compiled = _CACHE[key]
+        sol = compiled.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=compiled.lbg, ubg=compiled.ubg)
+        return np.asarray(sol["x"], dtype=float).ravel(), dict(compiled.solver.stats())
 
 
 @dataclass
@@ -202,21 +215,18 @@ def exchange(
         sizes = tuple(len(s) for s in sets)
         lbx, ubx = problem.x_bounds(sizes[-1])
         start = np.concatenate([x, np.log(sets[-1])]) if sets[-1] else x
-        with _LOCK:
-            compiled = _compiled(problem, sizes)
-            sol = compiled.solver(
-                x0=start,
-                p=problem.params(sets),
-                lbx=lbx,
-                ubx=ubx,
-                lbg=compiled.lbg,
-                ubg=compiled.ubg,
-            )
-            stats = compiled.solver.stats()
+        x_sol, stats = solve(
+            problem.key(sizes),
+            partial(problem.build, sizes),
+            start,
+            problem.params(sets),
+            lbx,
+            ubx,
+        )
         iterations += int(stats.get("iter_count", 0))
         success = bool(stats.get("success", False))
         timed_out = stats.get("return_status") == "Maximum_WallTime_Exceeded"
-        x_new = np.clip(np.asarray(sol["x"], dtype=float).ravel(), lbx, ubx)[:n]
+        x_new = np.clip(x_sol, lbx, ubx)[:n]
         if not success and sets[-1] and not timed_out:
             # a tracked peak can vanish as the gains move: hold its frequency fixed instead
             sets = ([*sets[0], *sets[-1]], *sets[1:-1], [])

@@ -15,13 +15,14 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from tuner import unstable_tuning
+from tuner import tracking_tuning, unstable_tuning
 from tuner.criteria import peak_gain
 from tuner.models import (
     AnalyzeRequest,
     AnalyzeResult,
     BandEfficiencyObjective,
     ConstraintReport,
+    DigitalTrackingSystem,
     DriveSystem,
     EfficiencyObjective,
     ObjectiveValue,
@@ -30,6 +31,7 @@ from tuner.models import (
     StabilityRegionRequest,
     StabilityRegionResult,
     StepErrorObjective,
+    TrackingObjective,
     TuneRequest,
     TuneResult,
     UnstableObjectSystem,
@@ -61,6 +63,8 @@ def tune(request: TuneRequest) -> TuneResult:
     """
     if isinstance(request.system, UnstableObjectSystem):
         return unstable_tuning.tune(request, request.system)
+    if isinstance(request.system, DigitalTrackingSystem):
+        return tracking_tuning.tune(request, request.system)
     return _DriveTuning(request, request.system).run()
 
 
@@ -392,10 +396,12 @@ def analyze(request: AnalyzeRequest) -> AnalyzeResult:
     system = request.system
     if isinstance(system, UnstableObjectSystem):
         return unstable_tuning.analyze(request, system)
+    if isinstance(system, DigitalTrackingSystem):
+        return tracking_tuning.analyze(request, system)
     gains = dict(request.gains)
     c = request.constraints
     objective = request.objective
-    if isinstance(objective, StepErrorObjective):  # the request validator rules this out
+    if isinstance(objective, StepErrorObjective | TrackingObjective):  # ruled out by the request
         raise TypeError("the drive takes an efficiency objective")
     report = _report(system, gains, objective, c.eta, c.M_d, None)
     verification = None
@@ -425,4 +431,6 @@ def stability_region(
     unstable object's (k_nd, k_n) plane."""
     if isinstance(request.system, UnstableObjectSystem):
         return unstable_tuning.stability_region(request, request.system)
+    if isinstance(request.system, DigitalTrackingSystem):  # the request validator rules it out
+        raise ValueError("no stability region for the digital tracking system")
     return drive.stability_region(request, request.system)

@@ -18,18 +18,31 @@ import numpy as np
 from scipy.linalg import matrix_balance
 from scipy.optimize import minimize_scalar
 
-from tuner.models import Check, DriveSystem, Options, Pole, StepMetrics, Verification
+from tuner.models import (
+    Check,
+    DriveSystem,
+    Options,
+    Pole,
+    Reference,
+    StepMetrics,
+    Verification,
+)
 from tuner.systems import drive
+from tuner.systems.tracking import Plant
 from tuner.systems.unstable import Object
 from tuner.timedomain import PIECE_STEPS, time_pieces
 
 __all__ = [
     "Claims",
+    "TrackingClaims",
     "UnstableClaims",
     "drive_loop",
     "step_metrics",
+    "tracking_loop",
+    "tracking_step",
     "unstable_loops",
     "verify_drive",
+    "verify_tracking",
     "verify_unstable",
 ]
 
@@ -481,5 +494,174 @@ def verify_unstable(
         M_frequency=w_M if math.isfinite(w_M) else None,
         step=step,
         control_peak=u_peak,
+        series=series,
+    )
+
+
+# --- seed 003: the digital tracking system ----------------------------------------------------
+
+SUBSTEPS_VERIFY = 25  # plant steps a period in the verification's simulation
+TRACKING_RTOL = 1e-2
+
+
+@dataclass(frozen=True)
+class TrackingClaims:
+    """What the analysis says about K (and the filter)."""
+
+    K_cr: float
+    M: float
+    M_d: float | None = None
+    objective: float | None = None  # the tracking error of ``reference``, by ``measure``
+    reference: Reference | None = None
+    measure: str = "ise"
+    overshoot_max: float | None = None
+
+
+def tracking_loop(plant: Plant, K: float, c: tuple[float, float]) -> ct.TransferFunction:
+    """Phi^k(z) = (1 + phi)*K*z^-l*G(z)/(1 + K*z^-l*G(z)) from python-control's ZOH sampling
+    of the continuous part, an exact delay z^-l and the filter."""
+    G = ct.sample_system(ct.tf(list(plant.R), list(np.polymul(plant.Q, [1.0, 0.0]))), plant.T)
+    z = ct.tf([1.0, 0.0], [1.0], dt=plant.T)
+    delay = ct.tf([1.0], [1.0] + [0.0] * plant.l, dt=plant.T)
+    d = 1 - 1 / z
+    return ct.feedback(K * delay * G, 1) * (1 + c[0] * d + c[1] * d * d)
+
+
+def tracking_step(
+    plant: Plant, K: float, c: tuple[float, float], ref: Reference, horizon: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t, reference, output) like the article's digital model: the continuous part stepped
+    SUBSTEPS_VERIFY times a period (python-control's ZOH sampling of it), the filter and the
+    delayed error at the samples."""
+    h = plant.T / SUBSTEPS_VERIFY
+    G = ct.ss(ct.tf(list(plant.R), list(np.polymul(plant.Q, [1.0, 0.0]))))
+    Gh = ct.sample_system(G, h)
+    A, B, C = np.asarray(Gh.A), np.asarray(Gh.B).ravel(), np.asarray(Gh.C).ravel()
+    n = math.ceil(horizon / plant.T)
+    t_k = plant.T * np.arange(n)
+    size = ref.size
+    r_k = {"step": size * np.ones(n), "ramp": size * t_k, "parabola": 0.5 * size * t_k**2}[ref.type]
+    d1 = np.diff(r_k, prepend=0.0)
+    v = r_k + c[0] * d1 + c[1] * np.diff(d1, prepend=0.0)
+    x = np.zeros(len(B))
+    errors = np.zeros(n)
+    t, y = [], []
+    for k in range(n):
+        errors[k] = v[k] - C @ x
+        u = K * errors[k - plant.l] if k >= plant.l else 0.0
+        for j in range(SUBSTEPS_VERIFY):
+            t.append(t_k[k] + j * h)
+            y.append(C @ x)
+            x = A @ x + B * u
+    t_arr = np.array(t)
+    r = {
+        "step": size * np.ones_like(t_arr),
+        "ramp": size * t_arr,
+        "parabola": 0.5 * size * t_arr**2,
+    }[ref.type]
+    return t_arr, r, np.array(y)
+
+
+def verify_tracking(
+    plant: Plant,
+    K: float,
+    c: tuple[float, float],
+    claims: TrackingClaims,
+    horizon: float,
+    options: Options | None = None,
+) -> Verification:
+    """Check K_cr, M and the tracking error on models built independently with python-control."""
+    options = options or Options()
+    G = ct.sample_system(ct.tf(list(plant.R), list(np.polymul(plant.Q, [1.0, 0.0]))), plant.T)
+    num, den = np.asarray(G.num[0][0], dtype=float), np.asarray(G.den[0][0], dtype=float)
+
+    def radius(gain: float) -> float:
+        char = np.polyadd(np.polymul(den, np.r_[1.0, np.zeros(plant.l)]), gain * num)
+        return float(np.max(np.abs(np.roots(char))))
+
+    brackets = radius(claims.K_cr * (1 - 1e-4)) < 1.0 < radius(claims.K_cr * (1 + 1e-4))
+    checks = [
+        Check(
+            name="critical gain K_cr",
+            passed=brackets,
+            claimed=claims.K_cr,
+            measured=None,
+            tolerance=1e-4,
+            detail="roots of z^l·den + K·num from python-control's ZOH sampling: inside the "
+            "unit circle at 0.9999·K_cr, outside at 1.0001·K_cr",
+        )
+    ]
+    loop = tracking_loop(plant, K, c)
+    poles = np.asarray(loop.poles())
+    stable = bool(np.max(np.abs(poles)) < 1.0)
+    theta = np.linspace(1e-9, math.pi, 64 * (plant.l + len(plant.Q) + 1) + 1)
+    mag = np.abs(np.asarray(loop(np.exp(1j * theta))))
+    i = int(np.argmax(mag))
+    lo, hi = theta[max(i - 1, 0)], theta[min(i + 1, len(theta) - 1)]
+    res = minimize_scalar(
+        lambda s: -float(np.abs(loop(np.exp(1j * s)))),
+        bounds=(lo, hi),
+        method="bounded",
+        options={"xatol": 1e-13},
+    )
+    M = max(float(mag[i]), -float(res.fun))
+    checks.append(
+        Check(
+            name="oscillation index M",
+            passed=stable
+            and abs(M - claims.M) <= M_RTOL * claims.M
+            and (claims.M_d is None or M <= claims.M_d * (1 + M_RTOL)),
+            claimed=claims.M,
+            measured=M,
+            tolerance=M_RTOL,
+            detail="peak of |Φ^k(e^{jωT})| of python-control's loop on a dense grid, refined"
+            + ("" if claims.M_d is None else f"; required <= M_d = {claims.M_d:g}"),
+        )
+    )
+    series: dict[str, dict[str, list[float]]] = {}
+    step = None
+    if stable:
+        t, r, y = tracking_step(plant, K, c, Reference(type="step"), horizon)
+        step = step_metrics(t, y, 1.0, options.settling_band)
+        if claims.overshoot_max is not None:
+            checks.append(
+                Check(
+                    name="step overshoot",
+                    passed=step.overshoot_pct <= claims.overshoot_max + 1e-2,
+                    claimed=claims.overshoot_max,
+                    measured=step.overshoot_pct,
+                    tolerance=1e-2,
+                    detail="simulated step overshoot, % <= overshoot_max",
+                )
+            )
+        if claims.objective is not None and claims.reference is not None:
+            t, r, y = tracking_step(plant, K, c, claims.reference, horizon)
+            e = r - y
+            value = (
+                float(np.max(np.abs(e)))
+                if claims.measure == "max"
+                else float(np.trapezoid(e**2, t))
+            )
+            checks.append(
+                Check(
+                    name=f"tracking error ({claims.measure})",
+                    passed=abs(value - claims.objective) <= TRACKING_RTOL * abs(claims.objective),
+                    claimed=claims.objective,
+                    measured=value,
+                    tolerance=TRACKING_RTOL,
+                    detail=f"from the simulation with {SUBSTEPS_VERIFY} plant steps a period",
+                )
+            )
+            if options.series:
+                series["reference"] = _sampled(t, reference=r, output=y, error=e)
+    radius_K = float(np.max(np.abs(poles)))
+    return Verification(
+        passed=all(ch.passed for ch in checks),
+        checks=checks,
+        poles=[Pole(re=float(p.real), im=float(p.imag)) for p in poles],
+        stability_degree=-math.log(radius_K) / plant.T if radius_K > 0 else math.inf,
+        M=M if stable else None,
+        M_frequency=float(res.x) / plant.T if stable else None,
+        step=step,
         series=series,
     )

@@ -18,6 +18,7 @@ between the samples from the same matrix exponential over fractions of a period.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -30,11 +31,16 @@ __all__ = [
     "Plant",
     "Response",
     "critical_gain",
+    "differences",
     "feedforward",
+    "loop_output",
+    "open_loop",
     "oscillation_index",
     "paper_values",
     "reference",
+    "sample_times",
     "simulate",
+    "unit_circle",
 ]
 
 SUBSTEPS = 20  # output samples per period between the sampling instants
@@ -68,6 +74,7 @@ class Plant:
         A, B, C, _ = signal.tf2ss(list(self.R), np.polymul(list(self.Q), [1.0, 0.0]))
         return np.asarray(A), np.asarray(B).ravel(), np.asarray(C).ravel()
 
+    @functools.cache  # noqa: B019 - plants are small, immutable and few
     def sampled(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(A_d, B_d, C_sub, D_sub): one period of the held input, and the output at the
         SUBSTEPS fractions j/SUBSTEPS of the period, y = C_sub x_k + D_sub u_k."""
@@ -82,6 +89,17 @@ class Plant:
         E = expm(aug * self.T)
         return E[:n, :n], E[:n, n], C_sub, D_sub
 
+    @functools.cache  # noqa: B019
+    def fractions(self) -> list[np.ndarray]:
+        """Numerators N_j over D of the output at the fractions j/SUBSTEPS of a period."""
+        A_d, B_d, C_sub, D_sub = self.sampled()
+        out = []
+        for j in range(SUBSTEPS):
+            num, _ = signal.ss2tf(A_d, B_d[:, None], C_sub[j : j + 1], [[D_sub[j]]])
+            out.append(np.asarray(num).ravel())
+        return out
+
+    @functools.cache  # noqa: B019
     def pulse_transfer(self) -> tuple[np.ndarray, np.ndarray]:
         """(N, D) in descending powers of z: W_c(z) = N/D for K = 1, without the delay."""
         A_d, B_d, C_sub, _ = self.sampled()
@@ -101,14 +119,15 @@ def feedforward(kind: str, plant: Plant, K: float) -> tuple[float, float]:
     raise ValueError(f"unknown feed-forward {kind!r}")
 
 
-def _open_loop(plant: Plant, theta: np.ndarray) -> np.ndarray:
+def open_loop(plant: Plant, theta: np.ndarray) -> np.ndarray:
     """W(e^{j theta}) for K = 1, delay included."""
     N, D = plant.pulse_transfer()
     z = np.exp(1j * theta)
-    return np.polyval(N, z) / np.polyval(D, z) * z ** (-plant.l)
+    return np.asarray(np.polyval(N, z) / np.polyval(D, z) * z ** (-plant.l))
 
 
-def _grid(plant: Plant) -> np.ndarray:
+def unit_circle(plant: Plant) -> np.ndarray:
+    """theta in (0, pi]: GRID_PER_ORDER points per order of the loop."""
     order = plant.l + len(plant.Q) + 1
     return np.linspace(1e-9, math.pi, GRID_PER_ORDER * order + 1)
 
@@ -116,16 +135,16 @@ def _grid(plant: Plant) -> np.ndarray:
 def critical_gain(plant: Plant) -> tuple[float, float]:
     """(K_cr, omega_cr): the smallest K that puts a closed-loop pole on the unit circle, where
     K*W(e^{j omega T}) = -1 (W real and negative), and that frequency."""
-    theta = _grid(plant)
-    W = _open_loop(plant, theta)
+    theta = unit_circle(plant)
+    W = open_loop(plant, theta)
     candidates = []
     for i in np.flatnonzero(np.sign(W.imag[:-1]) * np.sign(W.imag[1:]) < 0):
 
         def im(t: float) -> float:
-            return float(_open_loop(plant, np.array([t]))[0].imag)
+            return float(open_loop(plant, np.array([t]))[0].imag)
 
         t = brentq(im, theta[i], theta[i + 1], xtol=1e-15)
-        w = _open_loop(plant, np.array([t]))[0]
+        w = open_loop(plant, np.array([t]))[0]
         if w.real < 0:
             candidates.append((-1.0 / w.real, t / plant.T))
     return min(candidates)
@@ -139,15 +158,15 @@ def closed_loop_poles(plant: Plant, K: float) -> np.ndarray:
 
 def _combined(plant: Plant, K: float, c: tuple[float, float], theta: np.ndarray) -> np.ndarray:
     """Phi^k = (1 + phi)*Phi on e^{j theta}."""
-    W = K * _open_loop(plant, theta)
+    W = K * open_loop(plant, theta)
     d = 1.0 - np.exp(-1j * theta)
-    return (1.0 + c[0] * d + c[1] * d**2) * W / (1.0 + W)
+    return np.asarray((1.0 + c[0] * d + c[1] * d**2) * W / (1.0 + W))
 
 
 def oscillation_index(plant: Plant, K: float, c: tuple[float, float]) -> tuple[float, float]:
     """(M, omega_M): the peak of |Phi^k| on the unit circle (|Phi^k(1)| = 1), from a dense
     grid refined locally around its best points."""
-    theta = _grid(plant)
+    theta = unit_circle(plant)
     mag = np.abs(_combined(plant, K, c, theta))
     best, where = float(mag[0]), float(theta[0])
     for i in np.argsort(mag)[-3:]:
@@ -183,30 +202,47 @@ class Response:
 
     @property
     def error(self) -> np.ndarray:
-        return self.reference - self.output
+        return np.asarray(self.reference - self.output)
+
+
+def sample_times(plant: Plant, horizon: float) -> tuple[np.ndarray, np.ndarray]:
+    """(sampling instants kT, the fine grid of SUBSTEPS points a period) over the horizon."""
+    samples = math.ceil(horizon / plant.T)
+    k = np.arange(samples)
+    fine = plant.T * (k[:, None] + np.arange(SUBSTEPS)[None, :] / SUBSTEPS)
+    return plant.T * k, fine.ravel()
+
+
+def loop_output(plant: Plant, K: float, v: np.ndarray) -> np.ndarray:
+    """The output on the fine grid for the loop input v_k from rest.
+
+    The held input is u = K*D/(z^l*D + K*N) v (the error v_k - y(kT) delayed l periods),
+    and the output at the fraction j/SUBSTEPS of each period is H_j(z) u, H_j from the
+    exact state transition over that fraction: recursions in z^-1, run by lfilter.
+    """
+    N, D = plant.pulse_transfer()
+    closed = np.polyadd(np.r_[D, np.zeros(plant.l)], K * N)
+    u = signal.lfilter(np.r_[np.zeros(plant.l), K * D], closed, v)
+    out = np.empty((len(v), SUBSTEPS))
+    for j, num in enumerate(plant.fractions()):
+        out[:, j] = signal.lfilter(num, D, u)
+    return out.ravel()
+
+
+def differences(r_k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(1 - z^-1) r and (1 - z^-1)^2 r, from rest."""
+    d1 = signal.lfilter([1.0, -1.0], [1.0], r_k)
+    return d1, signal.lfilter([1.0, -1.0], [1.0], d1)
 
 
 def simulate(
     plant: Plant, K: float, c: tuple[float, float], kind: str, size: float, horizon: float
 ) -> Response:
-    """The output between the samples for a reference from rest: the exact state transition
-    over each period, with the error sampled at kT, delayed l periods and held."""
-    A_d, B_d, C_sub, D_sub = plant.sampled()
-    samples = int(math.ceil(horizon / plant.T))
-    r_k = reference(kind, size, plant.T * np.arange(samples))
-    # v = (1 + phi) r with phi = c1 (1 - z^-1) + c2 (1 - z^-1)^2, from rest
-    v = signal.lfilter([1.0 + c[0] + c[1], -c[0] - 2.0 * c[1], c[1]], [1.0], r_k)
-    x = np.zeros(len(B_d))
-    held = np.zeros(samples)  # K*e_k, applied l periods later
-    out = np.empty((samples, SUBSTEPS))
-    for k in range(samples):
-        held[k] = K * (v[k] - C_sub[0] @ x)
-        u = held[k - plant.l] if k >= plant.l else 0.0
-        out[k] = C_sub @ x + D_sub * u
-        x = A_d @ x + B_d * u
-    t = plant.T * (np.arange(samples)[:, None] + np.arange(SUBSTEPS)[None, :] / SUBSTEPS)
-    t = t.ravel()
-    return Response(t, reference(kind, size, t), out.ravel())
+    """The response to a reference through v = (1 + phi) r."""
+    t_k, t = sample_times(plant, horizon)
+    r_k = reference(kind, size, t_k)
+    d1, d2 = differences(r_k)
+    return Response(t, reference(kind, size, t), loop_output(plant, K, r_k + c[0] * d1 + c[1] * d2))
 
 
 def paper_values(plant: Plant, M: float) -> dict[str, float]:
@@ -226,7 +262,7 @@ def paper_values(plant: Plant, M: float) -> dict[str, float]:
 def _time_constants(plant: Plant) -> tuple[float, float]:
     """T1, T2 of Q = (T1 p + 1)(T2 p + 1) (a first-order Q: T2 = 0)."""
     roots = np.roots(list(plant.Q)) if len(plant.Q) > 1 else np.array([])
-    times = sorted((float(-1.0 / r.real) for r in roots), reverse=True) + [0.0, 0.0]
+    times = [*sorted((float(-1.0 / r.real) for r in roots), reverse=True), 0.0, 0.0]
     return times[0], times[1]
 
 

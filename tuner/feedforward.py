@@ -1,0 +1,206 @@
+"""The optimised feed-forward filter of the digital tracking system (beyond seed 003).
+
+For a given K the loop is linear in its input v = r + c1*(1 - z^-1) r + c2*(1 - z^-1)^2 r,
+so the tracking error is e0 - c1*y1 - c2*y2 (y1, y2 the responses to the differenced
+reference), the step response is s0 + c1*s1 + c2*s2, and Phi^k = (1 + c1*d + c2*d^2)*Phi on
+the unit circle (d = 1 - e^{-j theta}). Minimising the ISE (a quadratic) or the largest error
+(an epigraph) under a step-overshoot limit (linear rows) and M <= M_d (convex quadratic rows)
+is a convex problem in (c1, c2): IPOPT solves it exactly, with an exchange of the rows — a
+fixed number of slots holds the rows that bind, the rest are checked after each solve.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import partial
+from typing import Literal
+
+import casadi as ca
+import numpy as np
+
+from tuner.solver import NlpSpec, solve
+from tuner.systems import tracking as tr
+
+__all__ = ["FilterProblem", "build_problem", "optimal_filter"]
+
+SLOTS = 16  # least rows of each kind in the NLP (more when more bind)
+ADD_PER_ROUND = 4
+ROUNDS = 40
+VIOLATION_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class FilterProblem:
+    """The data of the convex problem at one K, with (c1, c2) scaled by (1/(K*T), 1/(K*T^2))
+    so that the article's filters are (1, 0) and (1, (tau + T + q1 - r1)/T)."""
+
+    measure: Literal["ise", "max"]
+    weights: np.ndarray  # trapezoidal weights of the fine grid
+    e0: np.ndarray  # the error without the filter
+    y: np.ndarray  # 2 x n: the responses to the scaled differences of the reference
+    step: np.ndarray | None  # 3 x n: s0, s1, s2 (None: no overshoot limit)
+    step_limit: float
+    d: np.ndarray  # 2 x m complex: the scaled d and d^2 on the unit circle
+    phi2: np.ndarray  # |Phi|^2 there
+    M_d: float
+    scale: tuple[float, float]
+
+
+def build_problem(
+    plant: tr.Plant,
+    K: float,
+    kind: str,
+    size: float,
+    horizon: float,
+    measure: Literal["ise", "max"],
+    M_d: float,
+    overshoot_max: float | None,
+) -> FilterProblem:
+    scale = (1.0 / (K * plant.T), 1.0 / (K * plant.T**2))
+    t_k, t = tr.sample_times(plant, horizon)
+
+    def responses(r_k: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        d1, d2 = tr.differences(r_k)
+        return (
+            tr.loop_output(plant, K, r_k),
+            tr.loop_output(plant, K, scale[0] * d1),
+            tr.loop_output(plant, K, scale[1] * d2),
+        )
+
+    y0, y1, y2 = responses(tr.reference(kind, size, t_k))
+    step = None
+    if overshoot_max is not None:
+        step = np.vstack(responses(np.ones_like(t_k)))
+    weights = np.full(len(t), t[1] - t[0])
+    weights[[0, -1]] *= 0.5
+    theta = tr.unit_circle(plant)
+    W = K * tr.open_loop(plant, theta)
+    d = 1.0 - np.exp(-1j * theta)
+    return FilterProblem(
+        measure=measure,
+        weights=weights,
+        e0=tr.reference(kind, size, t) - y0,
+        y=np.vstack([y1, y2]),
+        step=step,
+        step_limit=1.0 + (overshoot_max or 0.0) / 100.0,
+        d=np.vstack([scale[0] * d, scale[1] * d**2]),
+        phi2=np.abs(W / (1.0 + W)) ** 2,
+        M_d=M_d,
+        scale=scale,
+    )
+
+
+def _build(measure: str, slots: int) -> NlpSpec:
+    x = ca.SX.sym("x", 3)  # scaled c1, c2 and the epigraph variable of "max"
+    c = x[:2]
+    quad = ca.SX.sym("quad", 6)  # H11, H12, H22, g1, g2, constant
+    step = ca.SX.sym("step", slots, 3)  # a . c <= b
+    peak = ca.SX.sym("peak", slots, 3)  # |b - a . c| <= t
+    circle = ca.SX.sym("circle", slots, 5)  # phi2 |1 + c1 d + c2 d^2|^2 <= M_d^2 (d: re, im)
+    m_d2 = ca.SX.sym("m_d2")
+    if measure == "ise":
+        f = (
+            quad[0] * c[0] ** 2
+            + 2 * quad[1] * c[0] * c[1]
+            + quad[2] * c[1] ** 2
+            - 2 * (quad[3] * c[0] + quad[4] * c[1])
+            + quad[5]
+        ) / quad[5]
+    else:
+        f = x[2]
+    rows = []
+    for i in range(slots):
+        rows.append((step[i, 0] * c[0] + step[i, 1] * c[1] - step[i, 2], -ca.inf, 0.0))
+        residual = peak[i, 2] - peak[i, 0] * c[0] - peak[i, 1] * c[1]
+        rows += [(residual - x[2], -ca.inf, 0.0), (-residual - x[2], -ca.inf, 0.0)]
+        re = 1.0 + c[0] * circle[i, 0] + c[1] * circle[i, 2]
+        im = c[0] * circle[i, 1] + c[1] * circle[i, 3]
+        rows.append((circle[i, 4] * (re**2 + im**2) - m_d2, -ca.inf, 0.0))
+    g, lbg, ubg = zip(*rows, strict=True)
+    p = ca.vertcat(quad, ca.vec(step), ca.vec(peak), ca.vec(circle), m_d2)
+    return NlpSpec(x, p, f, ca.vertcat(*g), np.array(lbg), np.array(ubg))
+
+
+def _rows(
+    problem: FilterProblem, c: np.ndarray, t: float
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Every row of each kind (as NLP data, width 3 or 5) and its violation at (c, t)."""
+    out = {}
+    if problem.step is not None:
+        s = problem.step
+        data = np.column_stack([s[1], s[2], problem.step_limit - s[0]])
+        out["step"] = (data, data[:, :2] @ c - data[:, 2])
+    if problem.measure == "max":
+        data = np.column_stack([problem.y[0], problem.y[1], problem.e0])
+        out["peak"] = (data, np.abs(data[:, 2] - data[:, :2] @ c) - t)
+    d = problem.d
+    data = np.column_stack([d[0].real, d[0].imag, d[1].real, d[1].imag, problem.phi2])
+    gain = np.abs(1.0 + c[0] * d[0] + c[1] * d[1]) ** 2 * problem.phi2
+    out["circle"] = (data, gain - problem.M_d**2)
+    return out
+
+
+# rows that bind nothing: 0 <= 1, |1 - 0| <= t (t >= 1 then matters not), |1|^2 * 0 <= M_d^2
+FILLERS = {"step": [0.0, 0.0, 1.0], "peak": [0.0, 0.0, 0.0], "circle": [0.0, 0.0, 0.0, 0.0, 0.0]}
+
+
+def optimal_filter(
+    problem: FilterProblem, start: tuple[float, float]
+) -> tuple[tuple[float, float] | None, float]:
+    """The optimal (c1, c2) (None when the rows cannot all hold) and the objective value:
+    the ISE over the horizon or the largest |error|."""
+    c = np.array(start, dtype=float)
+    Hy = problem.y * problem.weights
+    quad = np.array(
+        [
+            Hy[0] @ problem.y[0],
+            Hy[0] @ problem.y[1],
+            Hy[1] @ problem.y[1],
+            Hy[0] @ problem.e0,
+            Hy[1] @ problem.e0,
+            max(float(problem.weights @ problem.e0**2), 1e-300),
+        ]
+    )
+    t = float(np.max(np.abs(problem.e0 - problem.y.T @ c)))
+    chosen: dict[str, list[int]] = {kind: [] for kind in FILLERS}
+    for _ in range(ROUNDS):
+        rows = _rows(problem, c, t)
+        # a cutting-plane exchange: rows only join (the problem is convex, so it settles)
+        added = 0
+        for kind, (_, v) in rows.items():
+            tol = VIOLATION_TOL * (1.0 + float(np.abs(v).max()))
+            worst = [int(i) for i in np.argsort(v)[::-1][:ADD_PER_ROUND] if v[i] > tol]
+            new = [i for i in worst if i not in chosen[kind]]
+            chosen[kind] += new
+            added += len(new)
+        if not added and any(chosen.values()):
+            break
+        slots = max(SLOTS, 2 ** math.ceil(math.log2(max(len(v) for v in chosen.values()) or 1)))
+        blocks = []
+        for kind, filler in FILLERS.items():
+            picked = np.tile(filler, (slots, 1))
+            if chosen[kind]:
+                picked[: len(chosen[kind])] = rows[kind][0][chosen[kind]]
+            blocks.append(np.ravel(picked, order="F"))
+        p = np.concatenate([quad, *blocks, [problem.M_d**2]])
+        x, stats = solve(
+            ("feedforward", problem.measure, slots),
+            partial(_build, problem.measure, slots),
+            np.r_[c, t],
+            p,
+            np.full(3, -ca.inf),
+            np.full(3, ca.inf),
+        )
+        if not stats.get("success", False):
+            return None, math.inf
+        c, t = x[:2], float(x[2])
+    else:
+        return None, math.inf  # the exchange did not settle
+    error = problem.e0 - problem.y.T @ c
+    value = (
+        float(problem.weights @ error**2)
+        if problem.measure == "ise"
+        else float(np.max(np.abs(error)))
+    )
+    return (float(c[0] * problem.scale[0]), float(c[1] * problem.scale[1])), value

@@ -1,0 +1,447 @@
+"""Analysis and tuning of the digital tracking system (seed 003).
+
+The tuned gain is a single K in (0, K_cr) (with the optimised feed-forward, the filter's c1,
+c2 as well, from a convex problem at each K): a scan of the admissible K range, then the best
+admissible point refined — up to the exact K where a constraint (M = M_d, say) becomes active.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from scipy.optimize import brentq, minimize_scalar
+
+from tuner import feedforward
+from tuner.models import (
+    AnalyzeRequest,
+    AnalyzeResult,
+    ConstraintReport,
+    Constraints,
+    DigitalTrackingSystem,
+    ObjectiveValue,
+    PaperApproximations,
+    PaperResult,
+    Pole,
+    Reference,
+    SolverStats,
+    TrackingAnalysis,
+    TrackingMetrics,
+    TrackingObjective,
+    TuneRequest,
+    TuneResult,
+    m_d_of,
+)
+from tuner.reports import constraint_reports
+from tuner.systems import tracking as tr
+from tuner.verify import TrackingClaims, verify_tracking
+
+__all__ = ["analyze", "default_horizon", "plant_of", "tune"]
+
+SCAN = 40  # K values of the scan
+SERIES_POINTS = 2000
+SETTLING_BAND = 0.05
+
+
+def plant_of(system: DigitalTrackingSystem) -> tr.Plant:
+    return tr.Plant(tuple(system.r_poly()), tuple(system.q_poly()), system.T, system.l)
+
+
+def default_horizon(system: DigitalTrackingSystem) -> float:
+    """100*(tau + T + q1): many times the loop's own delay and lags."""
+    plant = plant_of(system)
+    return 100.0 * (plant.tau + plant.T + plant.q1)
+
+
+def _filter(
+    system: DigitalTrackingSystem, plant: tr.Plant, gains: dict[str, float]
+) -> tuple[float, float]:
+    if system.feedforward == "optimised":
+        return gains["c1"], gains["c2"]
+    return tr.feedforward(system.feedforward, plant, gains["K"])
+
+
+def _phi_text(c: tuple[float, float]) -> str:
+    if c == (0.0, 0.0):
+        return "0"
+    text = f"{c[0]:.6g}·(1 − z⁻¹)"
+    return text if c[1] == 0.0 else text + f" + {c[1]:.6g}·(1 − z⁻¹)²"
+
+
+def metrics(
+    response: tr.Response, ref: Reference, tolerance: float | None, series: bool
+) -> TrackingMetrics:
+    """The table's metrics of one simulated reference."""
+    t, y, e = response.t, response.output, response.error
+    overshoot = settling = peak = None
+    if ref.type == "step":
+        h = ref.size
+        i = int(np.argmax(y * np.sign(h)))
+        overshoot, peak = max(0.0, float((y[i] - h) / h) * 100.0), float(t[i])
+        outside = np.flatnonzero(np.abs(y - h) > SETTLING_BAND * abs(h))
+        settling = _after(t, outside)
+    j = int(np.argmax(np.abs(e)))
+    below = None if tolerance is None else _after(t, np.flatnonzero(np.abs(e) >= tolerance))
+    sampled = {}
+    if series:
+        idx = np.unique(np.linspace(0, len(t) - 1, SERIES_POINTS).astype(int))
+        sampled = {
+            "t": t[idx].tolist(),
+            "reference": response.reference[idx].tolist(),
+            "output": y[idx].tolist(),
+            "error": e[idx].tolist(),
+        }
+    return TrackingMetrics(
+        reference=ref,
+        overshoot_pct=overshoot,
+        settling_time=settling,
+        peak_time=peak,
+        max_error=float(abs(e[j])),
+        max_error_time=float(t[j]),
+        below_tolerance_after=below,
+        final_error=float(e[-1]),
+        series=sampled,
+    )
+
+
+def _after(t: np.ndarray, outside: np.ndarray) -> float | None:
+    """The time after the last sample outside (0 if none; None if still outside at the end)."""
+    if not len(outside):
+        return 0.0
+    return None if outside[-1] == len(t) - 1 else float(t[outside[-1] + 1])
+
+
+def _measure(response: tr.Response, measure: str) -> float:
+    e = response.error
+    if measure == "max":
+        return float(np.max(np.abs(e)))
+    return float(np.trapezoid(e**2, response.t))
+
+
+def _overshoot(plant: tr.Plant, K: float, c: tuple[float, float], horizon: float) -> float:
+    y = tr.simulate(plant, K, c, "step", 1.0, horizon).output
+    return max(0.0, float(np.max(y)) - 1.0) * 100.0
+
+
+def _reports(
+    plant: tr.Plant,
+    K: float,
+    c: tuple[float, float],
+    K_cr: float,
+    constraints: Constraints,
+    bounds: dict[str, tuple[float, float]],
+    gains: dict[str, float],
+    horizon: float,
+) -> list[ConstraintReport]:
+    radius = float(np.max(np.abs(tr.closed_loop_poles(plant, K))))
+    degree = -math.log(radius) / plant.T if radius > 0 else math.inf
+    M = tr.oscillation_index(plant, K, c)[0] if radius < 1 else math.inf
+    scales = {n: max(abs(v), 1e-12) for n, v in gains.items()}
+    reports = constraint_reports(
+        degree, M, 0.0, m_d_of(constraints), 1.0 / plant.T, gains, bounds, scales
+    )
+    reports[0] = reports[0].model_copy(
+        update={"description": "-ln(max |z|)/T > 0: every pole inside the unit circle"}
+    )
+    if constraints.gain_margin_min is not None:
+        margin = K_cr / K
+        reports.append(
+            ConstraintReport(
+                name="gain margin ΔA",
+                value=margin,
+                limit=constraints.gain_margin_min,
+                satisfied=margin >= constraints.gain_margin_min * (1 - 1e-9),
+                active=abs(margin / constraints.gain_margin_min - 1) <= 1e-6,
+                description="K_cr/K >= ΔA_min",
+            )
+        )
+    if constraints.overshoot_max is not None:
+        overshoot = _overshoot(plant, K, c, horizon) if radius < 1 else math.inf
+        reports.append(
+            ConstraintReport(
+                name="step overshoot",
+                value=overshoot if math.isfinite(overshoot) else None,
+                limit=constraints.overshoot_max,
+                satisfied=overshoot <= constraints.overshoot_max + 1e-6,
+                active=abs(overshoot - constraints.overshoot_max) <= 1e-4,
+                description="overshoot of the step response, % <= overshoot_max",
+            )
+        )
+    return reports
+
+
+def _paper(plant: tr.Plant, M_d: float, c: tuple[float, float]) -> PaperApproximations:
+    values = tr.paper_values(plant, M_d)
+    return PaperApproximations(
+        lambda_cr=values["lambda_cr"],
+        K_cr=values["K_cr"],
+        M_d=M_d,
+        K_max=values["K_max_eq15"],
+        phi=_phi_text(c),
+    )
+
+
+def analyze(request: AnalyzeRequest, system: DigitalTrackingSystem) -> AnalyzeResult:
+    """The exact discrete analysis of given gains, the article's approximations beside it,
+    and the simulated references."""
+    plant = plant_of(system)
+    gains = dict(request.gains)
+    K = gains["K"]
+    c = _filter(system, plant, gains)
+    K_cr, w_cr = tr.critical_gain(plant)
+    poles = tr.closed_loop_poles(plant, K)
+    radius = float(np.max(np.abs(poles)))
+    stable = radius < 1.0
+    M, w_M = tr.oscillation_index(plant, K, c) if stable else (math.inf, math.nan)
+    horizon = request.horizon or default_horizon(system)
+    responses = []
+    if stable:
+        for ref in request.references:
+            response = tr.simulate(plant, K, c, ref.type, ref.size, horizon)
+            responses.append(metrics(response, ref, request.tolerance, request.options.series))
+    objective = None
+    if isinstance(request.objective, TrackingObjective):
+        o = request.objective
+        value = None
+        if stable:
+            response = tr.simulate(
+                plant, K, c, o.reference.type, o.reference.size, o.horizon or horizon
+            )
+            value = _measure(response, o.measure)
+        objective = ObjectiveValue(name=f"tracking_error ({o.measure})", value=value)
+    verification = None
+    if request.options.verify and stable:
+        verification = verify_tracking(
+            plant, K, c, TrackingClaims(K_cr=K_cr, M=M), horizon, request.options
+        )
+    c_ = request.constraints
+    return AnalyzeResult(
+        system=system.type,
+        gains=gains,
+        stable=stable,
+        poles=[Pole(re=float(p.real), im=float(p.imag)) for p in poles],
+        stability_degree=-math.log(radius) / plant.T if radius > 0 else math.inf,
+        M=M if stable else None,
+        M_frequency=w_M if stable else None,
+        objective=objective,
+        constraints=_reports(plant, K, c, K_cr, c_, {}, gains, horizon),
+        verification=verification,
+        tracking=TrackingAnalysis(
+            K_cr=K_cr,
+            omega_cr=w_cr,
+            gain_margin=K_cr / K if K > 0 else math.inf,
+            c1=c[0],
+            c2=c[1],
+            paper=_paper(plant, m_d_of(c_), c),
+            responses=responses,
+        ),
+    )
+
+
+class _Search:
+    """The objective and the worst relative constraint violation as functions of K."""
+
+    def __init__(self, request: TuneRequest, system: DigitalTrackingSystem, plant: tr.Plant):
+        self.request, self.system, self.plant = request, system, plant
+        o = request.objective
+        assert isinstance(o, TrackingObjective)
+        self.objective = o
+        self.horizon = o.horizon or default_horizon(system)
+        self.M_d = m_d_of(request.constraints)
+        self.cache: dict[float, tuple[float, float, tuple[float, float] | None]] = {}
+
+    def filter_at(self, K: float) -> tuple[tuple[float, float] | None, float]:
+        """(c, objective) at K: the article's filter, or the optimal one."""
+        o, c = self.objective, self.request.constraints
+        if self.system.feedforward != "optimised":
+            f = tr.feedforward(self.system.feedforward, self.plant, K)
+            response = tr.simulate(
+                self.plant, K, f, o.reference.type, o.reference.size, self.horizon
+            )
+            return f, _measure(response, o.measure)
+        problem = feedforward.build_problem(
+            self.plant,
+            K,
+            o.reference.type,
+            o.reference.size,
+            self.horizon,
+            o.measure,
+            self.M_d,
+            c.overshoot_max,
+        )
+        return feedforward.optimal_filter(problem, (1.0, 0.0))
+
+    def __call__(self, K: float) -> tuple[float, float, tuple[float, float] | None]:
+        """(objective, violation, c); violation <= 0 where every constraint holds."""
+        if K not in self.cache:
+            c, value = self.filter_at(K)
+            if c is None:
+                self.cache[K] = (math.inf, math.inf, None)
+            else:
+                M = tr.oscillation_index(self.plant, K, c)[0]
+                violation = M / self.M_d - 1.0
+                limit = self.request.constraints.overshoot_max
+                if limit is not None and self.system.feedforward != "optimised":
+                    over = _overshoot(self.plant, K, c, self.horizon)
+                    violation = max(violation, (over - limit) / max(limit, 1.0))
+                self.cache[K] = (value, violation, c)
+        return self.cache[K]
+
+
+def tune(request: TuneRequest, system: DigitalTrackingSystem) -> TuneResult:
+    """The K (and the optimised filter) of least tracking error within the constraints."""
+    t_start = time.perf_counter()
+    plant = plant_of(system)
+    c = request.constraints
+    K_cr, _ = tr.critical_gain(plant)
+    lo, hi = request.bounds.get("K", (0.0, K_cr))
+    K_hi = min(hi, K_cr * (1 - 1e-9), K_cr / (c.gain_margin_min or 1.0))
+    K_lo = max(lo, 1e-6 * K_cr)
+    search = _Search(request, system, plant)
+    bounds = {"K": (float(lo), float(hi))}
+    reason = ""
+    if K_lo >= K_hi:
+        reason = f"no K in the bounds [{lo:g}, {hi:g}] is below K_cr = {K_cr:.6g}" + (
+            f"/ΔA_min = {K_cr / c.gain_margin_min:.6g}" if c.gain_margin_min else ""
+        )
+    best = None
+    if not reason:
+        best = _best_K(search, K_lo, K_hi)
+        if best is None:
+            least = min(search.cache.values(), key=lambda v: v[1])[1]
+            what = "M <= M_d" if c.overshoot_max is None else "M <= M_d and the overshoot limit"
+            reason = (
+                f"{what} fails for every K in [{K_lo:.6g}, {K_hi:.6g}] (least relative "
+                f"violation {least:.3g})"
+            )
+    M_d = m_d_of(c)
+    paper_K = tr.paper_values(plant, M_d)["K_max_eq15"]
+    paper = _paper_result(request, system, plant, search, paper_K, bounds, K_cr)
+    stats = dict(
+        starts=SCAN,
+        starts_converged=len(search.cache),
+        starts_agreed=0,
+        exchange_rounds=0,
+        iterations=0,
+        solve_time=time.perf_counter() - t_start,
+    )
+    if best is None:
+        return TuneResult(
+            success=False,
+            status="infeasible",
+            message=reason,
+            system=system.type,
+            gains=None,
+            objective=None,
+            constraints=[],
+            paper=paper,
+            verification=None,
+            solver=SolverStats(**stats, verify_time=0.0),
+        )
+    K = best
+    value, _, filt = search(K)
+    assert filt is not None
+    gains = {"K": K} | ({"c1": filt[0], "c2": filt[1]} if system.feedforward == "optimised" else {})
+    reports = _reports(plant, K, filt, K_cr, c, bounds, {"K": K}, search.horizon)
+    t_verify = time.perf_counter()
+    verification = None
+    if request.options.verify:
+        M = tr.oscillation_index(plant, K, filt)[0]
+        claims = TrackingClaims(
+            K_cr=K_cr,
+            M=M,
+            M_d=M_d,
+            objective=value,
+            reference=search.objective.reference,
+            measure=search.objective.measure,
+            overshoot_max=c.overshoot_max,
+        )
+        verification = verify_tracking(plant, K, filt, claims, search.horizon, request.options)
+    verify_time = time.perf_counter() - t_verify
+    active = [r.name for r in reports if r.active]
+    status, message = (
+        "optimal",
+        "optimal K found" + (f"; active: {', '.join(active)}" if active else ""),
+    )
+    if verification is not None and not verification.passed:
+        status = "failed"
+        message = "the independent verification failed: " + ", ".join(
+            ch.name for ch in verification.checks if not ch.passed
+        )
+    return TuneResult(
+        success=status == "optimal",
+        status=status,
+        message=message,
+        system=system.type,
+        gains=gains,
+        objective=ObjectiveValue(name=f"tracking_error ({search.objective.measure})", value=value),
+        constraints=reports,
+        paper=paper,
+        verification=verification,
+        solver=SolverStats(**stats, verify_time=verify_time),
+    )
+
+
+def _best_K(search: _Search, K_lo: float, K_hi: float) -> float | None:
+    """The admissible K of least objective: a geometric scan, then the best point refined
+    within its admissible neighbourhood (whose ends are found exactly)."""
+    grid = np.geomspace(K_lo, K_hi, SCAN)
+    values = [search(float(K)) for K in grid]
+    admissible = [i for i, v in enumerate(values) if v[1] <= 0 and math.isfinite(v[0])]
+    if not admissible:
+        return None
+    i = min(admissible, key=lambda j: values[j][0])
+    ends = []
+    for j in (i - 1, i + 1):
+        if not 0 <= j < len(grid):
+            ends.append(float(grid[i]))
+        elif values[j][1] <= 0:
+            ends.append(float(grid[j]))
+        else:  # the admissible range ends between: where the violation crosses zero
+            ends.append(
+                float(brentq(lambda K: search(K)[1], float(grid[i]), float(grid[j]), xtol=1e-14))
+            )
+    a, b = sorted(ends)
+    candidates = [a, b, float(grid[i])]
+    if b > a:
+        res = minimize_scalar(
+            lambda K: search(K)[0] if search(K)[1] <= 0 else math.inf,
+            bounds=(a, b),
+            method="bounded",
+            options={"xatol": 1e-10 * b},
+        )
+        candidates.append(float(res.x))
+    feasible = [K for K in candidates if search(K)[1] <= 1e-12]
+    return min(feasible, key=lambda K: search(K)[0]) if feasible else float(grid[i])
+
+
+def _paper_result(
+    request: TuneRequest,
+    system: DigitalTrackingSystem,
+    plant: tr.Plant,
+    search: _Search,
+    K: float,
+    bounds: dict[str, tuple[float, float]],
+    K_cr: float,
+) -> PaperResult | None:
+    """The article's design: K of eq. 15 with the article's filter (none for "optimised")."""
+    if system.feedforward == "optimised" or not 0 < K < K_cr:
+        return None
+    value, _, c = search(K)
+    notes = [
+        "K of eq. 15, K <= λ_c(M - 1)/M with λ_c = 1/τ (the equivalent open loop for "
+        "velocity compensation and τ >> T1, T2)",
+        f"approximate K_cr = {tr.paper_values(plant, m_d_of(request.constraints))['K_cr']:.6g} "
+        f"against the exact {K_cr:.6g}",
+    ]
+    assert c is not None
+    return PaperResult(
+        gains={"K": K},
+        objective=ObjectiveValue(name=f"tracking_error ({search.objective.measure})", value=value),
+        constraints=_reports(
+            plant, K, c, K_cr, request.constraints, bounds, {"K": K}, search.horizon
+        ),
+        verification=None,
+        notes=notes,
+    )
