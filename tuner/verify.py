@@ -543,23 +543,29 @@ def tracking_step(
     r_k = {"step": size * np.ones(n), "ramp": size * t_k, "parabola": 0.5 * size * t_k**2}[ref.type]
     d1 = np.diff(r_k, prepend=0.0)
     v = r_k + c[0] * d1 + c[1] * np.diff(d1, prepend=0.0)
+    # the SUBSTEPS_VERIFY plant steps of a period at once: x_j = A^j x + (A^(j-1) + ... + I) B u
+    powers = [np.eye(len(B))]
+    for _ in range(SUBSTEPS_VERIFY):
+        powers.append(A @ powers[-1])
+    P = np.array([C @ Aj for Aj in powers[:-1]])
+    gains = np.cumsum([0.0] + [C @ Aj @ B for Aj in powers[:-2]])
+    A_T = powers[-1]
+    B_T = sum(Aj @ B for Aj in powers[:-1])
     x = np.zeros(len(B))
     errors = np.zeros(n)
-    t, y = [], []
+    y = np.empty((n, SUBSTEPS_VERIFY))
     for k in range(n):
         errors[k] = v[k] - C @ x
         u = K * errors[k - plant.l] if k >= plant.l else 0.0
-        for j in range(SUBSTEPS_VERIFY):
-            t.append(t_k[k] + j * h)
-            y.append(C @ x)
-            x = A @ x + B * u
-    t_arr = np.array(t)
+        y[k] = P @ x + gains * u
+        x = A_T @ x + B_T * u
+    t_arr = (t_k[:, None] + h * np.arange(SUBSTEPS_VERIFY)[None, :]).ravel()
     r = {
         "step": size * np.ones_like(t_arr),
         "ramp": size * t_arr,
         "parabola": 0.5 * size * t_arr**2,
     }[ref.type]
-    return t_arr, r, np.array(y)
+    return t_arr, r, y.ravel()
 
 
 def verify_tracking(
@@ -575,9 +581,11 @@ def verify_tracking(
     G = ct.sample_system(ct.tf(list(plant.R), list(np.polymul(plant.Q, [1.0, 0.0]))), plant.T)
     num, den = np.asarray(G.num[0][0], dtype=float), np.asarray(G.den[0][0], dtype=float)
 
+    def poles_at(gain: float) -> np.ndarray:
+        return np.roots(np.polyadd(np.polymul(den, np.r_[1.0, np.zeros(plant.l)]), gain * num))
+
     def radius(gain: float) -> float:
-        char = np.polyadd(np.polymul(den, np.r_[1.0, np.zeros(plant.l)]), gain * num)
-        return float(np.max(np.abs(np.roots(char))))
+        return float(np.max(np.abs(poles_at(gain))))
 
     brackets = radius(claims.K_cr * (1 - 1e-4)) < 1.0 < radius(claims.K_cr * (1 + 1e-4))
     checks = [
@@ -592,7 +600,7 @@ def verify_tracking(
         )
     ]
     loop = tracking_loop(plant, K, c)
-    poles = np.asarray(loop.poles())
+    poles = poles_at(K)  # of the characteristic polynomial: the filter adds poles at 0 only
     stable = bool(np.max(np.abs(poles)) < 1.0)
     theta = np.linspace(1e-9, math.pi, 64 * (plant.l + len(plant.Q) + 1) + 1)
     mag = np.abs(np.asarray(loop(np.exp(1j * theta))))

@@ -1,0 +1,185 @@
+"""Seed 003: the digital tracking system against the article's table, an independent root
+computation of K_cr, and random plants."""
+
+from __future__ import annotations
+
+import math
+from decimal import Decimal
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy import signal
+
+from tuner.models import AnalyzeRequest, TuneRequest
+from tuner.systems import tracking as tr
+from tuner.tuning import analyze, tune
+
+EXAMPLE = {"type": "digital_tracking", "T1": 0.1, "T2": 0.02, "T": 0.02, "l": 30}
+PLANT = tr.Plant((1.0,), tuple(np.polymul([0.1, 1.0], [0.02, 1.0])), 0.02, 30)
+REFERENCES = [
+    {"type": "step"},
+    {"type": "ramp", "rate": 30},
+    {"type": "parabola", "acceleration": 30},
+]
+
+
+def agrees(ours: float | None, article: str, time: bool) -> bool:
+    """Within 1 % (times: 0.02 s), or half a unit of the article's last printed digit."""
+    assert ours is not None
+    printed = Decimal(article)
+    half_unit = 0.5 * 10.0 ** printed.as_tuple().exponent  # type: ignore[operator]
+    tolerance = max(0.02 if time else 0.01 * abs(float(printed)), half_unit)
+    return abs(ours - float(printed)) <= tolerance
+
+
+def responses(feedforward: str, K: float) -> dict[str, Any]:
+    request = AnalyzeRequest.model_validate(
+        {
+            "system": EXAMPLE | {"feedforward": feedforward},
+            "gains": {"K": K},
+            "references": REFERENCES,
+            "tolerance": 0.5,
+            "options": {"series": False, "verify": False},
+        }
+    )
+    result = analyze(request)
+    assert result.tracking is not None
+    return {r.reference.type: r for r in result.tracking.responses}
+
+
+# (feedforward, K, reference, metric, the article's value); the two velocity-compensation
+# "below 0.5° after" times are left out (README: the article's ramp is not from rest)
+TABLE = [
+    ("velocity", 0.2895, "step", "overshoot_pct", "21"),
+    ("velocity", 0.2895, "step", "settling_time", "5.8"),
+    ("velocity", 0.2895, "ramp", "max_error", "21.805"),
+    ("velocity", 0.6, "step", "overshoot_pct", "42.6"),
+    ("velocity", 0.6, "step", "settling_time", "3.7"),
+    ("velocity", 0.6, "ramp", "max_error", "21.6"),
+    ("none", 0.5525, "step", "overshoot_pct", "0"),
+    ("none", 0.5525, "step", "settling_time", "3.4"),
+    ("none", 0.5525, "ramp", "final_error", "54.3"),
+    ("acceleration", 0.5525, "step", "overshoot_pct", "415.9"),
+    ("acceleration", 0.5525, "step", "settling_time", "3.43"),
+    ("acceleration", 0.5525, "step", "peak_time", "0.665"),
+    ("acceleration", 0.05525, "step", "settling_time", "1.21"),
+    ("acceleration", 0.5525, "ramp", "max_error", "18.82"),
+    ("acceleration", 0.5525, "ramp", "max_error_time", "0.6315"),
+    ("acceleration", 0.5525, "ramp", "below_tolerance_after", "4.165"),
+    ("acceleration", 0.05525, "ramp", "max_error", "18.82"),
+    ("acceleration", 0.05525, "ramp", "below_tolerance_after", "1.006"),
+    ("acceleration", 0.5525, "parabola", "max_error", "8.1426"),
+    ("acceleration", 0.5525, "parabola", "max_error_time", "0.9924"),
+    ("acceleration", 0.5525, "parabola", "below_tolerance_after", "3.82"),
+    ("acceleration", 0.05525, "parabola", "max_error", "8.242"),
+    ("acceleration", 0.05525, "parabola", "max_error_time", "1.141"),
+    ("acceleration", 0.05525, "parabola", "below_tolerance_after", "50"),
+]
+
+
+@pytest.mark.parametrize("row", TABLE, ids=["-".join(str(x) for x in r[:4]) for r in TABLE])
+def test_the_articles_table(row: tuple[str, float, str, str, str]) -> None:
+    feedforward, K, reference, metric, article = row
+    ours = getattr(responses(feedforward, K)[reference], metric)
+    assert agrees(ours, article, time=metric.endswith(("time", "after"))), (ours, article)
+
+
+def test_critical_gain_and_the_articles_approximations() -> None:
+    K_cr, w_cr = tr.critical_gain(PLANT)
+    assert agrees(K_cr, "2.210", time=False) and agrees(w_cr, "2.172", time=False)
+    paper = tr.paper_values(PLANT, 1.21)
+    assert agrees(paper["lambda_cr"], "2.1518", time=False)
+    assert agrees(paper["K_cr"], "2.2026", time=False)
+    assert agrees(paper["K_max_eq15"], "0.2893", time=False)
+    assert agrees(tr.m_d_from_overshoot(0.2), "1.21", time=False)
+    assert agrees(tr.feedforward("velocity", PLANT, 0.2895)[0], "172.71", time=False)
+
+
+def independent_radius(T1: float, T2: float, T: float, l: int, K: float) -> float:
+    """Largest |root| of z^l*den + K*num, the ZOH sampling done by scipy's cont2discrete."""
+    num, den, _ = signal.cont2discrete(([1.0], np.polymul([T1 * T2, T1 + T2, 1.0], [1.0, 0.0])), T)
+    char = np.polyadd(np.polymul(den, np.r_[1.0, np.zeros(l)]), K * np.trim_zeros(num.ravel(), "f"))
+    return float(np.max(np.abs(np.roots(char))))
+
+
+@settings(max_examples=8, deadline=None)
+@given(
+    T1=st.floats(0.01, 1.0),
+    T2=st.floats(0.001, 0.1),
+    T=st.floats(0.005, 0.1),
+    l=st.integers(0, 60),
+)
+def test_critical_gain_is_where_a_root_leaves_the_unit_circle(
+    T1: float, T2: float, T: float, l: int
+) -> None:
+    plant = tr.Plant((1.0,), tuple(np.polymul([T1, 1.0], [T2, 1.0])), T, l)
+    K_cr, _ = tr.critical_gain(plant)
+    assert independent_radius(T1, T2, T, l, K_cr * (1 - 1e-6)) < 1.0
+    assert independent_radius(T1, T2, T, l, K_cr * (1 + 1e-6)) > 1.0
+
+
+def tune_example(feedforward: str, reference: dict[str, Any], **constraints: Any) -> Any:
+    return tune(
+        TuneRequest.model_validate(
+            {
+                "system": EXAMPLE | {"feedforward": feedforward},
+                "objective": {"name": "tracking_error", "reference": reference, "measure": "max"},
+                "constraints": {"sigma_d": 0.2} | constraints,
+                "options": {"series": False},
+            }
+        )
+    )
+
+
+def test_the_design_example_ends_where_M_reaches_M_d() -> None:
+    r = tune_example("velocity", {"type": "ramp", "rate": 30})
+    assert r.status == "optimal", r.message
+    K = r.gains["K"]
+    M_d = tr.m_d_from_overshoot(0.2)
+    c = tr.feedforward("velocity", PLANT, K)
+    assert abs(tr.oscillation_index(PLANT, K, c)[0] - M_d) <= 1e-9 * M_d
+    # a larger K breaks M <= M_d and the ramp error falls with K: K is the exact boundary
+    assert tr.oscillation_index(PLANT, K * 1.001, c)[0] > M_d
+    assert r.paper is not None and abs(r.paper.gains["K"] - 0.2904) < 1e-4  # eq. 15 at M_d
+    assert r.verification is not None and r.verification.passed
+
+
+def test_optimised_feedforward_beats_the_articles_filters_on_their_trade_off() -> None:
+    parabola = {"type": "parabola", "acceleration": 30}
+    best = tune_example("optimised", parabola, overshoot_max=20.0)
+    assert best.status == "optimal", best.message
+    assert best.verification is not None and best.verification.passed
+    step = best.verification.step
+    assert step is not None and step.overshoot_pct <= 20.0 + 1e-2
+    # under the same limits the article's full compensation has no admissible K at all, and
+    # velocity compensation tracks the parabola worse
+    assert tune_example("acceleration", parabola, overshoot_max=20.0).status == "infeasible"
+    velocity = tune_example("velocity", parabola, overshoot_max=20.0)
+    assert velocity.status == "optimal"
+    assert best.objective.value < 0.8 * velocity.objective.value
+
+
+@pytest.mark.parametrize("l", [300])
+def test_long_delays_work(l: int) -> None:
+    system = EXAMPLE | {"l": l, "feedforward": "velocity"}
+    r = tune(
+        TuneRequest.model_validate(
+            {
+                "system": system,
+                "objective": {
+                    "name": "tracking_error",
+                    "reference": {"type": "ramp", "rate": 1},
+                    "measure": "max",
+                },
+                "constraints": {"M_d": 1.3},
+                "options": {"series": False},
+            }
+        )
+    )
+    assert r.status == "optimal", r.message
+    K = r.gains["K"]
+    assert independent_radius(0.1, 0.02, 0.02, l, K) < 1.0
+    assert math.isfinite(r.objective.value)
