@@ -51,7 +51,7 @@ def responses(feedforward: str, K: float) -> dict[str, Any]:
 
 
 # (feedforward, K, reference, metric, the article's value); the two velocity-compensation
-# "below 0.5° after" times are left out (README: the article's ramp is not from rest)
+# "below 0.5° after" times are left out (README: the article quotes them inconsistently)
 TABLE = [
     ("velocity", 0.2895, "step", "overshoot_pct", "21"),
     ("velocity", 0.2895, "step", "settling_time", "5.8"),

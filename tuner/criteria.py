@@ -173,7 +173,7 @@ def local_maxima(num: Numeric, den: Numeric) -> list[tuple[float, float]]:
     stationary = P.polysub(P.polymul(P.polyder(n2), d2), P.polymul(n2, P.polyder(d2)))
     out = []
     for x in _real_roots_in(stationary, 0.0, math.inf, 1e-9):
-        if x <= 0:
+        if x <= 0 or P.polyval(x, d2) <= 0:  # a pole on the imaginary axis is no resonance
             continue
 
         def gain2(v: float) -> float:

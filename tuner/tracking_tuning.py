@@ -250,6 +250,8 @@ class _Search:
         self.horizon = o.horizon or default_horizon(system)
         self.M_d = m_d_of(request.constraints)
         self.cache: dict[float, tuple[float, float, tuple[float, float] | None]] = {}
+        self.least_M = math.inf  # over every K tried, for the infeasibility message
+        self.least_overshoot = math.inf
 
     def filter_at(self, K: float) -> tuple[tuple[float, float] | None, float]:
         """(c, objective) at K: the article's filter, or the optimal one."""
@@ -280,10 +282,12 @@ class _Search:
                 self.cache[K] = (math.inf, math.inf, None)
             else:
                 M = tr.oscillation_index(self.plant, K, c)[0]
+                self.least_M = min(self.least_M, M)
                 violation = M / self.M_d - 1.0
                 limit = self.request.constraints.overshoot_max
                 if limit is not None and self.system.feedforward != "optimised":
                     over = _overshoot(self.plant, K, c, self.horizon)
+                    self.least_overshoot = min(self.least_overshoot, over)
                     violation = max(violation, (over - limit) / max(limit, 1.0))
                 self.cache[K] = (value, violation, c)
         return self.cache[K]
@@ -309,12 +313,17 @@ def tune(request: TuneRequest, system: DigitalTrackingSystem) -> TuneResult:
     if not reason:
         best = _best_K(search, K_lo, K_hi)
         if best is None:
-            least = min(search.cache.values(), key=lambda v: v[1])[1]
-            what = "M <= M_d" if c.overshoot_max is None else "M <= M_d and the overshoot limit"
-            reason = (
-                f"{what} fails for every K in [{K_lo:.6g}, {K_hi:.6g}] (least relative "
-                f"violation {least:.3g})"
-            )
+            span = f"for every K in [{K_lo:.6g}, {K_hi:.6g}]"
+            M_d = m_d_of(c)
+            if search.least_M > M_d:
+                reason = f"M >= {search.least_M:.4g} > M_d = {M_d:.4g} {span}"
+            elif math.isfinite(search.least_overshoot):
+                reason = (
+                    f"the step overshoot is >= {search.least_overshoot:.4g} % > "
+                    f"{c.overshoot_max:g} % {span} (or never together with M <= M_d)"
+                )
+            else:
+                reason = f"no filter meets M <= M_d and the overshoot limit {span}"
     M_d = m_d_of(c)
     paper_K = tr.paper_values(plant, M_d)["K_max_eq15"]
     paper = _paper_result(request, system, plant, search, paper_K, bounds, K_cr)

@@ -60,7 +60,7 @@ def test_tune_each_filter(client: httpx.Client, feedforward: str, status: str) -
         M = next(c for c in result["constraints"] if c["name"] == "oscillation index M")
         assert M["satisfied"]
     else:
-        assert "M <= M_d" in result["message"]
+        assert "> M_d" in result["message"]
 
 
 BAD: list[tuple[str, str, dict[str, Any]]] = [
