@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import math
 
-from tuner.models import ConstraintReport
+from tuner.models import ConstraintReport, Verification
 
-__all__ = ["FEASIBILITY_RTOL", "constraint_reports"]
+__all__ = ["FEASIBILITY_RTOL", "constraint_reports", "found_message", "verification_failure"]
 
 FEASIBILITY_RTOL = 1e-6  # M may exceed M_d by this much at a returned point
 
@@ -59,3 +59,17 @@ def constraint_reports(
                 )
             )
     return reports
+
+
+def found_message(what: str, reports: list[ConstraintReport]) -> str:
+    """'optimal ... found', with the active constraints."""
+    active = [r.name for r in reports if r.active]
+    return f"optimal {what} found" + (f"; active: {', '.join(active)}" if active else "")
+
+
+def verification_failure(verification: Verification | None) -> str | None:
+    """The message of a failed verification (None when it passed or did not run)."""
+    if verification is None or verification.passed:
+        return None
+    failed = [c.name for c in verification.checks if not c.passed]
+    return f"the independent verification failed: {', '.join(failed)}"

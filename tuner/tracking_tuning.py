@@ -33,7 +33,7 @@ from tuner.models import (
     TuneResult,
     m_d_of,
 )
-from tuner.reports import constraint_reports
+from tuner.reports import constraint_reports, found_message, verification_failure
 from tuner.systems import tracking as tr
 from tuner.verify import TrackingClaims, verify_tracking
 
@@ -368,16 +368,10 @@ def tune(request: TuneRequest, system: DigitalTrackingSystem) -> TuneResult:
         )
         verification = verify_tracking(plant, K, filt, claims, search.horizon, request.options)
     verify_time = time.perf_counter() - t_verify
-    active = [r.name for r in reports if r.active]
-    status, message = (
-        "optimal",
-        "optimal K found" + (f"; active: {', '.join(active)}" if active else ""),
-    )
-    if verification is not None and not verification.passed:
-        status = "failed"
-        message = "the independent verification failed: " + ", ".join(
-            ch.name for ch in verification.checks if not ch.passed
-        )
+    status, message = "optimal", found_message("K", reports)
+    failure = verification_failure(verification)
+    if failure:
+        status, message = "failed", failure
     return TuneResult(
         success=status == "optimal",
         status=status,

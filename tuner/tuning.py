@@ -37,7 +37,7 @@ from tuner.models import (
     UnstableObjectSystem,
     UnstableRegionResult,
 )
-from tuner.reports import FEASIBILITY_RTOL, constraint_reports
+from tuner.reports import FEASIBILITY_RTOL, constraint_reports, verification_failure
 from tuner.solver import ExchangeOutcome, exchange
 from tuner.systems import drive
 from tuner.verify import Claims, verify_drive
@@ -295,10 +295,9 @@ class _DriveTuning:
                 message += " (a pole sits at the stability margin: consider η > 0)"
             if self.timed_out:
                 message += "; the time budget cut the multi-start short"
-            if verification is not None and not verification.passed:
-                status = "failed"
-                failed = [c.name for c in verification.checks if not c.passed]
-                message = f"the independent verification failed: {', '.join(failed)}"
+            failure = verification_failure(verification)
+            if failure:
+                status, message = "failed", failure
         return TuneResult(
             success=status == "optimal",
             status=status,

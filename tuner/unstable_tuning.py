@@ -30,7 +30,12 @@ from tuner.models import (
     UnstableRegionResult,
     Verification,
 )
-from tuner.reports import FEASIBILITY_RTOL, constraint_reports
+from tuner.reports import (
+    FEASIBILITY_RTOL,
+    constraint_reports,
+    found_message,
+    verification_failure,
+)
 from tuner.systems import gain_names
 from tuner.systems import unstable as u
 from tuner.verify import UnstableClaims, verify_unstable
@@ -269,19 +274,13 @@ def tune(request: TuneRequest, system: UnstableObjectSystem) -> TuneResult:
         best = replace(best, u_peak=u.evaluate(obj, best.gains, with_effort=True).u_peak)
     verification, verify_time = _verified(obj, best, request, limits=True)
     reports = _reports(system, best, c, bounds)
-    active = [r.name for r in reports if r.active]
-    status, message = (
-        "optimal",
-        "optimal gains found" + (f"; active: {', '.join(active)}" if active else ""),
-    )
+    status, message = "optimal", found_message("gains", reports)
     if not best.converged:
         status = "timeout" if time.monotonic() >= deadline else "failed"
         message = unconverged
-    if verification is not None and not verification.passed:
-        status = "failed"
-        message = "the independent verification failed: " + ", ".join(
-            ch.name for ch in verification.checks if not ch.passed
-        )
+    failure = verification_failure(verification)
+    if failure:
+        status, message = "failed", failure
     return TuneResult(
         success=status == "optimal",
         status=status,
