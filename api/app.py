@@ -2,24 +2,52 @@
 
 from __future__ import annotations
 
-from collections.abc import Awaitable, Callable
+import os
+from collections.abc import AsyncIterator, Awaitable, Callable
+from contextlib import asynccontextmanager
+from pathlib import Path
 
 from fastapi import FastAPI, Request, Response
 
 import tuner
 from api.problems import install_handlers, problem_response
-from api.routes import analyze, health, region, tune
+from api.routes import analyze, health, jobs, region, tune
+from tuner.store import Store, default_data_dir
+from tuner.workers import Supervisor
 
 __all__ = ["MAX_BODY_BYTES", "app", "create_app"]
 
 MAX_BODY_BYTES = 1_000_000
 
 
-def create_app() -> FastAPI:
+def create_app(data_dir: Path | None = None, workers: int | None = None) -> FastAPI:
+    """The API; the job store lives in ``data_dir`` (default: $TUNER_DATA_DIR or
+    ~/.local/share/tuner) and ``workers`` local processes run its items (default:
+    $TUNER_WORKERS or one per core; 0: none)."""
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        directory = data_dir or default_data_dir()
+        count = (
+            workers
+            if workers is not None
+            else int(os.environ.get("TUNER_WORKERS") or os.cpu_count() or 1)
+        )
+        app.state.store = Store(directory)  # used on the event loop's thread only
+        supervisor = Supervisor(directory, count)
+        app.state.supervisor = supervisor
+        if count:
+            supervisor.start()
+        try:
+            yield
+        finally:
+            supervisor.stop()
+
     app = FastAPI(
         title="tuner",
         version=tuner.__version__,
         description="Optimisation-based controller tuning with independent verification.",
+        lifespan=lifespan,
     )
     install_handlers(app)
 
@@ -34,7 +62,7 @@ def create_app() -> FastAPI:
             )
         return await call_next(request)
 
-    for module in (health, tune, analyze, region):
+    for module in (health, tune, analyze, region, jobs):
         app.include_router(module.router)
     return app
 

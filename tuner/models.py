@@ -5,11 +5,13 @@ Requests reject unknown fields and non-finite numbers; results are frozen.
 
 from __future__ import annotations
 
+import itertools
+import json
 import math
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 __all__ = [
     "AnalyzeRequest",
@@ -22,6 +24,10 @@ __all__ = [
     "DigitalTrackingSystem",
     "DriveSystem",
     "EfficiencyObjective",
+    "JobInfo",
+    "JobItem",
+    "JobRequest",
+    "JobResults",
     "Objective",
     "ObjectiveValue",
     "Options",
@@ -37,6 +43,7 @@ __all__ = [
     "StabilityRegionResult",
     "StepErrorObjective",
     "StepMetrics",
+    "Sweep",
     "TrackingAnalysis",
     "TrackingMetrics",
     "TrackingObjective",
@@ -513,6 +520,68 @@ class AnalyzeRequest(_Request):
         return self
 
 
+# --- batch jobs ------------------------------------------------------------------------------
+
+MAX_JOB_ITEMS = 10_000
+
+
+class Sweep(_Request):
+    """A base request and, for chosen fields (dotted paths such as "system.tau" or
+    "constraints.M_d"), lists of values: one request per combination (Cartesian product)."""
+
+    base: dict[str, Any] = Field(description="a tune request (as JSON)")
+    vary: dict[str, Annotated[list[Any], Field(min_length=1)]] = Field(
+        min_length=1, description="field path -> values"
+    )
+
+    def expand(self) -> list[TuneRequest]:
+        paths = list(self.vary)
+        size = math.prod(len(v) for v in self.vary.values())
+        if size > MAX_JOB_ITEMS:
+            raise ValueError(f"the sweep has {size} combinations; at most {MAX_JOB_ITEMS}")
+        out = []
+        for values in itertools.product(*(self.vary[p] for p in paths)):
+            body = json.loads(json.dumps(self.base))
+            for path, value in zip(paths, values, strict=True):
+                *parents, leaf = path.split(".")
+                node = body
+                for key in parents:
+                    node = node.setdefault(key, {})
+                    if not isinstance(node, dict):
+                        raise ValueError(f"vary: {path} does not lead into the request")
+                node[leaf] = value
+            try:
+                out.append(TuneRequest.model_validate(body))
+            except ValidationError as exc:
+                combination = dict(zip(paths, values, strict=True))
+                first = exc.errors()[0]
+                where = ".".join(str(x) for x in first["loc"])
+                raise ValueError(
+                    f"the combination {combination}: {where}: {first['msg']}"
+                ) from None
+        return out
+
+
+class JobRequest(_Request):
+    """A batch: a list of tune requests, or a sweep."""
+
+    requests: list[TuneRequest] | None = Field(None, max_length=MAX_JOB_ITEMS)
+    sweep: Sweep | None = None
+
+    @model_validator(mode="after")
+    def _one_form(self) -> JobRequest:
+        if (self.requests is None) == (self.sweep is None):
+            raise ValueError("give requests or sweep, not both")
+        if self.requests is not None and not self.requests:
+            raise ValueError("requests: the list is empty")
+        if self.sweep is not None:
+            self.sweep.expand()  # every combination must be a valid request
+        return self
+
+    def expand(self) -> list[TuneRequest]:
+        return list(self.requests) if self.requests is not None else self.sweep.expand()  # type: ignore[union-attr]
+
+
 class StabilityRegionRequest(_Request):
     """The boundary of the stable set.
 
@@ -732,6 +801,31 @@ class TrackingAnalysis(_Result):
     c2: float
     paper: PaperApproximations
     responses: list[TrackingMetrics]
+
+
+class JobInfo(_Result):
+    """A batch job: its state, counts per item state, progress and times (unix seconds)."""
+
+    id: str
+    size: int
+    state: Literal["queued", "running", "done", "cancelled"]
+    counts: dict[str, int] = Field(description="items per state")
+    progress: float = Field(description="finished items / size")
+    created: float
+    started: float | None
+    finished: float | None
+
+
+class JobItem(_Result):
+    index: int
+    state: Literal["queued", "running", "done", "failed", "cancelled"]
+    result: TuneResult | None = None
+    error: str | None = None
+
+
+class JobResults(_Result):
+    items: list[JobItem]
+    next_offset: int | None = Field(description="where the next page starts (null: the end)")
 
 
 class AnalyzeResult(_Result):

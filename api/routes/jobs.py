@@ -1,0 +1,123 @@
+"""Batch jobs: POST /v1/jobs, GET /v1/jobs/{id}, GET /v1/jobs/{id}/results, DELETE."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+
+from fastapi import APIRouter, Header, HTTPException, Query, Request, Response
+from fastapi.responses import StreamingResponse
+
+from api.problems import PROBLEM_RESPONSES
+from tuner.models import JobInfo, JobItem, JobRequest, JobResults
+from tuner.store import Store
+
+__all__ = ["router"]
+
+router = APIRouter()
+NDJSON = "application/x-ndjson"
+PAGE_MAX = 1000
+
+
+def _store(request: Request) -> Store:
+    store: Store = request.app.state.store
+    return store
+
+
+def _info(store: Store, job_id: str) -> JobInfo:
+    status = store.status(job_id)
+    if status is None:
+        raise HTTPException(404, f"no job {job_id}")
+    finished = status.counts["done"] + status.counts["failed"] + status.counts["cancelled"]
+    return JobInfo(
+        id=status.id,
+        size=status.size,
+        state=status.state,
+        counts=status.counts,
+        progress=finished / status.size,
+        created=status.created,
+        started=status.started,
+        finished=status.finished,
+    )
+
+
+@router.post(
+    "/v1/jobs",
+    status_code=202,
+    response_model=JobInfo,
+    responses={**PROBLEM_RESPONSES, 409: {"description": "Idempotency-Key reused"}},
+)
+async def submit(
+    body: JobRequest,
+    request: Request,
+    response: Response,
+    idempotency_key: str | None = Header(None, max_length=200),
+) -> JobInfo:
+    """Queue a list of tune requests, or the Cartesian product of a sweep. With an
+    Idempotency-Key, the same submission again returns the same job (200)."""
+    store = _store(request)
+    items = [r.model_dump_json() for r in body.expand()]
+    try:
+        job_id, created = store.submit(items, body.model_dump(mode="json"), idempotency_key)
+    except KeyError:
+        raise HTTPException(409, "this Idempotency-Key was used with a different body") from None
+    if not created:
+        response.status_code = 200
+    return _info(store, job_id)
+
+
+@router.get("/v1/jobs/{job_id}", response_model=JobInfo, responses=PROBLEM_RESPONSES)
+async def status(job_id: str, request: Request) -> JobInfo:
+    return _info(_store(request), job_id)
+
+
+def _items(store: Store, job_id: str, offset: int, limit: int) -> list[JobItem]:
+    return [
+        JobItem(
+            index=index,
+            state=state,
+            result=json.loads(result) if result is not None else None,
+            error=error,
+        )
+        for index, state, result, error in store.results(job_id, offset, limit)
+    ]
+
+
+@router.get(
+    "/v1/jobs/{job_id}/results",
+    response_model=JobResults,
+    responses={**PROBLEM_RESPONSES, 200: {"content": {NDJSON: {}}}},
+)
+async def results(
+    job_id: str,
+    request: Request,
+    offset: int = Query(0, ge=0),
+    limit: int = Query(100, ge=1, le=PAGE_MAX),
+) -> JobResults | StreamingResponse:
+    """The items in submission order, a page at a time; with ``Accept: application/x-ndjson``
+    every item from ``offset`` on, one JSON object a line."""
+    store = _store(request)
+    info = _info(store, job_id)
+    if NDJSON in request.headers.get("accept", ""):
+
+        def lines() -> Iterator[str]:
+            reader = Store(store.path.parent)  # its own connection: this runs in a thread
+            start = offset
+            while start < info.size:
+                for item in _items(reader, job_id, start, PAGE_MAX):
+                    yield item.model_dump_json() + "\n"
+                start += PAGE_MAX
+
+        return StreamingResponse(lines(), media_type=NDJSON)
+    page = _items(store, job_id, offset, limit)
+    end = offset + len(page)
+    return JobResults(items=page, next_offset=end if end < info.size else None)
+
+
+@router.delete("/v1/jobs/{job_id}", response_model=JobInfo, responses=PROBLEM_RESPONSES)
+async def cancel(job_id: str, request: Request) -> JobInfo:
+    """Cancel: queued items are not run; finished ones stay."""
+    store = _store(request)
+    if not store.cancel(job_id):
+        raise HTTPException(404, f"no job {job_id}")
+    return _info(store, job_id)

@@ -1,0 +1,233 @@
+"""The embedded job store: one SQLite file (WAL, synchronous FULL) under the data directory.
+
+A job is its items, each one tune request with its state: queued -> running -> done or
+failed (or cancelled while queued). A worker claims an item by writing its own id into it,
+and only that claim may finish it, so a worker that was given up for dead (and whose item
+went back to the queue) cannot add a second result. Each claim counts as an attempt; an item
+whose worker died MAX_ATTEMPTS times is failed with that reason instead of running again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sqlite3
+import time
+import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+__all__ = ["MAX_ATTEMPTS", "Claim", "JobStatus", "Store", "default_data_dir"]
+
+MAX_ATTEMPTS = 3
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS jobs (
+    id TEXT PRIMARY KEY,
+    idempotency_key TEXT UNIQUE,
+    body_hash TEXT NOT NULL,
+    size INTEGER NOT NULL,
+    created REAL NOT NULL,
+    cancelled INTEGER NOT NULL DEFAULT 0
+);
+CREATE TABLE IF NOT EXISTS items (
+    job_id TEXT NOT NULL REFERENCES jobs(id),
+    idx INTEGER NOT NULL,
+    request TEXT NOT NULL,
+    state TEXT NOT NULL CHECK (state IN ('queued', 'running', 'done', 'failed', 'cancelled')),
+    attempts INTEGER NOT NULL DEFAULT 0,
+    worker TEXT,
+    result TEXT,
+    error TEXT,
+    started REAL,
+    finished REAL,
+    PRIMARY KEY (job_id, idx)
+);
+CREATE INDEX IF NOT EXISTS items_by_state ON items (state, job_id, idx);
+"""
+
+
+def default_data_dir() -> Path:
+    """$TUNER_DATA_DIR, else $XDG_DATA_HOME/tuner, else ~/.local/share/tuner."""
+    if os.environ.get("TUNER_DATA_DIR"):
+        return Path(os.environ["TUNER_DATA_DIR"])
+    base = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
+    return Path(base) / "tuner"
+
+
+@dataclass(frozen=True)
+class Claim:
+    job_id: str
+    index: int
+    request: str
+
+
+@dataclass(frozen=True)
+class JobStatus:
+    id: str
+    size: int
+    created: float
+    cancelled: bool
+    counts: dict[str, int]
+    started: float | None
+    finished: float | None
+
+    @property
+    def state(self) -> str:
+        c = self.counts
+        if c["queued"] + c["running"] == 0:
+            return "cancelled" if c["cancelled"] else "done"
+        return "running" if c["running"] or c["done"] or c["failed"] else "queued"
+
+
+class Store:
+    """The SQLite file of the jobs; one connection per instance (one per thread/process)."""
+
+    def __init__(self, data_dir: Path) -> None:
+        data_dir.mkdir(parents=True, exist_ok=True)
+        self.path = data_dir / "tuner.sqlite3"
+        self.db = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
+        self.db.execute("PRAGMA journal_mode = WAL")
+        self.db.execute("PRAGMA synchronous = FULL")
+        self.db.execute("PRAGMA foreign_keys = ON")
+        self.db.executescript(SCHEMA)
+
+    @contextmanager
+    def _transaction(self) -> Iterator[sqlite3.Connection]:
+        self.db.execute("BEGIN IMMEDIATE")
+        try:
+            yield self.db
+        except BaseException:
+            self.db.execute("ROLLBACK")
+            raise
+        self.db.execute("COMMIT")
+
+    def submit(
+        self, requests: list[str], body: Any, idempotency_key: str | None
+    ) -> tuple[str, bool]:
+        """(job id, created): a repeated key with the same body gives the same job; with
+        another body, KeyError."""
+        digest = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+        with self._transaction() as db:
+            if idempotency_key is not None:
+                row = db.execute(
+                    "SELECT id, body_hash FROM jobs WHERE idempotency_key = ?", (idempotency_key,)
+                ).fetchone()
+                if row is not None:
+                    if row[1] != digest:
+                        raise KeyError(idempotency_key)
+                    return str(row[0]), False
+            job_id = uuid.uuid4().hex
+            db.execute(
+                "INSERT INTO jobs (id, idempotency_key, body_hash, size, created) "
+                "VALUES (?, ?, ?, ?, ?)",
+                (job_id, idempotency_key, digest, len(requests), time.time()),
+            )
+            db.executemany(
+                "INSERT INTO items (job_id, idx, request, state) VALUES (?, ?, ?, 'queued')",
+                [(job_id, i, r) for i, r in enumerate(requests)],
+            )
+        return job_id, True
+
+    def status(self, job_id: str) -> JobStatus | None:
+        row = self.db.execute(
+            "SELECT size, created, cancelled FROM jobs WHERE id = ?", (job_id,)
+        ).fetchone()
+        if row is None:
+            return None
+        counts = dict.fromkeys(("queued", "running", "done", "failed", "cancelled"), 0)
+        for state, n in self.db.execute(
+            "SELECT state, COUNT(*) FROM items WHERE job_id = ? GROUP BY state", (job_id,)
+        ):
+            counts[state] = n
+        started, finished = self.db.execute(
+            "SELECT MIN(started), MAX(finished) FROM items WHERE job_id = ?", (job_id,)
+        ).fetchone()
+        status = JobStatus(job_id, row[0], row[1], bool(row[2]), counts, started, finished)
+        return status if status.state in ("done", "cancelled") else _unfinished(status)
+
+    def results(self, job_id: str, offset: int, limit: int) -> list[tuple[Any, ...]]:
+        """(index, state, result JSON, error) in submission order."""
+        return self.db.execute(
+            "SELECT idx, state, result, error FROM items WHERE job_id = ? AND idx >= ? "
+            "ORDER BY idx LIMIT ?",
+            (job_id, offset, limit),
+        ).fetchall()
+
+    def cancel(self, job_id: str) -> bool:
+        with self._transaction() as db:
+            found = db.execute("UPDATE jobs SET cancelled = 1 WHERE id = ?", (job_id,)).rowcount
+            db.execute(
+                "UPDATE items SET state = 'cancelled', finished = ? "
+                "WHERE job_id = ? AND state = 'queued'",
+                (time.time(), job_id),
+            )
+        return bool(found)
+
+    def claim(self, worker: str) -> Claim | None:
+        """The oldest queued item, now running under this worker (None: the queue is empty)."""
+        with self._transaction() as db:
+            row = db.execute(
+                "SELECT job_id, idx, request FROM items WHERE state = 'queued' "
+                "ORDER BY rowid LIMIT 1"
+            ).fetchone()
+            if row is None:
+                return None
+            db.execute(
+                "UPDATE items SET state = 'running', worker = ?, attempts = attempts + 1, "
+                "started = COALESCE(started, ?) WHERE job_id = ? AND idx = ?",
+                (worker, time.time(), row[0], row[1]),
+            )
+        return Claim(row[0], row[1], row[2])
+
+    def finish(self, claim: Claim, worker: str, result: str | None, error: str | None) -> bool:
+        """Record the outcome of a claim; False when the claim is no longer this worker's."""
+        state = "done" if error is None else "failed"
+        with self._transaction() as db:
+            return bool(
+                db.execute(
+                    "UPDATE items SET state = ?, result = ?, error = ?, finished = ? "
+                    "WHERE job_id = ? AND idx = ? AND state = 'running' AND worker = ?",
+                    (state, result, error, time.time(), claim.job_id, claim.index, worker),
+                ).rowcount
+            )
+
+    def release(self, workers: list[str] | None = None) -> int:
+        """Put the items of dead workers (all running items when None) back in the queue, or
+        fail those that already crashed their worker MAX_ATTEMPTS times."""
+        where = "state = 'running'"
+        args: list[Any] = []
+        if workers is not None:
+            if not workers:
+                return 0
+            where += f" AND worker IN ({', '.join('?' * len(workers))})"
+            args = list(workers)
+        with self._transaction() as db:
+            db.execute(
+                f"UPDATE items SET state = 'failed', finished = ?, error = "
+                f"'the item stopped its worker ' || attempts || ' times (crash or kill)' "
+                f"WHERE {where} AND attempts >= ?",
+                [time.time(), *args, MAX_ATTEMPTS],
+            )
+            return int(
+                db.execute(
+                    f"UPDATE items SET state = 'queued', worker = NULL WHERE {where}",
+                    args,
+                ).rowcount
+            )
+
+
+def _unfinished(status: JobStatus) -> JobStatus:
+    """An unfinished job has no finishing time."""
+    return JobStatus(
+        status.id,
+        status.size,
+        status.created,
+        status.cancelled,
+        status.counts,
+        status.started,
+        None,
+    )
