@@ -12,7 +12,7 @@ from fastapi import FastAPI, Request, Response
 import tuner
 from api.problems import install_handlers, problem_response
 from api.routes import analyze, health, jobs, region, tune
-from tuner.store import Store, default_data_dir
+from tuner.store import default_data_dir
 from tuner.workers import Supervisor
 
 __all__ = ["MAX_BODY_BYTES", "app", "create_app"]
@@ -27,14 +27,12 @@ def create_app(data_dir: Path | None = None, workers: int | None = None) -> Fast
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        directory = data_dir or default_data_dir()
         count = (
             workers
             if workers is not None
             else int(os.environ.get("TUNER_WORKERS") or os.cpu_count() or 1)
         )
-        app.state.store = Store(directory)  # used on the event loop's thread only
-        supervisor = Supervisor(directory, count)
+        supervisor = Supervisor(app.state.data_dir, count)
         app.state.supervisor = supervisor
         if count:
             supervisor.start()
@@ -49,6 +47,7 @@ def create_app(data_dir: Path | None = None, workers: int | None = None) -> Fast
         description="Optimisation-based controller tuning with independent verification.",
         lifespan=lifespan,
     )
+    app.state.data_dir = data_dir or default_data_dir()
     install_handlers(app)
 
     @app.middleware("http")

@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 __all__ = ["main"]
 
@@ -22,17 +23,28 @@ def main(argv: list[str] | None = None) -> int:
     serve = sub.add_parser("serve", help="run the HTTP API with uvicorn")
     serve.add_argument("--host", default="127.0.0.1")
     serve.add_argument("--port", type=int, default=8000)
+    serve.add_argument("--data-dir", type=Path, help="job store (default $TUNER_DATA_DIR)")
+    serve.add_argument("--workers", type=int, help="worker processes (default: one a core)")
     openapi = sub.add_parser("openapi", help="print the OpenAPI schema (or write it with --out)")
     openapi.add_argument("--out", type=Path)
     for name in ("tune", "analyze"):
         cmd = sub.add_parser(name, help=f"{name} the request in a JSON file ('-' for stdin)")
         cmd.add_argument("file")
+        cmd.add_argument("--server", help="send it to this service instead of solving here")
+    batch = sub.add_parser("batch", help="tune every request of a JSON-lines file")
+    batch.add_argument("file", type=Path)
+    batch.add_argument("--out", type=Path, required=True, help="results, one JSON line each")
+    batch.add_argument("--server", help="run it as a job of this service")
+    batch.add_argument("--processes", type=int, help="local worker processes (default: cores)")
     args = parser.parse_args(argv)
 
     if args.command == "serve":
         import uvicorn
 
-        uvicorn.run("api.app:app", host=args.host, port=args.port)
+        from api.app import create_app
+
+        app = create_app(data_dir=args.data_dir, workers=args.workers)
+        uvicorn.run(app, host=args.host, port=args.port)
         return 0
     if args.command == "openapi":
         text = _openapi()
@@ -42,21 +54,97 @@ def main(argv: list[str] | None = None) -> int:
             sys.stdout.write(text)
         return 0
 
+    if args.command == "batch":
+        return _batch(args.file, args.out, args.server, args.processes)
+
     import pydantic
 
-    import tuner
+    from tuner.client import TunerError
 
     raw = sys.stdin.read() if args.file == "-" else Path(args.file).read_text(encoding="utf-8")
     try:
-        if args.command == "tune":
-            result: pydantic.BaseModel = tuner.tune(tuner.TuneRequest.model_validate_json(raw))
-        else:
-            result = tuner.analyze(tuner.AnalyzeRequest.model_validate_json(raw))
-    except pydantic.ValidationError as exc:
+        result = _one(args.command, raw, args.server)
+    except (pydantic.ValidationError, TunerError) as exc:
         sys.stderr.write(f"invalid request:\n{exc}\n")
         return 2
     sys.stdout.write(result.model_dump_json(indent=2) + "\n")
     return 0
+
+
+def _one(command: str, raw: str, server: str | None) -> Any:
+    import tuner
+    from tuner.client import Client
+
+    model = tuner.TuneRequest if command == "tune" else tuner.AnalyzeRequest
+    request = model.model_validate_json(raw)
+    if server is None:
+        return tuner.tune(request) if command == "tune" else tuner.analyze(request)  # type: ignore[arg-type]
+    with Client(server) as c:
+        return c.tune(request) if command == "tune" else c.analyze(request)  # type: ignore[arg-type]
+
+
+def _batch(path: Path, out: Path, server: str | None, processes: int | None) -> int:
+    """Tune each line of ``path``; write one line per request, in order, to ``out``."""
+    import hashlib
+
+    from tuner.models import JobInfo
+    from tuner.workers import run_item
+
+    lines = [line for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
+    results: list[tuple[str | None, str | None]] = []
+    if server is not None:
+        import pydantic
+
+        from tuner.client import Client
+        from tuner.models import TuneRequest
+
+        valid, results = [], []
+        for line in lines:  # invalid lines are reported in their place, not sent
+            try:
+                valid.append(TuneRequest.model_validate_json(line))
+                results.append((None, None))
+            except pydantic.ValidationError as exc:
+                results.append((None, f"ValidationError: {exc}"))
+        items = iter([])
+        if valid:
+            with Client(server) as c:
+                key = hashlib.sha256("\n".join(lines).encode()).hexdigest()  # a rerun resumes
+                job = c.submit(list(valid), idempotency_key=key)
+                job.wait(progress=True)
+                items = iter(job.results())
+        for i, (_, error) in enumerate(results):
+            if error is None:
+                item = next(items)
+                result = item.result.model_dump_json() if item.result is not None else None
+                results[i] = (result, item.error or (None if result else item.state))
+    else:
+        import multiprocessing as mp
+
+        from tuner.client import progress_bar
+
+        with mp.get_context("spawn").Pool(processes) as pool:
+            for i, outcome in enumerate(pool.imap(run_item, lines), 1):
+                results.append(outcome)
+                counts = {"done": sum(r is not None for r, _ in results)}
+                counts["failed"] = len(results) - counts["done"]
+                state = "done" if i == len(lines) else "running"
+                progress_bar(
+                    JobInfo(
+                        id="local",
+                        size=len(lines),
+                        state=state,
+                        counts=counts,
+                        progress=i / len(lines),
+                        created=0.0,
+                        started=None,
+                        finished=None,
+                    )
+                )
+    with out.open("w", encoding="utf-8") as f:
+        for index, (result, error) in enumerate(results):
+            row = {"index": index, "result": json.loads(result) if result else None, "error": error}
+            f.write(json.dumps(row) + "\n")
+    return 0 if all(r is not None for r, _ in results) else 1
 
 
 if __name__ == "__main__":

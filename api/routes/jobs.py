@@ -20,7 +20,12 @@ PAGE_MAX = 1000
 
 
 def _store(request: Request) -> Store:
-    store: Store = request.app.state.store
+    """The app's store connection, opened on first use on the event loop's thread (SQLite
+    connections stay on their thread)."""
+    state = request.app.state
+    if not hasattr(state, "store"):
+        state.store = Store(state.data_dir)
+    store: Store = state.store
     return store
 
 

@@ -11,11 +11,12 @@ import httpx
 import pytest
 import uvicorn
 
-from api.app import app
+from api.app import create_app
 
 
 @pytest.fixture(scope="session")
-def base_url() -> Iterator[str]:
+def base_url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    app = create_app(data_dir=tmp_path_factory.mktemp("store"), workers=0)
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]

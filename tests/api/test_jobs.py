@@ -1,0 +1,226 @@
+"""Batch jobs over real HTTP with local worker processes: sweeps, idempotency, pages and
+NDJSON, cancellation, and kill -9 of workers and of the server in the middle of a batch."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+import uvicorn
+
+from api.app import create_app
+from tuner.store import MAX_ATTEMPTS, Store
+
+DRIVE = {
+    "system": {"type": "drive", "tau": 0.05, "tau_m": 0.2, "r_over_s": 1.0},
+    "objective": {"name": "efficiency", "omega": 5.0},
+    "options": {"series": False},
+}
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def wait_until_up(url: str) -> None:
+    for _ in range(300):
+        try:
+            httpx.get(f"{url}/v1/health", timeout=1.0)
+            return
+        except httpx.TransportError:
+            time.sleep(0.05)
+    raise RuntimeError("the server did not start")
+
+
+@pytest.fixture(scope="module")
+def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Any]]:
+    """(url, app) of a uvicorn server in this process with two worker processes."""
+    app = create_app(data_dir=tmp_path_factory.mktemp("jobs"), workers=2)
+    port = free_port()
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    url = f"http://127.0.0.1:{port}"
+    wait_until_up(url)
+    yield url, app
+    server.should_exit = True
+    thread.join(timeout=10)
+
+
+def wait_done(url: str, job_id: str, timeout: float = 240.0) -> dict[str, Any]:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        info: dict[str, Any] = httpx.get(f"{url}/v1/jobs/{job_id}", timeout=10).json()
+        if info["state"] in ("done", "cancelled"):
+            return info
+        time.sleep(0.2)
+    raise TimeoutError(job_id)
+
+
+def all_items(url: str, job_id: str) -> list[dict[str, Any]]:
+    r = httpx.get(
+        f"{url}/v1/jobs/{job_id}/results",
+        headers={"Accept": "application/x-ndjson"},
+        timeout=30,
+    )
+    assert r.headers["content-type"].startswith("application/x-ndjson")
+    return [json.loads(line) for line in r.text.splitlines()]
+
+
+def sweep(taus: list[float], M_ds: list[float]) -> dict[str, Any]:
+    return {"sweep": {"base": DRIVE, "vary": {"system.tau": taus, "constraints.M_d": M_ds}}}
+
+
+def test_a_sweep_runs_in_submission_order(service: tuple[str, Any]) -> None:
+    url, _ = service
+    r = httpx.post(f"{url}/v1/jobs", json=sweep([0.02, 0.05, 0.1], [1.2, 1.5]))
+    assert r.status_code == 202, r.text
+    job = r.json()
+    assert job["size"] == 6 and job["state"] == "queued"
+    info = wait_done(url, job["id"])
+    assert info["counts"]["done"] == 6 and info["progress"] == 1.0
+    assert info["started"] is not None and info["finished"] >= info["started"]
+    items = all_items(url, job["id"])
+    assert [i["index"] for i in items] == list(range(6))
+    # the Cartesian product, tau slowest: item 3 is tau = 0.05, M_d = 1.5
+    direct = httpx.post(
+        f"{url}/v1/tune",
+        json=DRIVE | {"system": DRIVE["system"] | {"tau": 0.05}, "constraints": {"M_d": 1.5}},
+        timeout=60,
+    ).json()
+    assert items[3]["result"]["gains"] == pytest.approx(direct["gains"], rel=1e-9)
+    page = httpx.get(f"{url}/v1/jobs/{job['id']}/results", params={"offset": 4, "limit": 5})
+    assert [i["index"] for i in page.json()["items"]] == [4, 5]
+    assert page.json()["next_offset"] is None
+
+
+def test_idempotency_key(service: tuple[str, Any]) -> None:
+    url, _ = service
+    body = {"requests": [DRIVE]}
+    first = httpx.post(f"{url}/v1/jobs", json=body, headers={"Idempotency-Key": "k-1"})
+    again = httpx.post(f"{url}/v1/jobs", json=body, headers={"Idempotency-Key": "k-1"})
+    assert first.status_code == 202 and again.status_code == 200
+    assert first.json()["id"] == again.json()["id"]
+    other = httpx.post(
+        f"{url}/v1/jobs", json={"requests": [DRIVE, DRIVE]}, headers={"Idempotency-Key": "k-1"}
+    )
+    assert other.status_code == 409
+
+
+@pytest.mark.parametrize(
+    "body",
+    [
+        {},
+        {"requests": []},
+        {"requests": [DRIVE], "sweep": sweep([0.05], [1.3])["sweep"]},
+        sweep([0.05, -1.0], [1.3]),  # one combination is not a valid request
+        {
+            "sweep": {
+                "base": DRIVE,
+                "vary": {
+                    "system.tau": [0.01 * (i + 1) for i in range(200)],
+                    "constraints.M_d": [1.1 + 0.001 * i for i in range(100)],
+                },
+            }
+        },
+    ],
+    ids=["empty", "no requests", "both forms", "invalid combination", "too many"],
+)
+def test_bad_jobs_are_422(service: tuple[str, Any], body: dict[str, Any]) -> None:
+    url, _ = service
+    r = httpx.post(f"{url}/v1/jobs", json=body)
+    assert r.status_code == 422, r.text
+
+
+def test_cancel_keeps_finished_items(service: tuple[str, Any]) -> None:
+    url, _ = service
+    job = httpx.post(f"{url}/v1/jobs", json={"requests": [DRIVE] * 40}).json()
+    deadline = time.monotonic() + 60
+    while httpx.get(f"{url}/v1/jobs/{job['id']}").json()["counts"]["done"] < 1:
+        assert time.monotonic() < deadline
+        time.sleep(0.1)
+    cancelled = httpx.delete(f"{url}/v1/jobs/{job['id']}").json()
+    info = wait_done(url, job["id"])
+    assert info["state"] == "cancelled" and info["counts"]["cancelled"] > 0
+    items = all_items(url, job["id"])
+    assert sum(i["state"] == "done" for i in items) == info["counts"]["done"] >= 1
+    assert all(i["result"] is None for i in items if i["state"] == "cancelled")
+    assert cancelled["counts"]["queued"] == 0
+    assert httpx.get(f"{url}/v1/jobs/unknown").status_code == 404
+
+
+def test_killed_workers_lose_nothing(service: tuple[str, Any]) -> None:
+    url, app = service
+    job = httpx.post(f"{url}/v1/jobs", json=sweep([0.02, 0.04, 0.06, 0.08], [1.2, 1.4, 1.6])).json()
+    supervisor = app.state.supervisor
+    for _ in range(3):  # kill -9 a busy worker, three times, at moments of the batch
+        time.sleep(0.7)
+        os.kill(supervisor.pids()[0], signal.SIGKILL)
+    info = wait_done(url, job["id"])
+    items = all_items(url, job["id"])
+    assert len(items) == 12 and [i["index"] for i in items] == list(range(12))
+    assert all(i["state"] == "done" and i["result"]["status"] == "optimal" for i in items)
+    assert info["counts"]["done"] == 12
+
+
+def test_an_item_that_keeps_killing_its_worker_fails(tmp_path: Path) -> None:
+    store = Store(tmp_path)
+    job_id, _ = store.submit(['{"not": "used"}'], {}, None)
+    for attempt in range(MAX_ATTEMPTS):
+        claim = store.claim(f"w{attempt}")
+        assert claim is not None
+        store.release([f"w{attempt}"])  # the worker died with it
+    status = store.status(job_id)
+    assert status is not None and status.counts["failed"] == 1
+    ((_, state, result, error),) = store.results(job_id, 0, 10)
+    assert state == "failed" and result is None and "stopped its worker 3 times" in error
+    assert store.claim("late") is None
+
+
+def test_a_killed_server_finishes_the_job_after_a_restart(tmp_path: Path) -> None:
+    """kill -9 of the server (its workers notice and stop) mid-batch, restart, check."""
+    env = os.environ | {"TUNER_DATA_DIR": str(tmp_path), "TUNER_WORKERS": "2"}
+
+    def start() -> tuple[subprocess.Popen[bytes], str]:
+        port = free_port()
+        process = subprocess.Popen(
+            [sys.executable, "-m", "tuner.cli", "serve", "--port", str(port)],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        url = f"http://127.0.0.1:{port}"
+        wait_until_up(url)
+        return process, url
+
+    server, url = start()
+    job = httpx.post(f"{url}/v1/jobs", json=sweep([0.02, 0.04, 0.06, 0.08], [1.2, 1.5])).json()
+    deadline = time.monotonic() + 60
+    while httpx.get(f"{url}/v1/jobs/{job['id']}").json()["counts"]["done"] < 2:
+        assert time.monotonic() < deadline
+        time.sleep(0.1)
+    server.send_signal(signal.SIGKILL)
+    server.wait()
+    server, url = start()
+    try:
+        info = wait_done(url, job["id"])
+        items = all_items(url, job["id"])
+    finally:
+        server.send_signal(signal.SIGTERM)
+        server.wait(timeout=30)
+    assert info["counts"]["done"] == 8
+    assert [i["index"] for i in items] == list(range(8))
+    assert all(i["result"]["status"] == "optimal" for i in items)
