@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -96,16 +97,16 @@ def _batch(path: Path, out: Path, server: str | None, processes: int | None) -> 
         import pydantic
 
         from tuner.client import Client
-        from tuner.models import TuneRequest
+        from tuner.models import JobItem, TuneRequest
 
-        valid, results = [], []
+        valid: list[TuneRequest | dict[str, Any]] = []
         for line in lines:  # invalid lines are reported in their place, not sent
             try:
                 valid.append(TuneRequest.model_validate_json(line))
                 results.append((None, None))
             except pydantic.ValidationError as exc:
                 results.append((None, f"ValidationError: {exc}"))
-        items = iter([])
+        items: Iterator[JobItem] = iter([])
         if valid:
             with Client(server) as c:
                 key = hashlib.sha256("\n".join(lines).encode()).hexdigest()  # a rerun resumes
