@@ -12,6 +12,7 @@ from fastapi import FastAPI, Request, Response
 import tuner
 from api.problems import install_handlers, problem_response
 from api.routes import analyze, health, jobs, region, tune
+from tuner.dask_runner import DaskDispatcher
 from tuner.store import default_data_dir
 from tuner.workers import Supervisor
 
@@ -20,10 +21,13 @@ __all__ = ["MAX_BODY_BYTES", "app", "create_app"]
 MAX_BODY_BYTES = 1_000_000
 
 
-def create_app(data_dir: Path | None = None, workers: int | None = None) -> FastAPI:
+def create_app(
+    data_dir: Path | None = None, workers: int | None = None, dask: str | None = None
+) -> FastAPI:
     """The API; the job store lives in ``data_dir`` (default: $TUNER_DATA_DIR or
     ~/.local/share/tuner) and ``workers`` local processes run its items (default:
-    $TUNER_WORKERS or one per core; 0: none)."""
+    $TUNER_WORKERS or one per core; 0: none) — or, with the address of a Dask scheduler
+    (``dask``, else $TUNER_DASK_SCHEDULER), that cluster does."""
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -32,14 +36,19 @@ def create_app(data_dir: Path | None = None, workers: int | None = None) -> Fast
             if workers is not None
             else int(os.environ.get("TUNER_WORKERS") or os.cpu_count() or 1)
         )
-        supervisor = Supervisor(app.state.data_dir, count)
-        app.state.supervisor = supervisor
-        if count:
-            supervisor.start()
+        address = dask or os.environ.get("TUNER_DASK_SCHEDULER")
+        runner: Supervisor | DaskDispatcher
+        if address:
+            runner = DaskDispatcher(app.state.data_dir, address)
+        else:
+            runner = Supervisor(app.state.data_dir, count)
+        app.state.supervisor = runner
+        if address or count:
+            runner.start()
         try:
             yield
         finally:
-            supervisor.stop()
+            runner.stop()
 
     app = FastAPI(
         title="tuner",

@@ -26,6 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     serve.add_argument("--port", type=int, default=8000)
     serve.add_argument("--data-dir", type=Path, help="job store (default $TUNER_DATA_DIR)")
     serve.add_argument("--workers", type=int, help="worker processes (default: one a core)")
+    serve.add_argument("--dask", help="run the jobs on this Dask scheduler (tcp://host:port)")
     openapi = sub.add_parser("openapi", help="print the OpenAPI schema (or write it with --out)")
     openapi.add_argument("--out", type=Path)
     for name in ("tune", "analyze"):
@@ -44,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
 
         from api.app import create_app
 
-        app = create_app(data_dir=args.data_dir, workers=args.workers)
+        app = create_app(data_dir=args.data_dir, workers=args.workers, dask=args.dask)
         uvicorn.run(app, host=args.host, port=args.port)
         return 0
     if args.command == "openapi":

@@ -224,3 +224,34 @@ def test_a_killed_server_finishes_the_job_after_a_restart(tmp_path: Path) -> Non
     assert info["counts"]["done"] == 8
     assert [i["index"] for i in items] == list(range(8))
     assert all(i["result"]["status"] == "optimal" for i in items)
+
+
+def test_a_dask_cluster_gives_the_same_results(service: tuple[str, Any], tmp_path: Path) -> None:
+    """The same sweep on a distributed.LocalCluster and on the local workers."""
+    from distributed import LocalCluster
+
+    body = sweep([0.02, 0.05, 0.1], [1.2, 1.5])
+    local_url, _ = service
+    local_job = httpx.post(f"{local_url}/v1/jobs", json=body).json()
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True) as cluster:
+        app = create_app(data_dir=tmp_path, dask=cluster.scheduler_address)
+        port = free_port()
+        server = uvicorn.Server(
+            uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning")
+        )
+        thread = threading.Thread(target=server.run, daemon=True)
+        thread.start()
+        url = f"http://127.0.0.1:{port}"
+        try:
+            wait_until_up(url)
+            job = httpx.post(f"{url}/v1/jobs", json=body).json()
+            assert wait_done(url, job["id"])["counts"]["done"] == 6
+            on_dask = all_items(url, job["id"])
+        finally:
+            server.should_exit = True
+            thread.join(timeout=30)
+    wait_done(local_url, local_job["id"])
+    local = all_items(local_url, local_job["id"])
+    for a, b in zip(local, on_dask, strict=True):
+        assert a["index"] == b["index"] and b["result"]["status"] == "optimal"
+        assert a["result"]["gains"] == pytest.approx(b["result"]["gains"], rel=1e-9)
