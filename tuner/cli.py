@@ -38,6 +38,9 @@ def main(argv: list[str] | None = None) -> int:
     batch.add_argument("--out", type=Path, required=True, help="results, one JSON line each")
     batch.add_argument("--server", help="run it as a job of this service")
     batch.add_argument("--processes", type=int, help="local worker processes (default: cores)")
+    plot = sub.add_parser("plot", help="draw a result JSON (tune, analyze, stability region)")
+    plot.add_argument("file", type=Path)
+    plot.add_argument("--out", type=Path, required=True, help="PNG, SVG or PDF")
     args = parser.parse_args(argv)
 
     if args.command == "serve":
@@ -56,6 +59,8 @@ def main(argv: list[str] | None = None) -> int:
             sys.stdout.write(text)
         return 0
 
+    if args.command == "plot":
+        return _plot(args.file, args.out)
     if args.command == "batch":
         return _batch(args.file, args.out, args.server, args.processes)
 
@@ -70,6 +75,21 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.write(f"invalid request:\n{exc}\n")
         return 2
     sys.stdout.write(result.model_dump_json(indent=2) + "\n")
+    return 0
+
+
+def _plot(path: Path, out: Path) -> int:
+    from tuner.models import AnalyzeResult, StabilityRegionResult, TuneResult
+
+    data = json.loads(path.read_text(encoding="utf-8"))
+    model = (
+        StabilityRegionResult
+        if "regions" in data
+        else TuneResult
+        if "solver" in data
+        else AnalyzeResult
+    )
+    model.model_validate(data).plot(str(out))
     return 0
 
 

@@ -764,6 +764,12 @@ class TuneResult(_Result):
     verification: Verification | None
     solver: SolverStats
 
+    def plot(self, path: str | None = None) -> Any:
+        """The verification as a matplotlib figure (saved to ``path``); needs tuner[plot]."""
+        from tuner.plots import plot_result
+
+        return plot_result(self, path)
+
 
 class TrackingMetrics(_Result):
     """Metrics of one simulated reference (times in s, errors in the reference's units)."""
@@ -841,6 +847,12 @@ class AnalyzeResult(_Result):
     verification: Verification | None
     tracking: TrackingAnalysis | None = Field(None, description="digital tracking system")
 
+    def plot(self, path: str | None = None) -> Any:
+        """The verification and the simulated references (saved to ``path``)."""
+        from tuner.plots import plot_result
+
+        return plot_result(self, path)
+
 
 class RegionCurve(_Result):
     kind: Literal["real", "complex"] = Field(
@@ -886,3 +898,9 @@ class StabilityRegionResult(_Result):
     k1_range: tuple[float, float]
     regions: list[StabilityRegion]
     point: dict[str, float | bool] | None = None
+
+    def plot(self, path: str | None = None) -> Any:
+        """The stable set with the located point (saved to ``path``)."""
+        from tuner.plots import plot_region
+
+        return plot_region(self, path)

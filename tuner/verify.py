@@ -102,8 +102,8 @@ def _measured_peak(
     response: Callable[[np.ndarray], np.ndarray], poles: np.ndarray
 ) -> tuple[float, float]:
     """M = max |H(jw)|/|H(0)|: a dense log grid around the poles, then a local refinement."""
-    scale = np.abs(poles[np.abs(poles) > 0]) if np.any(np.abs(poles) > 0) else np.array([1.0])
-    w = np.logspace(math.log10(scale.min()) - 3, math.log10(scale.max()) + 2, GRID_POINTS)
+    w = _frequency_grid(poles, GRID_POINTS)
+    scale = w[0] * 1e3
     mag = np.abs(response(w))
     i = int(np.argmax(mag))
     lo, hi = math.log(w[max(i - 1, 0)]), math.log(w[min(i + 1, len(w) - 1)])
@@ -117,8 +117,23 @@ def _measured_peak(
         )
         if -float(res.fun) > best:
             best, where = -float(res.fun), math.exp(float(res.x))
-    dc = abs(response(np.array([1e-9 * scale.min()]))[0])
+    dc = abs(response(np.array([1e-9 * scale]))[0])
     return best / dc, where
+
+
+def _frequency_grid(poles: np.ndarray, points: int) -> np.ndarray:
+    """Log-spaced frequencies from 1e-3 of the slowest pole to 100 times the fastest."""
+    scale = np.abs(poles[np.abs(poles) > 0]) if np.any(np.abs(poles) > 0) else np.array([1.0])
+    return np.logspace(math.log10(scale.min()) - 3, math.log10(scale.max()) + 2, points)
+
+
+def _frequency_series(
+    response: Callable[[np.ndarray], np.ndarray], poles: np.ndarray
+) -> dict[str, list[float]]:
+    """|H(jw)|/|H(0)| on SERIES_POINTS frequencies, for the plots."""
+    w = _frequency_grid(poles, SERIES_POINTS)
+    dc = abs(response(np.array([1e-3 * w[0]]))[0])
+    return {"w": w.tolist(), "gain": (np.abs(response(w)) / dc).tolist()}
 
 
 def _degree_check(degree: float, claimed: float, eta: float | None) -> Check:
@@ -282,6 +297,7 @@ def verify_drive(
             series["sine"] = _sine_series(loop, claims.omega, system.q_p0)
     if stable:
         step, series["step"] = _step(loop, degree, options.settling_band)
+        series["frequency"] = _frequency_series(lambda w: _program_response(loop, w), poles)
     omega = claims.omega
     return Verification(
         passed=all(c.passed for c in checks),
@@ -485,6 +501,7 @@ def verify_unstable(
         step = step_metrics(t, x, static, options.settling_band)
         if options.series:
             series["step"] = _sampled(t, **columns)
+            series["frequency"] = _frequency_series(lambda w: response(w)[0], poles)
     return Verification(
         passed=all(c.passed for c in checks),
         checks=checks,
@@ -613,6 +630,10 @@ def verify_tracking(
         options={"xatol": 1e-13},
     )
     M = max(float(mag[i]), -float(res.fun))
+    series: dict[str, dict[str, list[float]]] = {}
+    if options.series:
+        idx = np.linspace(0, len(theta) - 1, SERIES_POINTS).astype(int)
+        series["frequency"] = {"w": (theta[idx] / plant.T).tolist(), "gain": mag[idx].tolist()}
     checks.append(
         Check(
             name="oscillation index M",
@@ -626,7 +647,6 @@ def verify_tracking(
             + ("" if claims.M_d is None else f"; required <= M_d = {claims.M_d:g}"),
         )
     )
-    series: dict[str, dict[str, list[float]]] = {}
     step = None
     if stable:
         t, r, y = tracking_step(plant, K, c, Reference(type="step"), horizon)
