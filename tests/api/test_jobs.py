@@ -206,24 +206,30 @@ def test_a_killed_server_finishes_the_job_after_a_restart(tmp_path: Path) -> Non
         wait_until_up(url)
         return process, url
 
+    from tuner.client import Client
+
     server, url = start()
-    job = httpx.post(f"{url}/v1/jobs", json=sweep([0.02, 0.04, 0.06, 0.08], [1.2, 1.5])).json()
-    deadline = time.monotonic() + 60
-    while httpx.get(f"{url}/v1/jobs/{job['id']}").json()["counts"]["done"] < 2:
-        assert time.monotonic() < deadline
-        time.sleep(0.1)
+    with Client(url) as c:  # submitted with the client
+        job = c.submit(sweep=sweep([0.02, 0.04, 0.06, 0.08], [1.2, 1.5])["sweep"])
+        deadline = time.monotonic() + 60
+        while job.status().counts["done"] < 2:
+            assert time.monotonic() < deadline
+            time.sleep(0.1)
     server.send_signal(signal.SIGKILL)
     server.wait()
     server, url = start()
     try:
-        info = wait_done(url, job["id"])
-        items = all_items(url, job["id"])
+        with Client(url) as c:
+            info = c.job(job.id).wait(poll=0.2, timeout=240)
+            items = c.job(job.id).results()
     finally:
         server.send_signal(signal.SIGTERM)
         server.wait(timeout=30)
-    assert info["counts"]["done"] == 8
-    assert [i["index"] for i in items] == list(range(8))
-    assert all(i["result"]["status"] == "optimal" for i in items)
+    assert info.counts["done"] == 8
+    assert [i.index for i in items] == list(range(8))
+    # exactly one result per item, each verified
+    assert all(i.result is not None and i.result.status == "optimal" for i in items)
+    assert all(i.result.verification.passed for i in items if i.result and i.result.verification)
 
 
 def test_a_dask_cluster_gives_the_same_results(service: tuple[str, Any], tmp_path: Path) -> None:
@@ -255,3 +261,35 @@ def test_a_dask_cluster_gives_the_same_results(service: tuple[str, Any], tmp_pat
     for a, b in zip(local, on_dask, strict=True):
         assert a["index"] == b["index"] and b["result"]["status"] == "optimal"
         assert a["result"]["gains"] == pytest.approx(b["result"]["gains"], rel=1e-9)
+
+
+def test_a_sweep_of_a_thousand_problems_completes(service: tuple[str, Any]) -> None:
+    """1 000 small drive problems (one start, no verification) through the local workers."""
+    url, _ = service
+    small = DRIVE | {"options": {"series": False, "verify": False, "starts": 1}}
+    taus = [0.01 + 0.002 * i for i in range(40)]
+    omegas = [1.0 + 0.5 * i for i in range(25)]
+    body = {"sweep": {"base": small, "vary": {"system.tau": taus, "objective.omega": omegas}}}
+    job = httpx.post(f"{url}/v1/jobs", json=body, timeout=60).json()
+    assert job["size"] == 1000
+    info = wait_done(url, job["id"], timeout=900)
+    items = all_items(url, job["id"])
+    assert info["counts"]["done"] == 1000 and len(items) == 1000
+    assert [i["index"] for i in items] == list(range(1000))
+    statuses = {i["result"]["status"] for i in items}
+    assert statuses <= {"optimal", "infeasible"}, statuses
+
+
+def test_health_and_tune_answer_while_the_workers_are_busy(service: tuple[str, Any]) -> None:
+    url, _ = service
+    job = httpx.post(f"{url}/v1/jobs", json={"requests": [DRIVE] * 12}).json()
+    busy = tuned = 0
+    while (info := httpx.get(f"{url}/v1/jobs/{job['id']}").json())["state"] != "done":
+        if info["counts"]["running"]:
+            busy += 1
+            assert httpx.get(f"{url}/v1/health", timeout=5.0).status_code == 200
+            if not tuned:  # the synchronous endpoint runs beside the saturated workers
+                r = httpx.post(f"{url}/v1/tune", json=DRIVE, timeout=60)
+                tuned = r.json()["status"] == "optimal"
+        time.sleep(0.1)
+    assert busy and tuned
