@@ -3,10 +3,17 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
-from tuner.models import ConstraintReport, Verification
+from tuner.models import ConstraintReport, PaperResult, SolverStats, TuneResult, Verification
 
-__all__ = ["FEASIBILITY_RTOL", "constraint_reports", "found_message", "verification_failure"]
+__all__ = [
+    "FEASIBILITY_RTOL",
+    "constraint_reports",
+    "found_message",
+    "no_gains",
+    "verification_failure",
+]
 
 FEASIBILITY_RTOL = 1e-6  # M may exceed M_d by this much at a returned point
 
@@ -73,3 +80,21 @@ def verification_failure(verification: Verification | None) -> str | None:
         return None
     failed = [c.name for c in verification.checks if not c.passed]
     return f"the independent verification failed: {', '.join(failed)}"
+
+
+def no_gains(
+    system: str, status: Any, message: str, paper: PaperResult | None, stats: dict[str, Any]
+) -> TuneResult:
+    """A result without gains (infeasible, failed, timeout), the paper's design beside it."""
+    return TuneResult(
+        success=False,
+        status=status,
+        message=message,
+        system=system,
+        gains=None,
+        objective=None,
+        constraints=[],
+        paper=paper,
+        verification=None,
+        solver=SolverStats(**stats, verify_time=0.0),
+    )

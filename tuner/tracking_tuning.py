@@ -33,7 +33,7 @@ from tuner.models import (
     TuneResult,
     m_d_of,
 )
-from tuner.reports import constraint_reports, found_message, verification_failure
+from tuner.reports import constraint_reports, found_message, no_gains, verification_failure
 from tuner.systems import tracking as tr
 from tuner.verify import TrackingClaims, verify_tracking
 
@@ -336,18 +336,7 @@ def tune(request: TuneRequest, system: DigitalTrackingSystem) -> TuneResult:
         solve_time=time.perf_counter() - t_start,
     )
     if best is None:
-        return TuneResult(
-            success=False,
-            status="infeasible",
-            message=reason,
-            system=system.type,
-            gains=None,
-            objective=None,
-            constraints=[],
-            paper=paper,
-            verification=None,
-            solver=SolverStats(**stats, verify_time=0.0),
-        )
+        return no_gains(system.type, "infeasible", reason, paper, stats)
     K = best
     value, _, filt = search(K)
     assert filt is not None

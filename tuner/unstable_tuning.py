@@ -34,6 +34,7 @@ from tuner.reports import (
     FEASIBILITY_RTOL,
     constraint_reports,
     found_message,
+    no_gains,
     verification_failure,
 )
 from tuner.systems import gain_names
@@ -258,18 +259,7 @@ def tune(request: TuneRequest, system: UnstableObjectSystem) -> TuneResult:
             status, message = "timeout", "the time budget ran out"
         else:
             status, message = "failed", "no start reached a point that meets every constraint"
-        return TuneResult(
-            success=False,
-            status=status,
-            message=message,
-            system=system.type,
-            gains=None,
-            objective=None,
-            constraints=[],
-            paper=paper,
-            verification=None,
-            solver=SolverStats(**stats, verify_time=0.0),
-        )
+        return no_gains(system.type, status, message, paper, stats)
     if math.isnan(best.u_peak) and _proper(system):
         best = replace(best, u_peak=u.evaluate(obj, best.gains, with_effort=True).u_peak)
     verification, verify_time = _verified(obj, best, request, limits=True)

@@ -6,10 +6,8 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -17,9 +15,9 @@ from typing import Any
 
 import httpx
 import pytest
-import uvicorn
 
 from api.app import create_app
+from tests.api.servers import free_port, serving, wait_until_up
 from tuner.store import MAX_ATTEMPTS, Store
 
 DRIVE = {
@@ -29,35 +27,12 @@ DRIVE = {
 }
 
 
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
-def wait_until_up(url: str) -> None:
-    for _ in range(300):
-        try:
-            httpx.get(f"{url}/v1/health", timeout=1.0)
-            return
-        except httpx.TransportError:
-            time.sleep(0.05)
-    raise RuntimeError("the server did not start")
-
-
 @pytest.fixture(scope="module")
 def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Any]]:
     """(url, app) of a uvicorn server in this process with two worker processes."""
     app = create_app(data_dir=tmp_path_factory.mktemp("jobs"), workers=2)
-    port = free_port()
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    url = f"http://127.0.0.1:{port}"
-    wait_until_up(url)
-    yield url, app
-    server.should_exit = True
-    thread.join(timeout=10)
+    with serving(app) as url:
+        yield url, app
 
 
 def wait_done(url: str, job_id: str, timeout: float = 240.0) -> dict[str, Any]:
@@ -241,21 +216,10 @@ def test_a_dask_cluster_gives_the_same_results(service: tuple[str, Any], tmp_pat
     local_job = httpx.post(f"{local_url}/v1/jobs", json=body).json()
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True) as cluster:
         app = create_app(data_dir=tmp_path, dask=cluster.scheduler_address)
-        port = free_port()
-        server = uvicorn.Server(
-            uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning")
-        )
-        thread = threading.Thread(target=server.run, daemon=True)
-        thread.start()
-        url = f"http://127.0.0.1:{port}"
-        try:
-            wait_until_up(url)
+        with serving(app) as url:
             job = httpx.post(f"{url}/v1/jobs", json=body).json()
             assert wait_done(url, job["id"])["counts"]["done"] == 6
             on_dask = all_items(url, job["id"])
-        finally:
-            server.should_exit = True
-            thread.join(timeout=30)
     wait_done(local_url, local_job["id"])
     local = all_items(local_url, local_job["id"])
     for a, b in zip(local, on_dask, strict=True):
