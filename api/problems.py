@@ -105,6 +105,11 @@ async def _numerical(_: Request, exc: Exception) -> JSONResponse:
     )
 
 
+async def _not_computable(_: Request, exc: Exception) -> JSONResponse:
+    log.warning("request outside a formula's domain", exc_info=exc)
+    return problem_response(422, "Cannot be computed", f"the request admits no answer: {exc}")
+
+
 async def _unexpected(_: Request, exc: Exception) -> JSONResponse:
     log.exception("unhandled error", exc_info=exc)
     return problem_response(
@@ -117,6 +122,7 @@ def install_handlers(app: FastAPI) -> None:
     app.add_exception_handler(HTTPException, _http)
     app.add_exception_handler(ArithmeticError, _numerical)
     app.add_exception_handler(np.linalg.LinAlgError, _numerical)
+    app.add_exception_handler(ValueError, _not_computable)
     app.add_exception_handler(Exception, _unexpected)
 
 

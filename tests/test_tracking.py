@@ -183,3 +183,42 @@ def test_long_delays_work(l: int) -> None:
     K = r.gains["K"]
     assert independent_radius(0.1, 0.02, 0.02, l, K) < 1.0
     assert math.isfinite(r.objective.value)
+
+
+def test_no_delay_has_its_critical_gain_at_z_minus_one() -> None:
+    """l = 0 and no lag: W = K*T/(z - 1); the pole -1 + K*T reaches z = -1 at K = 2/T."""
+    plant = tr.Plant((1.0,), (1.0,), 0.01, 0)
+    K_cr, w_cr = tr.critical_gain(plant)
+    assert abs(K_cr - 200.0) < 1e-9 * 200 and abs(w_cr - math.pi / 0.01) < 1e-9
+    result = analyze(
+        AnalyzeRequest.model_validate(
+            {
+                "system": {"type": "digital_tracking", "T": 0.01, "l": 0, "T1": 0.0},
+                "gains": {"K": 50.0},
+            }
+        )
+    )
+    assert result.stable and result.verification is not None and result.verification.passed
+
+
+def test_a_looser_M_d_never_makes_the_optimised_filter_infeasible() -> None:
+    parabola = {"type": "parabola", "acceleration": 30}
+    values = []
+    for M_d in (1.3, 2.5):
+        r = tune(
+            TuneRequest.model_validate(
+                {
+                    "system": EXAMPLE | {"feedforward": "optimised"},
+                    "objective": {
+                        "name": "tracking_error",
+                        "reference": parabola,
+                        "measure": "max",
+                    },
+                    "constraints": {"M_d": M_d, "overshoot_max": 30.0},
+                    "options": {"series": False},
+                }
+            )
+        )
+        assert r.status == "optimal", r.message
+        values.append(r.objective.value)
+    assert values[1] <= values[0] * (1 + 1e-6)

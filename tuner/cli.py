@@ -109,9 +109,6 @@ def _batch(path: Path, out: Path, server: str | None, processes: int | None) -> 
     """Tune each line of ``path``; write one line per request, in order, to ``out``."""
     import hashlib
 
-    from tuner.models import JobInfo
-    from tuner.workers import run_item
-
     lines = [line for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
     results: list[tuple[str | None, str | None]] = []
     if server is not None:
@@ -139,34 +136,52 @@ def _batch(path: Path, out: Path, server: str | None, processes: int | None) -> 
                 item = next(items)
                 result = item.result.model_dump_json() if item.result is not None else None
                 results[i] = (result, item.error or (None if result else item.state))
-    else:
-        import multiprocessing as mp
+        _write(out, results)
+        return 0 if all(r is not None for r, _ in results) else 1
+    return 0 if _local_batch(lines, out, processes) == 0 else 1
 
-        from tuner.client import progress_bar
 
-        with mp.get_context("spawn").Pool(processes) as pool:
-            for i, outcome in enumerate(pool.imap(run_item, lines), 1):
-                results.append(outcome)
-                counts = {"done": sum(r is not None for r, _ in results)}
-                counts["failed"] = len(results) - counts["done"]
-                state = "done" if i == len(lines) else "running"
-                progress_bar(
-                    JobInfo(
-                        id="local",
-                        size=len(lines),
-                        state=state,
-                        counts=counts,
-                        progress=i / len(lines),
-                        created=0.0,
-                        started=None,
-                        finished=None,
-                    )
-                )
+def _row(index: int, result: str | None, error: str | None) -> str:
+    return json.dumps(
+        {"index": index, "result": json.loads(result) if result else None, "error": error}
+    )
+
+
+def _write(out: Path, results: list[tuple[str | None, str | None]]) -> None:
     with out.open("w", encoding="utf-8") as f:
         for index, (result, error) in enumerate(results):
-            row = {"index": index, "result": json.loads(result) if result else None, "error": error}
-            f.write(json.dumps(row) + "\n")
-    return 0 if all(r is not None for r, _ in results) else 1
+            f.write(_row(index, result, error) + "\n")
+
+
+def _local_batch(lines: list[str], out: Path, processes: int | None) -> int:
+    """Tune the lines in local processes, each result written as soon as it is in order;
+    the number that failed."""
+    import multiprocessing as mp
+
+    from tuner.client import progress_bar
+    from tuner.models import JobInfo
+    from tuner.workers import run_item
+
+    counts = {"done": 0, "failed": 0}
+    with out.open("w", encoding="utf-8") as f, mp.get_context("spawn").Pool(processes) as pool:
+        for i, (result, error) in enumerate(pool.imap(run_item, lines)):
+            f.write(_row(i, result, error) + "\n")
+            f.flush()
+            counts["done" if error is None else "failed"] += 1
+            finished = i + 1 == len(lines)
+            progress_bar(
+                JobInfo(
+                    id="local",
+                    size=len(lines),
+                    state="done" if finished else "running",
+                    counts=counts,
+                    progress=(i + 1) / len(lines),
+                    created=0.0,
+                    started=None,
+                    finished=None,
+                )
+            )
+    return counts["failed"]
 
 
 if __name__ == "__main__":

@@ -8,9 +8,10 @@
         items = job.results()
 
 Results are the server's own models (``tuner.models``). Problem-details errors become typed
-exceptions. Calls are retried with capped exponential backoff on connection errors, 429 and
-503: all of them are safe to repeat (tune and analyze are pure, a submission carries an
-Idempotency-Key generated here).
+exceptions. Calls are retried with capped exponential backoff (or the server's
+Retry-After) on connection errors, 429 and 503, but not on timeouts (the server may still be
+solving). Every call is safe to repeat: tune and analyze are pure, and a submission carries
+an Idempotency-Key generated here.
 """
 
 from __future__ import annotations
@@ -145,6 +146,14 @@ class _Retry:
     def delays(self) -> list[float]:
         return [min(self.backoff * 2**i, self.max_backoff) for i in range(self.retries)]
 
+    def after(self, response: httpx.Response, delay: float) -> float:
+        """The delay, or the server's Retry-After (seconds) when longer, both capped."""
+        try:
+            asked = float(response.headers.get("retry-after", 0.0))
+        except ValueError:
+            asked = 0.0
+        return min(max(delay, asked), self.max_backoff)
+
 
 def progress_bar(info: JobInfo, out: Any = sys.stderr) -> None:
     width = 30
@@ -190,6 +199,8 @@ class Client:
                 response = self.http.request(
                     call.method, call.path, json=call.json, params=call.params, headers=call.headers
                 )
+            except httpx.TimeoutException:
+                raise  # the server may still be solving: repeating would only add work
             except httpx.TransportError:
                 if delay is None:
                     raise
@@ -197,6 +208,7 @@ class Client:
                 if response.status_code not in RETRY_STATUS or delay is None:
                     _raise_for(response)
                     return response
+                delay = self.retry.after(response, delay)
             time.sleep(delay)
         raise AssertionError("unreachable")
 
@@ -305,6 +317,8 @@ class AsyncClient:
                 response = await self.http.request(
                     call.method, call.path, json=call.json, params=call.params, headers=call.headers
                 )
+            except httpx.TimeoutException:
+                raise  # the server may still be solving: repeating would only add work
             except httpx.TransportError:
                 if delay is None:
                     raise
@@ -312,6 +326,7 @@ class AsyncClient:
                 if response.status_code not in RETRY_STATUS or delay is None:
                     _raise_for(response)
                     return response
+                delay = self.retry.after(response, delay)
             await asyncio.sleep(delay)
         raise AssertionError("unreachable")
 

@@ -10,19 +10,21 @@ that chunk, so a lost task or a restarted server simply puts its items back in t
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 import uuid
 from pathlib import Path
 from typing import Any
 
-from tuner.store import Claim, Store
+from tuner.store import Claim, Store, release_orphans
 from tuner.workers import run_item
 
 __all__ = ["CHUNK", "DaskDispatcher", "run_chunk"]
 
 CHUNK = 8
 IDLE_SLEEP = 0.05
+RETRY_AFTER = 5.0  # s before reconnecting to a lost scheduler
 log = logging.getLogger("tuner.dask")
 
 
@@ -40,7 +42,7 @@ class DaskDispatcher:
         self.thread = threading.Thread(target=self._loop, name="tuner-dask", daemon=True)
 
     def start(self) -> None:
-        released = Store(self.data_dir).release()  # a previous server's chunks are gone
+        released = release_orphans(Store(self.data_dir))  # a killed server's chunks return
         if released:
             log.warning("requeued %d items left running by a previous server", released)
         self.thread.start()
@@ -50,15 +52,26 @@ class DaskDispatcher:
         self.thread.join(timeout=10)
 
     def _loop(self) -> None:
+        """Dispatch until stopped; a lost scheduler is logged and retried."""
+        store = Store(self.data_dir)
+        while not self.stopping.is_set():
+            in_flight: dict[Any, tuple[str, list[Claim]]] = {}  # future -> (owner, claims)
+            try:
+                self._dispatch(store, in_flight)
+            except Exception:
+                log.exception("the Dask dispatcher failed; retrying in %g s", RETRY_AFTER)
+                self.stopping.wait(RETRY_AFTER)
+            # stopped or failed: what is still out returns to the queue, uncounted
+            store.release([owner for owner, _ in in_flight.values()], crashed=False)
+
+    def _dispatch(self, store: Store, in_flight: dict[Any, tuple[str, list[Claim]]]) -> None:
         from distributed import Client
 
-        store = Store(self.data_dir)
         with Client(self.address, set_as_default=False) as client:  # type: ignore[no-untyped-call]
             capacity = 2 * max(sum(client.nthreads().values()), 1)
-            in_flight: dict[Any, tuple[str, list[Claim]]] = {}
             while not self.stopping.is_set():
                 while len(in_flight) < capacity:
-                    owner = f"dask-{uuid.uuid4().hex[:12]}"
+                    owner = f"{os.getpid()}-dask-{uuid.uuid4().hex[:12]}"
                     claims: list[Claim] = []
                     while len(claims) < self.chunk and (c := store.claim(owner)) is not None:
                         claims.append(c)

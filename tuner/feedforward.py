@@ -12,7 +12,7 @@ fixed number of slots holds the rows that bind, the rest are checked after each 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 from typing import Literal
 
@@ -45,6 +45,19 @@ class FilterProblem:
     phi2: np.ndarray  # |Phi|^2 there
     M_d: float
     scale: tuple[float, float]
+    plant: tr.Plant
+    K: float
+
+    def with_circle_point(self, theta: float) -> FilterProblem:
+        """The problem with one more M row, at the unit-circle angle theta."""
+        W = self.K * tr.open_loop(self.plant, np.array([theta]))
+        d = 1.0 - np.exp(-1j * theta)
+        column = np.array([[self.scale[0] * d], [self.scale[1] * d**2]])
+        return replace(
+            self,
+            d=np.hstack([self.d, column]),
+            phi2=np.append(self.phi2, np.abs(W / (1.0 + W)) ** 2),
+        )
 
 
 def build_problem(
@@ -88,6 +101,8 @@ def build_problem(
         phi2=np.abs(W / (1.0 + W)) ** 2,
         M_d=M_d,
         scale=scale,
+        plant=plant,
+        K=K,
     )
 
 
@@ -141,7 +156,7 @@ def _rows(
     return out
 
 
-# rows that bind nothing: 0 <= 1, |1 - 0| <= t (t >= 1 then matters not), |1|^2 * 0 <= M_d^2
+# rows that bind nothing: 0·c <= 1, |0 - 0·c| <= t, 0·|1 + ...|^2 <= M_d^2
 FILLERS = {"step": [0.0, 0.0, 1.0], "peak": [0.0, 0.0, 0.0], "circle": [0.0, 0.0, 0.0, 0.0, 0.0]}
 
 
@@ -164,6 +179,7 @@ def optimal_filter(
     )
     t = float(np.max(np.abs(problem.e0 - problem.y.T @ c)))
     chosen: dict[str, list[int]] = {kind: [] for kind in FILLERS}
+    solved = False
     for _ in range(ROUNDS):
         rows = _rows(problem, c, t)
         # a cutting-plane exchange: rows only join (the problem is convex, so it settles)
@@ -174,8 +190,15 @@ def optimal_filter(
             new = [i for i in worst if i not in chosen[kind]]
             chosen[kind] += new
             added += len(new)
-        if not added and any(chosen.values()):
-            break
+        if not added and solved:
+            # the grid holds; the M rows must hold at the true peak too, not only on it
+            filt = (float(c[0] * problem.scale[0]), float(c[1] * problem.scale[1]))
+            M, w_M = tr.oscillation_index(problem.plant, problem.K, filt)
+            if M <= problem.M_d * (1 + VIOLATION_TOL):
+                break
+            problem = problem.with_circle_point(w_M * problem.plant.T)
+            chosen["circle"].append(problem.phi2.size - 1)
+            rows = _rows(problem, c, t)
         slots = max(SLOTS, 2 ** math.ceil(math.log2(max(len(v) for v in chosen.values()) or 1)))
         blocks = []
         for kind, filler in FILLERS.items():
@@ -195,6 +218,7 @@ def optimal_filter(
         if not stats.get("success", False):
             return None, math.inf
         c, t = x[:2], float(x[2])
+        solved = True
     else:
         return None, math.inf  # the exchange did not settle
     error = problem.e0 - problem.y.T @ c

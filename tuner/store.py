@@ -1,10 +1,11 @@
 """The embedded job store: one SQLite file (WAL, synchronous FULL) under the data directory.
 
 A job is its items, each one tune request with its state: queued -> running -> done or
-failed (or cancelled while queued). A worker claims an item by writing its own id into it,
-and only that claim may finish it, so a worker that was given up for dead (and whose item
-went back to the queue) cannot add a second result. Each claim counts as an attempt; an item
-whose worker died MAX_ATTEMPTS times is failed with that reason instead of running again.
+failed (or cancelled). A worker claims an item by writing its own id ("<server pid>-<random>")
+into it, and only that claim may finish it, so a worker that was given up for dead (and whose
+item went back to the queue) cannot add a second result. Each claim counts as an attempt; an
+item whose worker died MAX_ATTEMPTS times is failed with that reason instead of running
+again. Items of workers whose server process is gone are orphans and return to the queue.
 """
 
 from __future__ import annotations
@@ -21,7 +22,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["MAX_ATTEMPTS", "Claim", "JobStatus", "Store", "default_data_dir"]
+__all__ = [
+    "MAX_ATTEMPTS",
+    "Claim",
+    "JobStatus",
+    "Store",
+    "default_data_dir",
+    "owner_alive",
+    "release_orphans",
+]
 
 MAX_ATTEMPTS = 3
 SCHEMA = """
@@ -46,7 +55,7 @@ CREATE TABLE IF NOT EXISTS items (
     finished REAL,
     PRIMARY KEY (job_id, idx)
 );
-CREATE INDEX IF NOT EXISTS items_by_state ON items (state, job_id, idx);
+CREATE INDEX IF NOT EXISTS items_by_state ON items (state);  -- (state, rowid): claim order
 """
 
 
@@ -195,29 +204,55 @@ class Store:
                 ).rowcount
             )
 
-    def release(self, workers: list[str] | None = None) -> int:
-        """Put the items of dead workers (all running items when None) back in the queue, or
-        fail those that already crashed their worker MAX_ATTEMPTS times."""
-        where = "state = 'running'"
-        args: list[Any] = []
-        if workers is not None:
-            if not workers:
-                return 0
-            where += f" AND worker IN ({', '.join('?' * len(workers))})"
-            args = list(workers)
+    def running_owners(self) -> list[str]:
+        """The workers that hold running items."""
+        rows = self.db.execute("SELECT DISTINCT worker FROM items WHERE state = 'running'")
+        return [str(r[0]) for r in rows]
+
+    def release(self, workers: list[str], crashed: bool = True) -> int:
+        """Put the running items of these workers back in the queue (those of cancelled jobs
+        become cancelled). After a crash the claim counts as an attempt, and an item that
+        already stopped its worker MAX_ATTEMPTS times is failed instead; after an orderly
+        stop it does not count."""
+        if not workers:
+            return 0
+        where = f"state = 'running' AND worker IN ({', '.join('?' * len(workers))})"
+        now = time.time()
         with self._transaction() as db:
+            if not crashed:
+                db.execute(f"UPDATE items SET attempts = attempts - 1 WHERE {where}", workers)
             db.execute(
-                f"UPDATE items SET state = 'failed', finished = ?, error = "
-                f"'the item stopped its worker ' || attempts || ' times (crash or kill)' "
+                f"UPDATE items SET state = 'cancelled', finished = ? WHERE {where} "
+                "AND job_id IN (SELECT id FROM jobs WHERE cancelled = 1)",
+                [now, *workers],
+            )
+            db.execute(
+                "UPDATE items SET state = 'failed', finished = ?, error = "
+                "'the item stopped its worker ' || attempts || ' times (crash or kill)' "
                 f"WHERE {where} AND attempts >= ?",
-                [time.time(), *args, MAX_ATTEMPTS],
+                [now, *workers, MAX_ATTEMPTS],
             )
             return int(
                 db.execute(
-                    f"UPDATE items SET state = 'queued', worker = NULL WHERE {where}",
-                    args,
+                    f"UPDATE items SET state = 'queued', worker = NULL WHERE {where}", workers
                 ).rowcount
             )
+
+
+def owner_alive(worker: str) -> bool:
+    """Whether the server process that a worker id names ("<pid>-...") still runs."""
+    try:
+        os.kill(int(worker.split("-", 1)[0]), 0)
+    except (ValueError, ProcessLookupError):
+        return False
+    except PermissionError:  # alive, someone else's
+        return True
+    return True
+
+
+def release_orphans(store: Store) -> int:
+    """Requeue the items of workers whose server is gone (a previous, killed server)."""
+    return store.release([w for w in store.running_owners() if not owner_alive(w)])
 
 
 def _unfinished(status: JobStatus) -> JobStatus:

@@ -327,8 +327,8 @@ def tune(request: TuneRequest, system: DigitalTrackingSystem) -> TuneResult:
     M_d = m_d_of(c)
     paper_K = tr.paper_values(plant, M_d)["K_max_eq15"]
     paper = _paper_result(request, system, plant, search, paper_K, bounds, K_cr)
-    stats = dict(
-        starts=SCAN,
+    stats = dict(  # a "start" here is one K evaluated, scan and refinement together
+        starts=len(search.cache),
         starts_converged=len(search.cache),
         starts_agreed=0,
         exchange_rounds=0,
@@ -397,8 +397,9 @@ def _best_K(search: _Search, K_lo: float, K_hi: float) -> float | None:
     a, b = sorted(ends)
     candidates = [a, b, float(grid[i])]
     if b > a:
-        res = minimize_scalar(
-            lambda K: search(K)[0] if search(K)[1] <= 0 else math.inf,
+        worst = max(v[0] for v in values if math.isfinite(v[0]))
+        res = minimize_scalar(  # an inadmissible K scores worse than any admissible one
+            lambda K: search(K)[0] if search(K)[1] <= 0 else 2.0 * worst + 1.0,
             bounds=(a, b),
             method="bounded",
             options={"xatol": 1e-10 * b},

@@ -629,7 +629,7 @@ def verify_tracking(
         method="bounded",
         options={"xatol": 1e-13},
     )
-    M = max(float(mag[i]), -float(res.fun))
+    M, theta_M = max((float(mag[i]), float(theta[i])), (-float(res.fun), float(res.x)))
     series: dict[str, dict[str, list[float]]] = {}
     if options.series:
         idx = np.linspace(0, len(theta) - 1, SERIES_POINTS).astype(int)
@@ -689,7 +689,7 @@ def verify_tracking(
         poles=[Pole(re=float(p.real), im=float(p.imag)) for p in poles],
         stability_degree=-math.log(radius_K) / plant.T if radius_K > 0 else math.inf,
         M=M if stable else None,
-        M_frequency=float(res.x) / plant.T if stable else None,
+        M_frequency=theta_M / plant.T if stable else None,
         step=step,
         series=series,
     )

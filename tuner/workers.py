@@ -13,7 +13,7 @@ import uuid
 from multiprocessing.process import BaseProcess
 from pathlib import Path
 
-from tuner.store import Store
+from tuner.store import Store, release_orphans
 
 __all__ = ["Supervisor", "run_item", "worker_main"]
 
@@ -23,15 +23,15 @@ log = logging.getLogger("tuner.workers")
 
 
 def run_item(request_json: str) -> tuple[str | None, str | None]:
-    """(result JSON, None) or (None, the reason the request could not be tuned)."""
-    import pydantic
-
+    """(result JSON, None) or (None, the reason the request could not be tuned). Any error
+    of one request stays with it: it is recorded, not raised into the worker."""
     import tuner
 
     try:
         request = tuner.TuneRequest.model_validate_json(request_json)
         return tuner.tune(request).model_dump_json(), None
-    except (pydantic.ValidationError, ValueError, ArithmeticError) as exc:
+    except Exception as exc:
+        log.exception("a request failed")
         return None, f"{type(exc).__name__}: {exc}"
 
 
@@ -54,12 +54,12 @@ class Supervisor:
         self.data_dir, self.count = data_dir, count
         self.workers: dict[str, BaseProcess] = {}
         self.stopping = threading.Event()
+        self.lock = threading.Lock()  # the watch thread and stop() both change self.workers
         self.thread = threading.Thread(target=self._watch, name="tuner-supervisor", daemon=True)
         self.context = mp.get_context("spawn")  # no copy of the server's threads or sockets
 
     def start(self) -> None:
-        store = Store(self.data_dir)
-        released = store.release()  # a previous server's workers are gone: their items return
+        released = release_orphans(Store(self.data_dir))  # a killed server's items return
         if released:
             log.warning("requeued %d items left running by a previous server", released)
         for _ in range(self.count):
@@ -80,21 +80,28 @@ class Supervisor:
     def _watch(self) -> None:
         store = Store(self.data_dir)
         while not self.stopping.wait(WATCH_PERIOD):
-            dead = [w for w, p in self.workers.items() if not p.is_alive()]
-            if not dead:
-                continue
-            released = store.release(dead)
-            log.warning("workers %s died; %d items requeued", dead, released)
-            for w in dead:
-                del self.workers[w]
-                self._spawn()
+            with self.lock:
+                dead = [w for w, p in self.workers.items() if not p.is_alive()]
+                if not dead:
+                    continue
+                released = store.release(dead)
+                log.warning("workers %s died; %d items requeued", dead, released)
+                for w in dead:
+                    del self.workers[w]
+                    self._spawn()
 
     def pids(self) -> list[int]:
-        return [p.pid for p in self.workers.values() if p.pid is not None]
+        with self.lock:
+            return [p.pid for p in self.workers.values() if p.pid is not None]
 
     def stop(self) -> None:
+        """Stop the workers; their unfinished items return to the queue uncounted."""
         self.stopping.set()
-        for process in self.workers.values():
-            process.terminate()
-        for process in self.workers.values():
-            process.join(timeout=5)
+        if self.thread.is_alive():
+            self.thread.join()
+        with self.lock:
+            for process in self.workers.values():
+                process.terminate()
+            for process in self.workers.values():
+                process.join(timeout=5)
+            Store(self.data_dir).release(list(self.workers), crashed=False)

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
-from collections.abc import Iterator
+from collections.abc import AsyncIterator
 
 from fastapi import APIRouter, Header, HTTPException, Query, Request, Response
 from fastapi.responses import StreamingResponse
@@ -105,13 +106,14 @@ async def results(
     info = _info(store, job_id)
     if NDJSON in request.headers.get("accept", ""):
 
-        def lines() -> Iterator[str]:
-            reader = Store(store.path.parent)  # its own connection: this runs in a thread
+        async def lines() -> AsyncIterator[str]:
+            # a page at a time on the event loop's thread, which owns the connection
             start = offset
             while start < info.size:
-                for item in _items(reader, job_id, start, PAGE_MAX):
+                for item in _items(store, job_id, start, PAGE_MAX):
                     yield item.model_dump_json() + "\n"
                 start += PAGE_MAX
+                await asyncio.sleep(0)
 
         return StreamingResponse(lines(), media_type=NDJSON)
     page = _items(store, job_id, offset, limit)

@@ -257,3 +257,25 @@ def test_health_and_tune_answer_while_the_workers_are_busy(service: tuple[str, A
                 tuned = r.json()["status"] == "optimal"
         time.sleep(0.1)
     assert busy and tuned
+
+
+def test_released_items_of_a_cancelled_job_stay_cancelled(tmp_path: Path) -> None:
+    store = Store(tmp_path)
+    job_id, _ = store.submit(["a", "b"], {}, None)
+    claim = store.claim("w")
+    assert claim is not None
+    store.cancel(job_id)  # "b" is cancelled at once, "a" is running
+    store.release(["w"])  # its worker dies
+    status = store.status(job_id)
+    assert status is not None and status.counts["cancelled"] == 2 and status.state == "cancelled"
+    assert store.claim("next") is None
+
+
+def test_an_orderly_stop_costs_no_attempt(tmp_path: Path) -> None:
+    store = Store(tmp_path)
+    job_id, _ = store.submit(["a"], {}, None)
+    for _ in range(MAX_ATTEMPTS + 2):  # more stops than attempts: the item still queues
+        assert store.claim("w") is not None
+        store.release(["w"], crashed=False)
+    status = store.status(job_id)
+    assert status is not None and status.counts["queued"] == 1

@@ -134,10 +134,12 @@ def unit_circle(plant: Plant) -> np.ndarray:
 
 def critical_gain(plant: Plant) -> tuple[float, float]:
     """(K_cr, omega_cr): the smallest K that puts a closed-loop pole on the unit circle, where
-    K*W(e^{j omega T}) = -1 (W real and negative), and that frequency."""
+    K*W(e^{j omega T}) = -1 (W real and negative), and that frequency ((inf, nan) if none)."""
     theta = unit_circle(plant)
     W = open_loop(plant, theta)
     candidates = []
+    if W[-1].real < 0:  # at theta = pi, W is real: the last candidate, z = -1
+        candidates.append((-1.0 / float(W[-1].real), math.pi / plant.T))
     for i in np.flatnonzero(np.sign(W.imag[:-1]) * np.sign(W.imag[1:]) < 0):
 
         def im(t: float) -> float:
@@ -147,7 +149,7 @@ def critical_gain(plant: Plant) -> tuple[float, float]:
         w = open_loop(plant, np.array([t]))[0]
         if w.real < 0:
             candidates.append((-1.0 / w.real, t / plant.T))
-    return min(candidates)
+    return min(candidates) if candidates else (math.inf, math.nan)
 
 
 def closed_loop_poles(plant: Plant, K: float) -> np.ndarray:
@@ -256,7 +258,8 @@ def paper_values(plant: Plant, M: float) -> dict[str, float]:
         * math.sqrt(1 + (lam * T2) ** 2)
         / math.sqrt(1 + (lam * plant.T / 2) ** 2)
     )
-    return {"lambda_cr": lam, "K_cr": k_cr, "K_max_eq15": (1.0 / plant.tau) * (M - 1.0) / M}
+    k_max = (1.0 / plant.tau) * (M - 1.0) / M if plant.tau > 0 else math.inf  # no delay: none
+    return {"lambda_cr": lam, "K_cr": k_cr, "K_max_eq15": k_max}
 
 
 def _time_constants(plant: Plant) -> tuple[float, float]:
