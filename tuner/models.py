@@ -347,10 +347,9 @@ class Constraints(_Request):
 
 def m_d_of(c: Constraints) -> float:
     """M_d, or the M_d of σ_d by eq. 17."""
-    if c.sigma_d is None:
-        return c.M_d
-    root = math.sqrt(1.0 + c.sigma_d)
-    return root / (2.0 - root)
+    from tuner.systems.tracking import m_d_from_overshoot
+
+    return c.M_d if c.sigma_d is None else m_d_from_overshoot(c.sigma_d)
 
 
 class Options(_Request):

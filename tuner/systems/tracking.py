@@ -30,10 +30,12 @@ from scipy.optimize import brentq, minimize_scalar
 __all__ = [
     "Plant",
     "Response",
+    "closed_loop_poles",
     "critical_gain",
     "differences",
     "feedforward",
     "loop_output",
+    "m_d_from_overshoot",
     "open_loop",
     "oscillation_index",
     "paper_values",
