@@ -1,4 +1,4 @@
-"""Seed 001 (work in progress): the closed loops against a block diagram, the article's
+"""Seed 001: the closed loops against a block diagram, the article's
 synthesis against its magnetic-bearing example and exact roots."""
 
 from __future__ import annotations
