@@ -9,10 +9,10 @@ from tuner.models import ConstraintReport, PaperResult, SolverStats, TuneResult,
 
 __all__ = [
     "FEASIBILITY_RTOL",
+    "after_verification",
     "constraint_reports",
     "found_message",
     "no_gains",
-    "verification_failure",
 ]
 
 FEASIBILITY_RTOL = 1e-6  # M may exceed M_d by this much at a returned point
@@ -74,12 +74,14 @@ def found_message(what: str, reports: list[ConstraintReport]) -> str:
     return f"optimal {what} found" + (f"; active: {', '.join(active)}" if active else "")
 
 
-def verification_failure(verification: Verification | None) -> str | None:
-    """The message of a failed verification (None when it passed or did not run)."""
+def after_verification(
+    status: str, message: str, verification: Verification | None
+) -> tuple[str, str]:
+    """(status, message), or "failed" with the failed checks when the verification failed."""
     if verification is None or verification.passed:
-        return None
+        return status, message
     failed = [c.name for c in verification.checks if not c.passed]
-    return f"the independent verification failed: {', '.join(failed)}"
+    return "failed", f"the independent verification failed: {', '.join(failed)}"
 
 
 def no_gains(

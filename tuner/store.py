@@ -18,7 +18,7 @@ import time
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -156,7 +156,9 @@ class Store:
             "SELECT MIN(started), MAX(finished) FROM items WHERE job_id = ?", (job_id,)
         ).fetchone()
         status = JobStatus(job_id, row[0], row[1], bool(row[2]), counts, started, finished)
-        return status if status.state in ("done", "cancelled") else _unfinished(status)
+        if status.state in ("done", "cancelled"):
+            return status
+        return replace(status, finished=None)  # an unfinished job has no finishing time
 
     def results(self, job_id: str, offset: int, limit: int) -> list[tuple[Any, ...]]:
         """(index, state, result JSON, error) in submission order."""
@@ -253,16 +255,3 @@ def owner_alive(worker: str) -> bool:
 def release_orphans(store: Store) -> int:
     """Requeue the items of workers whose server is gone (a previous, killed server)."""
     return store.release([w for w in store.running_owners() if not owner_alive(w)])
-
-
-def _unfinished(status: JobStatus) -> JobStatus:
-    """An unfinished job has no finishing time."""
-    return JobStatus(
-        status.id,
-        status.size,
-        status.created,
-        status.cancelled,
-        status.counts,
-        status.started,
-        None,
-    )

@@ -33,7 +33,7 @@ from tuner.models import (
     TuneResult,
     m_d_of,
 )
-from tuner.reports import constraint_reports, found_message, no_gains, verification_failure
+from tuner.reports import after_verification, constraint_reports, found_message, no_gains
 from tuner.systems import tracking as tr
 from tuner.verify import TrackingClaims, verify_tracking
 
@@ -358,9 +358,7 @@ def tune(request: TuneRequest, system: DigitalTrackingSystem) -> TuneResult:
         verification = verify_tracking(plant, K, filt, claims, search.horizon, request.options)
     verify_time = time.perf_counter() - t_verify
     status, message = "optimal", found_message("K", reports)
-    failure = verification_failure(verification)
-    if failure:
-        status, message = "failed", failure
+    status, message = after_verification(status, message, verification)
     return TuneResult(
         success=status == "optimal",
         status=status,

@@ -37,7 +37,7 @@ from tuner.models import (
     UnstableObjectSystem,
     UnstableRegionResult,
 )
-from tuner.reports import FEASIBILITY_RTOL, constraint_reports, verification_failure
+from tuner.reports import FEASIBILITY_RTOL, after_verification, constraint_reports
 from tuner.solver import ExchangeOutcome, exchange
 from tuner.systems import drive
 from tuner.verify import Claims, verify_drive
@@ -295,9 +295,7 @@ class _DriveTuning:
                 message += " (a pole sits at the stability margin: consider η > 0)"
             if self.timed_out:
                 message += "; the time budget cut the multi-start short"
-            failure = verification_failure(verification)
-            if failure:
-                status, message = "failed", failure
+            status, message = after_verification(status, message, verification)
         return TuneResult(
             success=status == "optimal",
             status=status,

@@ -32,10 +32,10 @@ from tuner.models import (
 )
 from tuner.reports import (
     FEASIBILITY_RTOL,
+    after_verification,
     constraint_reports,
     found_message,
     no_gains,
-    verification_failure,
 )
 from tuner.systems import gain_names
 from tuner.systems import unstable as u
@@ -268,9 +268,7 @@ def tune(request: TuneRequest, system: UnstableObjectSystem) -> TuneResult:
     if not best.converged:
         status = "timeout" if time.monotonic() >= deadline else "failed"
         message = unconverged
-    failure = verification_failure(verification)
-    if failure:
-        status, message = "failed", failure
+    status, message = after_verification(status, message, verification)
     return TuneResult(
         success=status == "optimal",
         status=status,

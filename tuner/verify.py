@@ -103,7 +103,6 @@ def _measured_peak(
 ) -> tuple[float, float]:
     """M = max |H(jw)|/|H(0)|: a dense log grid around the poles, then a local refinement."""
     w = _frequency_grid(poles, GRID_POINTS)
-    scale = w[0] * 1e3
     mag = np.abs(response(w))
     i = int(np.argmax(mag))
     lo, hi = math.log(w[max(i - 1, 0)]), math.log(w[min(i + 1, len(w) - 1)])
@@ -117,7 +116,7 @@ def _measured_peak(
         )
         if -float(res.fun) > best:
             best, where = -float(res.fun), math.exp(float(res.x))
-    dc = abs(response(np.array([1e-9 * scale]))[0])
+    dc = abs(response(np.array([1e-6 * w[0]]))[0])  # 1e-9 of the slowest pole
     return best / dc, where
 
 
@@ -297,7 +296,8 @@ def verify_drive(
             series["sine"] = _sine_series(loop, claims.omega, system.q_p0)
     if stable:
         step, series["step"] = _step(loop, degree, options.settling_band)
-        series["frequency"] = _frequency_series(lambda w: _program_response(loop, w), poles)
+        if options.series:
+            series["frequency"] = _frequency_series(lambda w: _program_response(loop, w), poles)
     omega = claims.omega
     return Verification(
         passed=all(c.passed for c in checks),

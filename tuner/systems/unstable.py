@@ -365,11 +365,13 @@ class UnstableFormulation:
 
     def refresh(self, x: np.ndarray) -> np.ndarray:
         """x with the peaks of |u| near u_max at its gains as the tracked peak times."""
+        self.u_peaks = []
+        if self.limits.u_max is None:  # nothing to track: no loop to build each round
+            return x[: len(self.names) + self.n_crossings]
         loop = self.numeric_loop(x)
         deviation = control_deviation(loop)
         stable = max_real_part(np.asarray(loop.den, dtype=float)) < 0
-        self.u_peaks = []
-        if self.limits.u_max is not None and deviation is not None and stable:
+        if deviation is not None and stable:
             num, u_inf = deviation
             peaks = td.local_peaks(num, loop.den, u_inf)
             near = [(v, t) for t, v in peaks if v >= TRACK_FRACTION * self.limits.u_max]
@@ -590,12 +592,11 @@ def optimise_itae(
     for _ in range(ITAE_ROUNDS):
         if time.monotonic() >= deadline:
             break
-        form.crossings = []
-        x0 = form.initial_x(current.gains)
+        x0 = form.initial_x(current.gains)  # its gains and tracked peaks; crossings anew:
         found = td.itae_crossings(*error_transform(form.numeric_loop(x0)), ITAE_TAIL)
         # beyond MAX_CROSSINGS the NLP's ITAE is approximate: such a round only descends
         form.crossings = found[:MAX_CROSSINGS]
-        x0 = form.initial_x(current.gains)
+        x0 = np.concatenate([x0[:n_g], form.crossings, form.u_peaks])
         form.trust = (x0[:n_g] - radius, x0[:n_g] + radius)
         form.itae_scale = current.itae / form.t0**2
         out = exchange(form, x0, deadline)
