@@ -8,10 +8,11 @@ import control as ct
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
+from scipy.linalg import expm
 
 from tests import independent as ref
 from tuner.models import DriveSystem
-from tuner.verify import Claims, drive_loop, verify_drive
+from tuner.verify import Claims, drive_loop, frequency_response, powers_applied, verify_drive
 
 
 @pytest.mark.parametrize("tau_p", [0.0, 0.002])
@@ -33,6 +34,21 @@ def test_block_diagram_program_response_is_phi() -> None:
         ref.characteristic(0.05, 0.2, 0, 40, 3), 1j * w
     )
     assert_allclose(measured, expected, rtol=1e-9)
+
+
+def test_batched_frequency_response_is_python_controls() -> None:
+    loop = drive_loop(DriveSystem(tau=0.05, tau_m=0.2, r_over_s=2.0, tau_p=0.002), 20.0, 1.5)
+    s = 1j * np.logspace(-2, 3, 7)
+    assert_allclose(frequency_response(loop, s).transpose(1, 2, 0), loop(s), rtol=1e-12)
+
+
+def test_powers_applied_are_the_matrix_exponential_at_each_sample() -> None:
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(4, 4)) - 3 * np.eye(4)
+    x0, dt = rng.normal(size=4), 0.01
+    for n in (1, 2, 17, 300):
+        expected = np.column_stack([expm(A * k * dt) @ x0 for k in range(n)])
+        assert_allclose(powers_applied(expm(A * dt), x0, n), expected, rtol=1e-9, atol=1e-12)
 
 
 def test_simulated_efficiency_matches_eq15() -> None:

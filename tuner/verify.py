@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import control as ct
 import numpy as np
-from scipy.linalg import matrix_balance
+from scipy.linalg import expm, matrix_balance
 from scipy.optimize import minimize_scalar
 
 from tuner.models import (
@@ -37,6 +37,8 @@ __all__ = [
     "TrackingClaims",
     "UnstableClaims",
     "drive_loop",
+    "frequency_response",
+    "powers_applied",
     "step_metrics",
     "tracking_loop",
     "tracking_step",
@@ -52,6 +54,7 @@ GRID_POINTS = 4000
 SINE_POINTS_PER_PERIOD = 64  # the simulation is exact at the samples; these serve the fit
 MAX_PERIODS = 2000  # a slower transient than that is left to the fit's drift term
 SERIES_POINTS = 400
+STEP_POINTS = 4001
 
 
 @dataclass(frozen=True)
@@ -92,10 +95,36 @@ def drive_loop(system: DriveSystem, k: float, k1: float) -> ct.InputOutputSystem
     return ct.interconnect(blocks, inputs=["q_P", "qd_P"], outputs=["q", "qd", "psi"])
 
 
-def _program_response(loop: ct.InputOutputSystem, w: np.ndarray) -> np.ndarray:
+def frequency_response(loop: ct.StateSpace, s: np.ndarray) -> np.ndarray:
+    """H(s) = C (sI - A)^-1 B + D at every s at once, shape (len(s), outputs, inputs).
+
+    python-control evaluates a state-space system point by point; one batched solve is
+    ~50 times faster on a dense grid and gives the same numbers.
+    """
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (loop.A, loop.B, loop.C, loop.D))
+    s = np.atleast_1d(s)
+    pencil = s[:, None, None] * np.eye(len(A)) - A
+    return np.asarray(C @ np.linalg.solve(pencil, np.broadcast_to(B, (len(s), *B.shape))) + D)
+
+
+def powers_applied(phi: np.ndarray, x0: np.ndarray, n: int) -> np.ndarray:
+    """Columns phi^k x0 for k = 0 .. n-1: the samples of a linear system's free motion,
+    in about 2*sqrt(n) matrix products rather than n."""
+    block = max(1, math.isqrt(n - 1) + 1)
+    head = [np.asarray(x0, dtype=float)]
+    for _ in range(block - 1):
+        head.append(phi @ head[-1])
+    columns = [np.column_stack(head)]
+    jump = np.linalg.matrix_power(phi, block)
+    while sum(c.shape[1] for c in columns) < n:
+        columns.append(jump @ columns[-1])
+    return np.hstack(columns)[:, :n]
+
+
+def _program_response(loop: ct.StateSpace, w: np.ndarray) -> np.ndarray:
     """q/q_P at s = jw: the program enters as q_P and as its derivative q_P' = s*q_P."""
-    h = loop(1j * w)
-    return np.asarray(h[0, 0] + 1j * w * h[0, 1])
+    h = frequency_response(loop, 1j * w)
+    return np.asarray(h[:, 0, 0] + 1j * w * h[:, 0, 1])
 
 
 def _measured_peak(
@@ -172,54 +201,55 @@ def _peak_check(
     return check, M, w_M
 
 
-def _with_program(loop: ct.InputOutputSystem, omega: float, q_p0: float) -> ct.InputOutputSystem:
-    """The loop driven by q_P = q_p0*sin(omega*t) from a generator inside the model.
+def _with_program(
+    loop: ct.StateSpace, omega: float, q_p0: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The loop driven by q_P = q_p0*sin(omega*t) from a generator inside the model:
+    (A, C, x0) of the autonomous whole, outputs (q_P, q, q', psi).
 
     The program is the output of the oscillator w' = omega*[[0, 1], [-1, 0]]*w started at
-    w = (0, 1); the whole is then an autonomous linear system whose simulation by the state
-    transition matrix is exact whatever the step, so even K_E ~ 1e-8 is resolved.
+    w = (0, 1), wired into the loop's inputs (q_P, q_P'); sampled through its state
+    transition matrix the simulation is exact whatever the step, so even K_E ~ 1e-8 is
+    resolved.
     """
-    generator = ct.ss(
-        [[0.0, omega], [-omega, 0.0]],
-        np.zeros((2, 0)),
-        [[q_p0, 0.0], [0.0, q_p0 * omega]],
-        np.zeros((2, 0)),
-        outputs=["q_P", "qd_P"],
-        name="program",
-    )
-    return ct.interconnect(
-        [generator, loop], inputs=[], outputs=["q_P", "q", "psi"], check_unused=False
-    )
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (loop.A, loop.B, loop.C, loop.D))
+    generator = np.array([[0.0, omega], [-omega, 0.0]])
+    program = np.array([[q_p0, 0.0], [0.0, q_p0 * omega]])  # (q_P, q_P') from w
+    n = len(A)
+    whole = np.block([[generator, np.zeros((2, n))], [B @ program, A]])
+    outputs = np.block([[program[:1], np.zeros((1, n))], [D @ program, C]])
+    x0 = np.zeros(n + 2)
+    x0[1] = 1.0
+    return whole, outputs, x0
 
 
 def _simulate_program(
-    loop: ct.InputOutputSystem, omega: float, q_p0: float, t: np.ndarray
+    loop: ct.StateSpace, omega: float, q_p0: float, t0: float, dt: float, n: int
 ) -> np.ndarray:
-    """Rows q_P, q, psi over t, from rest, for the sine program."""
-    driven = _with_program(loop, omega, q_p0)
-    x0 = np.zeros(driven.nstates)
-    x0[1] = 1.0  # the generator's states come first
-    return np.asarray(ct.initial_response(driven, T=t, X0=x0).outputs)
+    """Rows q_P, q, q', psi at t0 + k*dt (k < n), from rest at t = 0, for the sine program."""
+    whole, outputs, x0 = _with_program(loop, omega, q_p0)
+    start = expm(whole * t0) @ x0
+    return np.asarray(outputs @ powers_applied(expm(whole * dt), start, n))
 
 
 def _steady_amplitude(loop: ct.InputOutputSystem, omega: float, settle: float) -> float:
     """Amplitude of psi for q_P = sin(omega*t), once the transients have died out."""
     period = 2 * math.pi / omega
     periods = min(max(math.ceil(settle / period), 4), MAX_PERIODS) + 3
-    t = np.linspace(0.0, periods * period, periods * SINE_POINTS_PER_PERIOD + 1)
-    psi = _simulate_program(loop, omega, 1.0, t)[2]
-    window = t >= t[-1] - 2 * period
-    tw = t[window]
+    # the state transition matrix jumps straight to the last two periods, which are sampled
+    t0, dt, n = (periods - 2) * period, period / SINE_POINTS_PER_PERIOD, 2 * SINE_POINTS_PER_PERIOD
+    tw = t0 + dt * np.arange(n + 1)
+    psi = _simulate_program(loop, omega, 1.0, t0, dt, n + 1)[3]
     # a slowly decaying mode looks like a drift over two periods: fit it away with the offset
     basis = np.vstack([np.ones_like(tw), tw - tw[0], np.sin(omega * tw), np.cos(omega * tw)]).T
-    coef, *_ = np.linalg.lstsq(basis, psi[window], rcond=None)
+    coef, *_ = np.linalg.lstsq(basis, psi, rcond=None)
     return float(math.hypot(coef[2], coef[3]))
 
 
 def _sine_series(loop: ct.InputOutputSystem, omega: float, q_p0: float) -> dict[str, list[float]]:
     t = np.linspace(0.0, 3 * 2 * math.pi / omega, SERIES_POINTS)
-    y = _simulate_program(loop, omega, q_p0, t)
-    return {"t": t.tolist(), "q_P": y[0].tolist(), "q": y[1].tolist(), "psi": y[2].tolist()}
+    y = _simulate_program(loop, omega, q_p0, 0.0, t[1], SERIES_POINTS)
+    return {"t": t.tolist(), "q_P": y[0].tolist(), "q": y[1].tolist(), "psi": y[3].tolist()}
 
 
 def step_metrics(t: np.ndarray, y: np.ndarray, final: float, band: float) -> StepMetrics:
@@ -249,10 +279,13 @@ def _step(
     loop: ct.InputOutputSystem, decay: float, band: float
 ) -> tuple[StepMetrics, dict[str, list[float]]]:
     """q for a unit step of the program: q_P = 1(t), so q_P' is a unit impulse."""
-    t = np.linspace(0.0, min(12.0 / decay, 1e6), 4001)
-    from_position = np.asarray(ct.step_response(loop[0, 0], t).outputs).ravel()
-    from_velocity = np.asarray(ct.impulse_response(loop[0, 1], t).outputs).ravel()
-    q = from_position + from_velocity
+    t = np.linspace(0.0, min(12.0 / decay, 1e6), STEP_POINTS)
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (loop.A, loop.B, loop.C, loop.D))
+    # the impulse in q_P' puts the state at B[:, 1]; from there the constant q_P = 1 drives
+    # it towards its rest point x_ss, so x(t) = e^(At) (x(0+) - x_ss) + x_ss exactly
+    x_ss = -np.linalg.solve(A, B[:, 0])
+    x = powers_applied(expm(A * t[1]), B[:, 1] - x_ss, len(t)) + x_ss[:, None]
+    q = C[0] @ x + D[0, 0]
     return step_metrics(t, q, 1.0, band), _sampled(t, q=q, psi=q - 1.0)
 
 
@@ -432,7 +465,7 @@ def verify_unstable(
 
     def response(w: np.ndarray) -> np.ndarray:
         """(x/x_set, u/x_set) at jw: with two loops x_set' enters as jw*x_set."""
-        h = np.asarray(loop(1j * w))
+        h = frequency_response(loop, 1j * w).transpose(1, 2, 0)
         return h[:, 0] + (1j * w * h[:, 1] if loop.ninputs == 2 else 0.0)
 
     peak_check, M, w_M = _peak_check(
