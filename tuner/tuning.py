@@ -142,8 +142,10 @@ class _DriveTuning:
 
     def starts(self, form: drive.DriveFormulation) -> list[np.ndarray]:
         n = self.request.options.starts
-        points = [drive.triple_pole_start(self.sc, self.lo, self.hi)]
-        points += form.scan_starts(n - 1)
+        points, passing = form.scan_starts(n)
+        triple = drive.triple_pole_start(self.sc, self.lo, self.hi)
+        if not passing or form.passes(*triple):
+            points = [triple, *points[: n - 1]]
         return [form.initial_x(a, b) for a, b in points]
 
     def run(self) -> TuneResult:
@@ -208,7 +210,7 @@ class _DriveTuning:
             return _Verdict(why, proven=True, compromise=self.flattest_near(most_stable, largest))
         # the scan ranks the stable points by their M: the least-M search starts there
         form = self.formulation(self.kind)
-        starts = [*form.scan_starts(4, least_M=True), tuple(most_stable.ab)]
+        starts = [*form.scan_starts(4, least_M=True)[0], tuple(most_stable.ab)]
         x, least = form.least_M(starts)
         if least <= self.M_d * (1 + FEASIBILITY_RTOL):
             return _Verdict(

@@ -378,17 +378,20 @@ class DriveFormulation:
     def refresh(self, x: np.ndarray) -> np.ndarray:
         return x
 
-    def scan_starts(self, n: int, least_M: bool = False) -> list[tuple[float, float]]:
-        """Start points from a coarse scan of the whole box, best first, in distinct places.
+    def scan_starts(self, n: int, least_M: bool = False) -> tuple[list[tuple[float, float]], bool]:
+        """Start points from a coarse scan of the whole box, best first, in distinct places,
+        and whether they pass the scan's test.
 
         Each grid point gets its exact stability test (Liénard–Chipart on the shifted
         polynomial) and M and K_E on a coarse frequency grid; the best points that pass
         (or, if none passes, the least violating ones) start the local solves. Cheap in two
-        variables, and it finds the thin feasible slivers that fixed starts miss. With
-        ``least_M`` (and for the "degree" kind) the stable points with the least M come first.
+        variables, and it finds the thin feasible slivers that fixed starts miss; a start
+        that fails the test while others pass would only cost a solve that rarely helps.
+        With ``least_M`` (and for the "degree" kind) the stable points with the least M come
+        first.
         """
         if n <= 0:
-            return []
+            return [], False
         a = _scan_axis(self.lo[0], self.hi[0])
         b = _scan_axis(self.lo[1], self.hi[1])
         A, B = (g.ravel() for g in np.meshgrid(a, b, indexing="ij"))
@@ -414,6 +417,9 @@ class DriveFormulation:
         # rank: points that pass first (by objective), then the rest by how far M is over
         key = np.where(ok, objective, np.inf)
         order = np.lexsort((np.where(stable, M, np.inf), key))
+        passing = bool(ok.any())
+        if passing:
+            order = order[: int(ok.sum())]
         chosen: list[int] = []
         shape = (len(a), len(b))
         for i in order:
@@ -425,7 +431,12 @@ class DriveFormulation:
                 chosen.append(int(i))
             if len(chosen) == n:
                 break
-        return [(float(A[i]), float(B[i])) for i in chosen]
+        return [(float(A[i]), float(B[i])) for i in chosen], passing
+
+    def passes(self, a: float, b: float) -> bool:
+        """The exact test at (tau*alpha, beta): every pole left of -eta, M <= M_d."""
+        ev = self.evaluate(self.initial_x(a, b)[:2])
+        return ev.max_real < -self.eta and ev.M <= self.M_d
 
     def least_M(self, starts: list[tuple[float, float]]) -> tuple[np.ndarray, float]:
         """The least M over the gains with every pole left of -eta, within the bounds.
