@@ -385,8 +385,9 @@ class DriveFormulation:
         Each grid point gets its exact stability test (Liénard–Chipart on the shifted
         polynomial) and M and K_E on a coarse frequency grid; the best points that pass
         (or, if none passes, the least violating ones) start the local solves. Cheap in two
-        variables, and it finds the thin feasible slivers that fixed starts miss; a start
-        that fails the test while others pass would only cost a solve that rarely helps.
+        variables, and it finds the thin feasible slivers that fixed starts miss (the least
+        violating points are kept even when some pass: a sliver the grid steps over may lie
+        next to them).
         With ``least_M`` (and for the "degree" kind) the stable points with the least M come
         first.
         """
@@ -397,29 +398,32 @@ class DriveFormulation:
         A, B = (g.ravel() for g in np.meshgrid(a, b, indexing="ij"))
         loop = closed_loop(1.0, self.sc.rho, self.sc.pi, A, B)
         stable = _hurwitz_mask(loop.den, self.eta, A.shape)
+        gain_free = self.sc.loop(0.0, 0.0)
+
+        def at(poly: list[Any], s: np.ndarray) -> np.ndarray:
+            """A polynomial of the loop at s for every grid point: the gains enter D and
+            the numerator of Phi only as beta*s + alpha."""
+            base = np.polyval(np.asarray(poly, dtype=float), s)[None, :]
+            return base + B[:, None] * s[None, :] + A[:, None]
+
         s = 1j * SCAN_FREQUENCIES
-        den = _polyval_grid(loop.den, s)
-        M = np.max(np.abs(_polyval_grid(loop.num, s) / den), axis=1)
+        M = np.max(np.abs(at(gain_free.num, s) / at(gain_free.den, s)), axis=1)
         if least_M or self.kind == "degree":
             objective = M
-        elif self.kind == "efficiency_band":
-            w = 1j * np.geomspace(self.w_lo, self.w_hi, 16)
-            objective = np.max(
-                np.abs(_polyval_grid(loop.efficiency_num, w) / _polyval_grid(loop.den, w)), axis=1
-            )
         else:
-            w = np.array([1j * self.w_lo])
-            objective = np.abs(_polyval_grid(loop.efficiency_num, w) / _polyval_grid(loop.den, w))[
-                :, 0
-            ]
+            w = 1j * (
+                np.geomspace(self.w_lo, self.w_hi, 16)
+                if self.kind == "efficiency_band"
+                else np.array([self.w_lo])
+            )
+            efficiency_num = np.polyval(np.asarray(gain_free.efficiency_num, dtype=float), w)
+            objective = np.max(np.abs(efficiency_num[None, :] / at(gain_free.den, w)), axis=1)
         limit = np.inf if least_M or self.kind == "degree" else self.M_d
         ok = stable & (M <= limit)
         # rank: points that pass first (by objective), then the rest by how far M is over
         key = np.where(ok, objective, np.inf)
         order = np.lexsort((np.where(stable, M, np.inf), key))
         passing = bool(ok.any())
-        if passing:
-            order = order[: int(ok.sum())]
         chosen: list[int] = []
         shape = (len(a), len(b))
         for i in order:
@@ -547,14 +551,6 @@ def _hurwitz_mask(den: list[Any], eta: float, shape: tuple[int, ...]) -> np.ndar
     return np.asarray(
         np.all([np.broadcast_to(np.asarray(c) > 0, shape) for c in conditions], axis=0)
     )
-
-
-def _polyval_grid(poly: list[Any], s: np.ndarray) -> np.ndarray:
-    """Evaluate a polynomial whose coefficients are arrays (one per grid point) at each s."""
-    out = np.zeros((np.size(np.asarray(poly[-1])), len(s)), dtype=complex)
-    for c in poly:
-        out = out * s[None, :] + np.broadcast_to(np.asarray(c, dtype=float), out.shape[:1])[:, None]
-    return out
 
 
 EXCHANGE_TOL = 1e-7  # relative: far below the 0.1 % to which M and K_E are verified
