@@ -87,8 +87,8 @@ def build_problem(
         step = np.vstack(responses(np.ones_like(t_k)))
     weights = np.full(len(t), t[1] - t[0])
     weights[[0, -1]] *= 0.5
-    theta = tr.unit_circle(plant)
-    W = K * tr.open_loop(plant, theta)
+    theta, W1 = tr.open_loop_on_circle(plant)
+    W = K * W1
     d = 1.0 - np.exp(-1j * theta)
     return FilterProblem(
         measure=measure,

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal
 from scipy.linalg import expm
-from scipy.optimize import brentq, minimize_scalar
+from scipy.optimize import brentq
 
 __all__ = [
     "Plant",
@@ -37,6 +37,7 @@ __all__ = [
     "loop_output",
     "m_d_from_overshoot",
     "open_loop",
+    "open_loop_on_circle",
     "oscillation_index",
     "paper_values",
     "reference",
@@ -92,14 +93,16 @@ class Plant:
         return E[:n, :n], E[:n, n], C_sub, D_sub
 
     @functools.cache  # noqa: B019
-    def fractions(self) -> list[np.ndarray]:
-        """Numerators N_j over D of the output at the fractions j/SUBSTEPS of a period."""
+    def fraction_matrix(self) -> np.ndarray:
+        """Numerators N_j over D of the output at the fractions j/SUBSTEPS of a period, as
+        rows (SUBSTEPS, len(D)) of coefficients of z^0, z^-1, ... (after dividing by z^n)."""
         A_d, B_d, C_sub, D_sub = self.sampled()
-        out = []
+        rows = np.zeros((SUBSTEPS, len(B_d) + 1))
         for j in range(SUBSTEPS):
             num, _ = signal.ss2tf(A_d, B_d[:, None], C_sub[j : j + 1], [[D_sub[j]]])
-            out.append(np.asarray(num).ravel())
-        return out
+            num = np.asarray(num).ravel()
+            rows[j, rows.shape[1] - len(num) :] = num
+        return rows
 
     @functools.cache  # noqa: B019
     def pulse_transfer(self) -> tuple[np.ndarray, np.ndarray]:
@@ -160,30 +163,39 @@ def closed_loop_poles(plant: Plant, K: float) -> np.ndarray:
     return np.roots(np.polyadd(np.polymul(D, np.r_[1.0, np.zeros(plant.l)]), K * N))
 
 
-def _combined(plant: Plant, K: float, c: tuple[float, float], theta: np.ndarray) -> np.ndarray:
-    """Phi^k = (1 + phi)*Phi on e^{j theta}."""
-    W = K * open_loop(plant, theta)
+@functools.cache
+def open_loop_on_circle(plant: Plant) -> tuple[np.ndarray, np.ndarray]:
+    """The unit-circle grid and W(e^{j theta}) on it: the same for every K and filter."""
+    theta = unit_circle(plant)
+    return theta, open_loop(plant, theta)
+
+
+def _combined(K: float, c: tuple[float, float], theta: np.ndarray, W1: np.ndarray) -> np.ndarray:
+    """Phi^k = (1 + phi)*Phi on e^{j theta}, from the open loop W1 there for K = 1."""
+    W = K * W1
     d = 1.0 - np.exp(-1j * theta)
     return np.asarray((1.0 + c[0] * d + c[1] * d**2) * W / (1.0 + W))
 
 
+ZOOM_POINTS = 33  # per zoom of the peak search; each zoom narrows the bracket 16-fold
+ZOOMS = 6  # 16^6 ~ 1.7e7: from the grid's step ~1e-3 to ~1e-10 rad
+
+
 def oscillation_index(plant: Plant, K: float, c: tuple[float, float]) -> tuple[float, float]:
     """(M, omega_M): the peak of |Phi^k| on the unit circle (|Phi^k(1)| = 1), from a dense
-    grid refined locally around its best points."""
-    theta = unit_circle(plant)
-    mag = np.abs(_combined(plant, K, c, theta))
+    grid, then zoomed in around its three best points (a whole sub-grid at a time)."""
+    theta, W1 = open_loop_on_circle(plant)
+    mag = np.abs(_combined(K, c, theta, W1))
     best, where = float(mag[0]), float(theta[0])
     for i in np.argsort(mag)[-3:]:
         lo, hi = theta[max(i - 1, 0)], theta[min(i + 1, len(theta) - 1)]
-        res = minimize_scalar(
-            lambda t: -float(np.abs(_combined(plant, K, c, np.array([t])))[0]),
-            bounds=(lo, hi),
-            method="bounded",
-            options={"xatol": 1e-13},
-        )
-        for value, at in ((-float(res.fun), float(res.x)), (float(mag[i]), float(theta[i]))):
-            if value > best:
-                best, where = value, at
+        for _ in range(ZOOMS):
+            sub = np.linspace(lo, hi, ZOOM_POINTS)
+            sub_mag = np.abs(_combined(K, c, sub, open_loop(plant, sub)))
+            j = int(np.argmax(sub_mag))
+            if sub_mag[j] > best:
+                best, where = float(sub_mag[j]), float(sub[j])
+            lo, hi = sub[max(j - 1, 0)], sub[min(j + 1, ZOOM_POINTS - 1)]
     return best, where / plant.T
 
 
@@ -227,9 +239,12 @@ def loop_output(plant: Plant, K: float, v: np.ndarray) -> np.ndarray:
     N, D = plant.pulse_transfer()
     closed = np.polyadd(np.r_[D, np.zeros(plant.l)], K * N)
     u = signal.lfilter(np.r_[np.zeros(plant.l), K * D], closed, v)
-    out = np.empty((len(v), SUBSTEPS))
-    for j, num in enumerate(plant.fractions()):
-        out[:, j] = signal.lfilter(num, D, u)
+    # the H_j share D: one recursion 1/D, then each numerator as a short moving sum
+    w = signal.lfilter([1.0], D, u)
+    nums = plant.fraction_matrix()
+    out = np.zeros((len(v), SUBSTEPS))
+    for i in range(nums.shape[1]):
+        out[i:] += np.outer(w[: len(w) - i], nums[:, i])
     return out.ravel()
 
 
