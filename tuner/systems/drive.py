@@ -404,7 +404,7 @@ class DriveFormulation:
             """A polynomial of the loop at s for every grid point: the gains enter D and
             the numerator of Phi only as beta*s + alpha."""
             base = np.polyval(np.asarray(poly, dtype=float), s)[None, :]
-            return base + B[:, None] * s[None, :] + A[:, None]
+            return np.asarray(base + B[:, None] * s[None, :] + A[:, None])
 
         s = 1j * SCAN_FREQUENCIES
         M = np.max(np.abs(at(gain_free.num, s) / at(gain_free.den, s)), axis=1)
