@@ -7,9 +7,12 @@
 - the drive against two baselines on the same problems: SciPy SLSQP with finite-difference
   gradients on the same formulation (log-variables, Liénard–Chipart rows, M on a fixed grid
   of 200 frequencies) from the same start, and the zoomed brute-force grid of the tests;
+  SLSQP likewise on the unstable object (ISE) and the tracking system (K);
+- the drive's band objective on fixed grids of 10 ... 1000 frequencies against the exchange;
 - POST /v1/tune over loopback HTTP (uvicorn), one client and four at once, and /v1/health
   while the workers are saturated;
-- batch throughput with the local workers and with a Dask LocalCluster;
+- batch throughput with the local workers and with a Dask LocalCluster (small problems: one
+  start, no verification), and with the default options;
 - the tracking system's tune time for l = 10 ... 300.
 """
 
@@ -34,9 +37,13 @@ from scipy.optimize import minimize
 
 import tuner
 from tests import independent as ref
+from tuner import tracking_tuning, unstable_tuning
 from tuner.criteria import lienard_chipart, peak_gain, poly_shift
-from tuner.models import DriveSystem
+from tuner.models import DigitalTrackingSystem, DriveSystem, UnstableObjectSystem, m_d_of
+from tuner.solver import exchange
 from tuner.systems import drive
+from tuner.systems import tracking as tr
+from tuner.systems import unstable as u
 
 OUT = Path(__file__).with_name("results.json")
 
@@ -74,6 +81,18 @@ UNSTABLE = {
     "bounds": {"k_nd": [1, 32], "k_n": [1, 32]},
     "options": {"series": False},
 }
+
+
+def unstable_problems(n: int) -> list[dict[str, Any]]:
+    """The magnetic bearing, two and three loops, with a few M_d and gain ceilings."""
+    out = []
+    for i in range(max(n, 2)):
+        body = json.loads(json.dumps(UNSTABLE))
+        body["system"]["loops"] = 2 + i % 2
+        body["constraints"]["M_d"] = (1.2, 1.3, 1.5)[i % 3]
+        body["bounds"] = {"k_nd": [1, 16 * (1 + i % 2)], "k_n": [1, 16 * (1 + i % 2)]}
+        out.append(body)
+    return out
 
 
 def tracking(l: int, feedforward: str = "velocity") -> dict[str, Any]:
@@ -228,6 +247,150 @@ def baselines(bodies: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def slsqp(
+    objective: Any, constraints: Any, x0: np.ndarray, bounds: list[tuple[float, float]]
+) -> tuple[float, np.ndarray]:
+    """(time, end point) of SciPy SLSQP with finite-difference gradients."""
+    t = time.perf_counter()
+    res = minimize(
+        objective,
+        x0,
+        method="SLSQP",
+        bounds=bounds,
+        constraints=[{"type": "ineq", "fun": constraints}],
+        options={"maxiter": 300, "ftol": 1e-12},
+    )
+    return time.perf_counter() - t, np.asarray(res.x, dtype=float)
+
+
+def slsqp_unstable(body: dict[str, Any]) -> tuple[float, float, bool]:
+    """(time, ISE, feasible) of SLSQP on the unstable object's formulation: log-gains in the
+    box, the exact ISE (Lyapunov), Liénard–Chipart rows for eta, M on 200 fixed frequencies;
+    from the article's design, the tuner's first start."""
+    request = tuner.TuneRequest.model_validate(body)
+    system = request.system
+    assert isinstance(system, UnstableObjectSystem)
+    obj = unstable_tuning._object(system)
+    box = unstable_tuning.default_bounds(system, dict(request.bounds))
+    _, start = unstable_tuning._paper(obj, system, request, box)
+    names = list(start)
+    eta, M_d = request.constraints.eta, request.constraints.M_d
+    grid = np.logspace(-3, 3, 200) / system.a0 ** (1.0 / 3.0)
+    limits = u.Limits(
+        lo={n: b[0] for n, b in box.items()}, hi={n: b[1] for n, b in box.items()}, M_d=M_d, eta=eta
+    )
+
+    def gains(x: np.ndarray) -> dict[str, float]:
+        return {n: math.exp(v) for n, v in zip(names, x, strict=True)}
+
+    def objective(x: np.ndarray) -> float:
+        value = float(u.ise(u.loop_of(obj, gains(x))))
+        return math.log(value) if value > 0 else 50.0
+
+    def constraints(x: np.ndarray) -> np.ndarray:
+        loop = u.loop_of(obj, gains(x))
+        rows = [float(v) for v in lienard_chipart(poly_shift(loop.den, eta))]
+        w0 = abs(loop.num[-1] / loop.den[-1])
+        s = 1j * grid
+        gain = np.abs(np.polyval(loop.num, s) / np.polyval(loop.den, s)) / w0
+        return np.concatenate([np.sign(rows) * np.log1p(np.abs(rows)), M_d - gain])
+
+    bounds = [(math.log(max(box[n][0], 1e-12 * box[n][1])), math.log(box[n][1])) for n in names]
+    elapsed, x = slsqp(objective, constraints, np.log([start[n] for n in names]), bounds)
+    design = u.evaluate(obj, gains(x))
+    return elapsed, design.ise, limits.met_by(design)
+
+
+def slsqp_tracking(body: dict[str, Any]) -> tuple[float, float, bool]:
+    """(time, objective, feasible) of SLSQP over K on the tracking formulation (the same
+    simulated error and exact M as the tuner's), from the article's K of eq. 15."""
+    request = tuner.TuneRequest.model_validate(body)
+    system = request.system
+    assert isinstance(system, DigitalTrackingSystem)
+    plant = tracking_tuning.plant_of(system)
+    K_cr, _ = tr.critical_gain(plant)
+    search = tracking_tuning._Search(request, system, plant)
+    K0 = tr.paper_values(plant, m_d_of(request.constraints))["K_max_eq15"]
+    elapsed, x = slsqp(
+        lambda x: search(float(x[0]))[0],
+        lambda x: np.array([-search(float(x[0]))[1]]),
+        np.array([K0]),
+        [(1e-6 * K_cr, K_cr * (1 - 1e-9))],
+    )
+    value, violation, _ = search(float(x[0]))
+    return elapsed, value, violation <= 1e-9
+
+
+def system_baseline(
+    bodies: list[dict[str, Any]], baseline: Any, objective_name: str
+) -> dict[str, Any]:
+    """The tuner (optimisation only, and with verification) against SLSQP, same problems."""
+    rows = []
+    for body in bodies:
+        t_ours, ours = timed_tune(body)
+        if ours.status != "optimal" or ours.objective is None or ours.objective.value is None:
+            continue
+        t_slsqp, value, feasible = baseline(body)
+        rows.append(
+            {
+                "tuner_s": t_ours,
+                "tuner_optimisation_s": ours.solver.solve_time,
+                "slsqp_s": t_slsqp,
+                "ratio": value / ours.objective.value if feasible else None,
+            }
+        )
+    ok = [r["ratio"] for r in rows if r["ratio"] is not None]
+    return {
+        "objective": objective_name,
+        "problems": len(rows),
+        "tuner_median_s": statistics.median(r["tuner_s"] for r in rows),
+        "tuner_optimisation_median_s": statistics.median(r["tuner_optimisation_s"] for r in rows),
+        "slsqp_median_s": statistics.median(r["slsqp_s"] for r in rows),
+        "slsqp_time_ratio_median": statistics.median(r["slsqp_s"] / r["tuner_s"] for r in rows),
+        "slsqp_feasible": len(ok),
+        "slsqp_objective_ratio_min": min(ok, default=None),
+        "slsqp_objective_ratio_median": statistics.median(ok) if ok else None,
+    }
+
+
+class _FixedBand(drive.DriveFormulation):
+    """The band objective on a fixed grid of frequencies (the exchange still adds any
+    frequency where the grid misses the worst K_E)."""
+
+    points = 10
+
+    def initial_sets(self, x0: np.ndarray) -> tuple[list[float], ...]:
+        m, _, tracked = super().initial_sets(x0)
+        return (m, [float(w) for w in np.geomspace(self.w_lo, self.w_hi, self.points)], tracked)
+
+
+def band_scaling(body: dict[str, Any]) -> dict[str, float]:
+    """Warm solve time of the drive's band objective with 10 ... 1000 fixed frequencies,
+    against the exchange (which starts from the band's two ends)."""
+    request = tuner.TuneRequest.model_validate(body)
+    system = request.system
+    assert isinstance(system, DriveSystem)
+    sc = drive.scaled(system)
+    box = drive.default_bounds(system)
+    lo, hi = sc.gains_to_x(box["k"][0], box["k1"][0]), sc.gains_to_x(box["k"][1], box["k1"][1])
+    args = ("efficiency_band", request.constraints.eta, request.constraints.M_d, lo, hi)
+    omega = (body["objective"]["omega_lo"], body["objective"]["omega_hi"])
+    out = {}
+    for points in (0, 10, 30, 100, 300, 1000):
+        form = (
+            drive.DriveFormulation(sc, *args, omega)
+            if points == 0
+            else _FixedBand(sc, *args, omega)
+        )
+        form.points = points
+        x0 = form.initial_x(*drive.triple_pole_start(sc, lo, hi))
+        exchange(form, x0, time.monotonic() + 60)  # builds the NLPs of this size
+        t = time.perf_counter()
+        exchange(form, x0, time.monotonic() + 60)
+        out["exchange" if points == 0 else str(points)] = time.perf_counter() - t
+    return out
+
+
 def http(bodies: list[dict[str, Any]], workers: int) -> dict[str, Any]:
     from api.app import create_app
     from tests.api.servers import serving
@@ -304,8 +467,10 @@ def main() -> None:
     drives = [random_drive(rng) for _ in range(n)]
     small = [b | {"options": {"series": False, "verify": False, "starts": 1}} for b in drives]
     results: dict[str, Any] = {"machine": {"python": sys.version.split()[0], "cpus": 2}}
+    one_start = [b | {"options": {"series": False, "starts": 1}} for b in drives]
     results["latency"] = {
         "drive": latency(drives),
+        "drive_one_start": latency(one_start),
         "unstable_object": latency([UNSTABLE] * max(3, n // 4)),
         "digital_tracking_l30": latency([tracking(30)] * max(3, n // 4)),
     }
@@ -315,9 +480,20 @@ def main() -> None:
         "digital_tracking": cold(tracking(30)),
     }
     results["drive_baselines"] = baselines(drives)
+    results["unstable_baselines"] = system_baseline(
+        unstable_problems(n // 4), slsqp_unstable, "ise"
+    )
+    results["tracking_baselines"] = system_baseline(
+        [tracking(l) for l in (10, 30)], slsqp_tracking, "max error, ramp"
+    )
+    band = random_drive(rng)
+    omega = band["objective"]["omega"]
+    band["objective"] = {"name": "efficiency_band", "omega_lo": omega / 5, "omega_hi": omega}
+    results["band_scaling_s"] = band_scaling(band)
     results["tracking_scaling_s"] = {str(l): timed_tune(tracking(l))[0] for l in (10, 30, 100, 300)}
     results["http"] = http(drives[: max(8, n // 2)], workers=2)
     results["throughput"] = throughput(small * (5 if args.quick else 10), dask=True)
+    results["throughput_default_options"] = throughput(drives * 2, dask=False)
     OUT.write_text(json.dumps(results, indent=2) + "\n")
     print(json.dumps(results, indent=2))
 

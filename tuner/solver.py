@@ -39,6 +39,9 @@ IPOPT_OPTIONS: dict[str, Any] = {
     "ipopt.print_level": 0,
     "ipopt.sb": "yes",
     "print_time": False,
+    # a trial point where a logarithm goes NaN is IPOPT's to reject (it backtracks); the
+    # warning per evaluation would only flood the service's log
+    "show_eval_warnings": False,
     "ipopt.tol": 1e-10,
     "ipopt.acceptable_tol": 1e-7,
     "ipopt.max_iter": 300,
