@@ -438,7 +438,8 @@ class DriveFormulation:
         return [(float(A[i]), float(B[i])) for i in chosen], passing
 
     def passes(self, a: float, b: float) -> bool:
-        """The exact test at (tau*alpha, beta): every pole left of -eta, M <= M_d."""
+        """The exact test at (tau*alpha, beta): every pole left of -eta (with the NLP's
+        margin) and M <= M_d."""
         ev = self.evaluate(self.initial_x(a, b)[:2])
         return ev.max_real < -self.eta and ev.M <= self.M_d
 
