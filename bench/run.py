@@ -377,12 +377,10 @@ def band_scaling(body: dict[str, Any]) -> dict[str, float]:
     omega = (body["objective"]["omega_lo"], body["objective"]["omega_hi"])
     out = {}
     for points in (0, 10, 30, 100, 300, 1000):
-        form = (
-            drive.DriveFormulation(sc, *args, omega)
-            if points == 0
-            else _FixedBand(sc, *args, omega)
-        )
-        form.points = points
+        form = drive.DriveFormulation(sc, *args, omega)
+        if points:
+            form = _FixedBand(sc, *args, omega)
+            form.points = points
         x0 = form.initial_x(*drive.triple_pole_start(sc, lo, hi))
         exchange(form, x0, time.monotonic() + 60)  # builds the NLPs of this size
         t = time.perf_counter()
