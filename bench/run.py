@@ -33,10 +33,11 @@ from typing import Any
 
 import httpx
 import numpy as np
-from scipy.optimize import minimize
+from scipy.optimize import OptimizeResult, minimize
 
 import tuner
 from tests import independent as ref
+from tests.examples import BEARING, RAMP_ERROR, TRACKING
 from tuner import tracking_tuning, unstable_tuning
 from tuner.criteria import lienard_chipart, peak_gain, poly_shift
 from tuner.models import DigitalTrackingSystem, DriveSystem, UnstableObjectSystem, m_d_of
@@ -67,15 +68,7 @@ def random_drive(rng: random.Random) -> dict[str, Any]:
 
 
 UNSTABLE = {
-    "system": {
-        "type": "unstable_object",
-        "a0": 5e-8,
-        "a1": 1e-5,
-        "a2": -0.005,
-        "k_oy": 5e-6,
-        "k_oc": 1e4,
-        "loops": 2,
-    },
+    "system": BEARING | {"loops": 2},
     "objective": {"name": "ise"},
     "constraints": {"M_d": 1.2, "eta": 100.0},
     "bounds": {"k_nd": [1, 32], "k_n": [1, 32]},
@@ -97,19 +90,8 @@ def unstable_problems(n: int) -> list[dict[str, Any]]:
 
 def tracking(l: int, feedforward: str = "velocity") -> dict[str, Any]:
     return {
-        "system": {
-            "type": "digital_tracking",
-            "T1": 0.1,
-            "T2": 0.02,
-            "T": 0.02,
-            "l": l,
-            "feedforward": feedforward,
-        },
-        "objective": {
-            "name": "tracking_error",
-            "reference": {"type": "ramp", "rate": 30},
-            "measure": "max",
-        },
+        "system": TRACKING | {"l": l, "feedforward": feedforward},
+        "objective": RAMP_ERROR,
         "constraints": {"sigma_d": 0.2},
         "options": {"series": False},
     }
@@ -150,6 +132,22 @@ def cold(body: dict[str, Any]) -> float:
     return float(out.stdout.strip().splitlines()[-1])
 
 
+def slsqp(
+    objective: Any, constraints: Any, x0: np.ndarray, bounds: list[tuple[float, float]]
+) -> tuple[float, OptimizeResult]:
+    """(time, result) of SciPy SLSQP with finite-difference gradients."""
+    t = time.perf_counter()
+    res = minimize(
+        objective,
+        x0,
+        method="SLSQP",
+        bounds=bounds,
+        constraints=[{"type": "ineq", "fun": constraints}],
+        options={"maxiter": 300, "ftol": 1e-12},
+    )
+    return time.perf_counter() - t, res
+
+
 def slsqp_drive(body: dict[str, Any]) -> tuple[float, float, bool]:
     """(time, K_E, feasible by the exact check) of SLSQP on the same formulation."""
     system = DriveSystem.model_validate(body["system"])
@@ -175,16 +173,8 @@ def slsqp_drive(body: dict[str, Any]) -> tuple[float, float, bool]:
         gain = np.abs(np.polyval(c.num, s) / np.polyval(c.den, s)) / abs(c.num[-1] / c.den[-1])
         return np.concatenate([rows, M_d - gain])
 
-    t = time.perf_counter()
-    res = minimize(
-        objective,
-        x0,
-        method="SLSQP",
-        bounds=[(-25.0, 25.0)] * 2,  # the tuner's box is far inside: exp(25) ~ 7e10
-        constraints=[{"type": "ineq", "fun": constraints}],
-        options={"maxiter": 300, "ftol": 1e-12},
-    )
-    elapsed = time.perf_counter() - t
+    # the tuner's box is far inside: exp(25) ~ 7e10
+    elapsed, res = slsqp(objective, constraints, x0, [(-25.0, 25.0)] * 2)
     c = loop(res.x)
     degree = -float(np.max(np.roots(c.den).real))
     M = peak_gain(c.num, c.den)[0] / abs(c.num[-1] / c.den[-1])
@@ -247,22 +237,6 @@ def baselines(bodies: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def slsqp(
-    objective: Any, constraints: Any, x0: np.ndarray, bounds: list[tuple[float, float]]
-) -> tuple[float, np.ndarray]:
-    """(time, end point) of SciPy SLSQP with finite-difference gradients."""
-    t = time.perf_counter()
-    res = minimize(
-        objective,
-        x0,
-        method="SLSQP",
-        bounds=bounds,
-        constraints=[{"type": "ineq", "fun": constraints}],
-        options={"maxiter": 300, "ftol": 1e-12},
-    )
-    return time.perf_counter() - t, np.asarray(res.x, dtype=float)
-
-
 def slsqp_unstable(body: dict[str, Any]) -> tuple[float, float, bool]:
     """(time, ISE, feasible) of SLSQP on the unstable object's formulation: log-gains in the
     box, the exact ISE (Lyapunov), Liénard–Chipart rows for eta, M on 200 fixed frequencies;
@@ -296,8 +270,8 @@ def slsqp_unstable(body: dict[str, Any]) -> tuple[float, float, bool]:
         return np.concatenate([np.sign(rows) * np.log1p(np.abs(rows)), M_d - gain])
 
     bounds = [(math.log(max(box[n][0], 1e-12 * box[n][1])), math.log(box[n][1])) for n in names]
-    elapsed, x = slsqp(objective, constraints, np.log([start[n] for n in names]), bounds)
-    design = u.evaluate(obj, gains(x))
+    elapsed, res = slsqp(objective, constraints, np.log([start[n] for n in names]), bounds)
+    design = u.evaluate(obj, gains(res.x))
     return elapsed, design.ise, limits.met_by(design)
 
 
@@ -311,13 +285,13 @@ def slsqp_tracking(body: dict[str, Any]) -> tuple[float, float, bool]:
     K_cr, _ = tr.critical_gain(plant)
     search = tracking_tuning._Search(request, system, plant)
     K0 = tr.paper_values(plant, m_d_of(request.constraints))["K_max_eq15"]
-    elapsed, x = slsqp(
+    elapsed, res = slsqp(
         lambda x: search(float(x[0]))[0],
         lambda x: np.array([-search(float(x[0]))[1]]),
         np.array([K0]),
         [(1e-6 * K_cr, K_cr * (1 - 1e-9))],
     )
-    value, violation, _ = search(float(x[0]))
+    value, violation, _ = search(float(res.x[0]))
     return elapsed, value, violation <= 1e-9
 
 

@@ -8,34 +8,20 @@ from pathlib import Path
 import pytest
 
 import tuner
+from tests.examples import BEARING, TRACKING
 from tuner.cli import main
 
 DRIVE = {"type": "drive", "tau": 0.05, "tau_m": 0.2, "r_over_s": 1.0}
 REQUESTS = {
     "drive": {"system": DRIVE, "objective": {"name": "efficiency", "omega": 5.0}},
     "unstable": {
-        "system": {
-            "type": "unstable_object",
-            "a0": 5e-8,
-            "a1": 1e-5,
-            "a2": -0.005,
-            "k_oy": 5e-6,
-            "k_oc": 1e4,
-            "loops": 3,
-        },
+        "system": BEARING | {"loops": 3},
         "objective": {"name": "ise"},
         "constraints": {"M_d": 1.2, "eta": 100},
         "bounds": {"k_nd": [1, 32], "k_n": [1, 32]},
     },
     "tracking": {
-        "system": {
-            "type": "digital_tracking",
-            "T1": 0.1,
-            "T2": 0.02,
-            "T": 0.02,
-            "l": 30,
-            "feedforward": "velocity",
-        },
+        "system": TRACKING | {"feedforward": "velocity"},
         "objective": {"name": "tracking_error", "reference": {"type": "ramp", "rate": 30}},
         "constraints": {"sigma_d": 0.2},
     },

@@ -13,11 +13,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import signal
 
+from tests.examples import TRACKING
 from tuner.models import AnalyzeRequest, TuneRequest
 from tuner.systems import tracking as tr
 from tuner.tuning import analyze, tune
 
-EXAMPLE = {"type": "digital_tracking", "T1": 0.1, "T2": 0.02, "T": 0.02, "l": 30}
 PLANT = tr.Plant((1.0,), tuple(np.polymul([0.1, 1.0], [0.02, 1.0])), 0.02, 30)
 REFERENCES = [
     {"type": "step"},
@@ -38,7 +38,7 @@ def agrees(ours: float | None, article: str, time: bool) -> bool:
 def responses(feedforward: str, K: float) -> dict[str, Any]:
     request = AnalyzeRequest.model_validate(
         {
-            "system": EXAMPLE | {"feedforward": feedforward},
+            "system": TRACKING | {"feedforward": feedforward},
             "gains": {"K": K},
             "references": REFERENCES,
             "tolerance": 0.5,
@@ -125,7 +125,7 @@ def tune_example(feedforward: str, reference: dict[str, Any], **constraints: Any
     return tune(
         TuneRequest.model_validate(
             {
-                "system": EXAMPLE | {"feedforward": feedforward},
+                "system": TRACKING | {"feedforward": feedforward},
                 "objective": {"name": "tracking_error", "reference": reference, "measure": "max"},
                 "constraints": {"sigma_d": 0.2} | constraints,
                 "options": {"series": False},
@@ -164,7 +164,7 @@ def test_optimised_feedforward_beats_the_articles_filters_on_their_trade_off() -
 
 @pytest.mark.parametrize("l", [300])
 def test_long_delays_work(l: int) -> None:
-    system = EXAMPLE | {"l": l, "feedforward": "velocity"}
+    system = TRACKING | {"l": l, "feedforward": "velocity"}
     r = tune(
         TuneRequest.model_validate(
             {
@@ -208,7 +208,7 @@ def test_a_looser_M_d_never_makes_the_optimised_filter_infeasible() -> None:
         r = tune(
             TuneRequest.model_validate(
                 {
-                    "system": EXAMPLE | {"feedforward": "optimised"},
+                    "system": TRACKING | {"feedforward": "optimised"},
                     "objective": {
                         "name": "tracking_error",
                         "reference": parabola,

@@ -95,13 +95,19 @@ def drive_loop(system: DriveSystem, k: float, k1: float) -> ct.InputOutputSystem
     return ct.interconnect(blocks, inputs=["q_P", "qd_P"], outputs=["q", "qd", "psi"])
 
 
+def _matrices(loop: ct.StateSpace) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(A, B, C, D) of a state-space model as float arrays."""
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (loop.A, loop.B, loop.C, loop.D))
+    return A, B, C, D
+
+
 def frequency_response(loop: ct.StateSpace, s: np.ndarray) -> np.ndarray:
     """H(s) = C (sI - A)^-1 B + D at every s at once, shape (len(s), outputs, inputs).
 
     python-control evaluates a state-space system point by point; one batched solve is
     ~50 times faster on a dense grid and gives the same numbers.
     """
-    A, B, C, D = (np.asarray(m, dtype=float) for m in (loop.A, loop.B, loop.C, loop.D))
+    A, B, C, D = _matrices(loop)
     s = np.atleast_1d(s)
     pencil = s[:, None, None] * np.eye(len(A)) - A
     return np.asarray(C @ np.linalg.solve(pencil, np.broadcast_to(B, (len(s), *B.shape))) + D)
@@ -212,7 +218,7 @@ def _with_program(
     transition matrix the simulation is exact whatever the step, so even K_E ~ 1e-8 is
     resolved.
     """
-    A, B, C, D = (np.asarray(m, dtype=float) for m in (loop.A, loop.B, loop.C, loop.D))
+    A, B, C, D = _matrices(loop)
     generator = np.array([[0.0, omega], [-omega, 0.0]])
     program = np.array([[q_p0, 0.0], [0.0, q_p0 * omega]])  # (q_P, q_P') from w
     n = len(A)
@@ -280,7 +286,7 @@ def _step(
 ) -> tuple[StepMetrics, dict[str, list[float]]]:
     """q for a unit step of the program: q_P = 1(t), so q_P' is a unit impulse."""
     t = np.linspace(0.0, min(12.0 / decay, 1e6), STEP_POINTS)
-    A, B, C, D = (np.asarray(m, dtype=float) for m in (loop.A, loop.B, loop.C, loop.D))
+    A, B, C, D = _matrices(loop)
     # the impulse in q_P' puts the state at B[:, 1]; from there the constant q_P = 1 drives
     # it towards its rest point x_ss, so x(t) = e^(At) (x(0+) - x_ss) + x_ss exactly
     x_ss = -np.linalg.solve(A, B[:, 0])
@@ -422,7 +428,7 @@ def _set_point_step(
     """
     # in a diagonally balanced realisation: the object's phase variables x, x', x'' span
     # many decades, and their rounding would excite a slow mode that a zero nearly cancels
-    A, B, C, D = (np.asarray(m) for m in (loop.A, loop.B, loop.C, loop.D))
+    A, B, C, D = _matrices(loop)
     A, (scale, _) = matrix_balance(A, permute=False, separate=True)
     B, C = B / scale[:, None], C * scale[None, :]
     loop = ct.ss(A, B, C, D)

@@ -8,12 +8,12 @@ from typing import Any
 import httpx
 import pytest
 
-EXAMPLE = {"type": "digital_tracking", "T1": 0.1, "T2": 0.02, "T": 0.02, "l": 30}
+from tests.examples import RAMP_ERROR, TRACKING
 
 
 def test_analyze_the_design_example(client: httpx.Client) -> None:
     body = {
-        "system": EXAMPLE | {"feedforward": "velocity"},
+        "system": TRACKING | {"feedforward": "velocity"},
         "gains": {"K": 0.2895},
         "constraints": {"sigma_d": 0.2},
         "references": [
@@ -42,12 +42,8 @@ def test_analyze_the_design_example(client: httpx.Client) -> None:
 )
 def test_tune_each_filter(client: httpx.Client, feedforward: str, status: str) -> None:
     body = {
-        "system": EXAMPLE | {"feedforward": feedforward},
-        "objective": {
-            "name": "tracking_error",
-            "reference": {"type": "ramp", "rate": 30},
-            "measure": "max",
-        },
+        "system": TRACKING | {"feedforward": feedforward},
+        "objective": RAMP_ERROR,
         "constraints": {"sigma_d": 0.2},
         "options": {"series": False},
     }
@@ -67,15 +63,15 @@ BAD: list[tuple[str, str, dict[str, Any]]] = [
     (
         "delay above the limit",
         "/v1/analyze",
-        {"system": EXAMPLE | {"l": 5000}, "gains": {"K": 0.1}},
+        {"system": TRACKING | {"l": 5000}, "gains": {"K": 0.1}},
     ),
-    ("negative delay", "/v1/analyze", {"system": EXAMPLE | {"l": -1}, "gains": {"K": 0.1}}),
-    ("negative T1", "/v1/analyze", {"system": EXAMPLE | {"T1": -0.1}, "gains": {"K": 0.1}}),
-    ("NaN period", "/v1/analyze", {"system": EXAMPLE | {"T": "NaN"}, "gains": {"K": 0.1}}),
+    ("negative delay", "/v1/analyze", {"system": TRACKING | {"l": -1}, "gains": {"K": 0.1}}),
+    ("negative T1", "/v1/analyze", {"system": TRACKING | {"T1": -0.1}, "gains": {"K": 0.1}}),
+    ("NaN period", "/v1/analyze", {"system": TRACKING | {"T": "NaN"}, "gains": {"K": 0.1}}),
     (
         "two forms of the plant",
         "/v1/analyze",
-        {"system": EXAMPLE | {"Q": [0.002, 0.12, 1.0]}, "gains": {"K": 0.1}},
+        {"system": TRACKING | {"Q": [0.002, 0.12, 1.0]}, "gains": {"K": 0.1}},
     ),
     (
         "Q(0) not 1",
@@ -93,22 +89,22 @@ BAD: list[tuple[str, str, dict[str, Any]]] = [
             "gains": {"K": 0.1},
         },
     ),
-    ("c1 for a fixed filter", "/v1/analyze", {"system": EXAMPLE, "gains": {"K": 0.1, "c1": 1}}),
+    ("c1 for a fixed filter", "/v1/analyze", {"system": TRACKING, "gains": {"K": 0.1, "c1": 1}}),
     (
         "horizon too long",
         "/v1/analyze",
-        {"system": EXAMPLE, "gains": {"K": 0.1}, "horizon": 1e6},
+        {"system": TRACKING, "gains": {"K": 0.1}, "horizon": 1e6},
     ),
     (
         "M_d and sigma_d",
         "/v1/analyze",
-        {"system": EXAMPLE, "gains": {"K": 0.1}, "constraints": {"M_d": 1.3, "sigma_d": 0.2}},
+        {"system": TRACKING, "gains": {"K": 0.1}, "constraints": {"M_d": 1.3, "sigma_d": 0.2}},
     ),
-    ("eta", "/v1/analyze", {"system": EXAMPLE, "gains": {"K": 0.1}, "constraints": {"eta": 1}}),
+    ("eta", "/v1/analyze", {"system": TRACKING, "gains": {"K": 0.1}, "constraints": {"eta": 1}}),
     (
         "a ramp with a height",
         "/v1/analyze",
-        {"system": EXAMPLE, "gains": {"K": 0.1}, "references": [{"type": "ramp", "height": 1}]},
+        {"system": TRACKING, "gains": {"K": 0.1}, "references": [{"type": "ramp", "height": 1}]},
     ),
     (
         "references for the drive",
@@ -131,18 +127,18 @@ BAD: list[tuple[str, str, dict[str, Any]]] = [
     (
         "ise objective for the tracking system",
         "/v1/tune",
-        {"system": EXAMPLE, "objective": {"name": "ise"}},
+        {"system": TRACKING, "objective": {"name": "ise"}},
     ),
     (
         "negative K bound",
         "/v1/tune",
         {
-            "system": EXAMPLE,
+            "system": TRACKING,
             "objective": {"name": "tracking_error", "reference": {"type": "step"}},
             "bounds": {"K": [-1, 1]},
         },
     ),
-    ("stability region", "/v1/stability-region", {"system": EXAMPLE}),
+    ("stability region", "/v1/stability-region", {"system": TRACKING}),
 ]
 
 

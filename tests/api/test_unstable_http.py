@@ -8,16 +8,8 @@ import httpx
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
 
+from tests.examples import BEARING
 from tests.independent import LEVITATED
-
-BEARING = {
-    "type": "unstable_object",
-    "a0": 5e-8,
-    "a1": 1e-5,
-    "a2": -0.005,
-    "k_oy": 5e-6,
-    "k_oc": 1e4,
-}
 
 
 def tune_body(loops: int, **kw: Any) -> dict[str, Any]:

@@ -163,7 +163,7 @@ def closed_loop_poles(plant: Plant, K: float) -> np.ndarray:
     return np.roots(np.polyadd(np.polymul(D, np.r_[1.0, np.zeros(plant.l)]), K * N))
 
 
-@functools.cache
+@functools.lru_cache(maxsize=16)  # ~1 MB a plant at l = 1000: a few, not every plant seen
 def open_loop_on_circle(plant: Plant) -> tuple[np.ndarray, np.ndarray]:
     """The unit-circle grid and W(e^{j theta}) on it: the same for every K and filter."""
     theta = unit_circle(plant)
