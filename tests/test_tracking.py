@@ -222,3 +222,50 @@ def test_a_looser_M_d_never_makes_the_optimised_filter_infeasible() -> None:
         assert r.status == "optimal", r.message
         values.append(r.objective.value)
     assert values[1] <= values[0] * (1 + 1e-6)
+
+
+@pytest.mark.parametrize(
+    ("feedforward", "reference", "measure", "M_d"),
+    [
+        ("velocity", {"type": "ramp", "rate": 30}, "max", 1.21),
+        ("none", {"type": "ramp", "rate": 30}, "ise", 1.5),
+        ("acceleration", {"type": "parabola", "acceleration": 30}, "max", 4.0),
+        ("velocity", {"type": "step"}, "ise", 1.1),
+    ],
+)
+def test_no_K_of_a_dense_scan_beats_the_tuned_one(
+    feedforward: str, reference: dict[str, Any], measure: str, M_d: float
+) -> None:
+    """The scan-and-refine search against every admissible K of a dense geometric grid."""
+    plant = tr.Plant(PLANT.R, PLANT.Q, PLANT.T, 10)
+    horizon = 30.0
+    r = tune(
+        TuneRequest.model_validate(
+            {
+                "system": TRACKING | {"l": plant.l, "feedforward": feedforward},
+                "objective": {
+                    "name": "tracking_error",
+                    "reference": reference,
+                    "measure": measure,
+                    "horizon": horizon,
+                },
+                "constraints": {"M_d": M_d},
+                "options": {"series": False},
+            }
+        )
+    )
+    assert r.status == "optimal", r.message
+    kind = reference["type"]
+    size = float(reference.get("rate", reference.get("acceleration", 1.0)))
+    K_cr, _ = tr.critical_gain(plant)
+    best = math.inf
+    for K in np.geomspace(1e-4 * K_cr, K_cr * (1 - 1e-6), 1500):
+        c = tr.feedforward(feedforward, plant, float(K))
+        if tr.oscillation_index(plant, float(K), c)[0] > M_d:
+            continue
+        response = tr.simulate(plant, float(K), c, kind, size, horizon)
+        e = response.error
+        value = np.max(np.abs(e)) if measure == "max" else np.trapezoid(e**2, response.t)
+        best = min(best, float(value))
+    assert math.isfinite(best)
+    assert r.objective.value is not None and r.objective.value <= best * (1 + 1e-9)
