@@ -179,15 +179,22 @@ def _combined(K: float, c: tuple[float, float], theta: np.ndarray, W1: np.ndarra
 
 ZOOM_POINTS = 33  # per zoom of the peak search; each zoom narrows the bracket 16-fold
 ZOOMS = 6  # 16^6 ~ 1.7e7: from the grid's step ~1e-3 to ~1e-10 rad
+# A local maximum of the grid more than 5 % below its best could only overtake it if the grid
+# missed 5 % of a peak: a pole within ~1e-3 of the unit circle, where M is in the hundreds.
+PEAK_RIVALS = 1.05
 
 
 def oscillation_index(plant: Plant, K: float, c: tuple[float, float]) -> tuple[float, float]:
     """(M, omega_M): the peak of |Phi^k| on the unit circle (|Phi^k(1)| = 1), from a dense
-    grid, then zoomed in around its three best points (a whole sub-grid at a time)."""
+    grid, then zoomed in (a whole sub-grid at a time) around the grid's local maxima within
+    PEAK_RIVALS of its best, at most three of them."""
     theta, W1 = open_loop_on_circle(plant)
     mag = np.abs(_combined(K, c, theta, W1))
     best, where = float(mag[0]), float(theta[0])
-    for i in np.argsort(mag)[-3:]:
+    padded = np.r_[-np.inf, mag, -np.inf]
+    peaks = np.flatnonzero((mag >= padded[:-2]) & (mag >= padded[2:]))
+    peaks = peaks[mag[peaks] >= mag.max() / PEAK_RIVALS]
+    for i in peaks[np.argsort(mag[peaks])[-3:]]:
         lo, hi = theta[max(i - 1, 0)], theta[min(i + 1, len(theta) - 1)]
         for _ in range(ZOOMS):
             sub = np.linspace(lo, hi, ZOOM_POINTS)
@@ -242,10 +249,10 @@ def loop_output(plant: Plant, K: float, v: np.ndarray) -> np.ndarray:
     # the H_j share D: one recursion 1/D, then each numerator as a short moving sum
     w = signal.lfilter([1.0], D, u)
     nums = plant.fraction_matrix()
-    out = np.zeros((len(v), SUBSTEPS))
-    for i in range(nums.shape[1]):
-        out[i:] += np.outer(w[: len(w) - i], nums[:, i])
-    return out.ravel()
+    past = np.lib.stride_tricks.sliding_window_view(
+        np.r_[np.zeros(nums.shape[1] - 1), w], nums.shape[1]
+    )
+    return np.asarray(past[:, ::-1] @ nums.T).ravel()  # row k: w_k, w_(k-1), ...
 
 
 def differences(r_k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -254,14 +261,25 @@ def differences(r_k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return d1, signal.lfilter([1.0, -1.0], [1.0], d1)
 
 
+@functools.lru_cache(maxsize=8)  # the same reference for every K of a search
+def _reference_samples(
+    plant: Plant, kind: str, size: float, horizon: float
+) -> tuple[np.ndarray, ...]:
+    """(t, r(t)) on the fine grid, and r_k with its differences at the samples (read-only)."""
+    t_k, t = sample_times(plant, horizon)
+    r_k = reference(kind, size, t_k)
+    arrays = (t, reference(kind, size, t), r_k, *differences(r_k))
+    for a in arrays:
+        a.setflags(write=False)
+    return arrays
+
+
 def simulate(
     plant: Plant, K: float, c: tuple[float, float], kind: str, size: float, horizon: float
 ) -> Response:
     """The response to a reference through v = (1 + phi) r."""
-    t_k, t = sample_times(plant, horizon)
-    r_k = reference(kind, size, t_k)
-    d1, d2 = differences(r_k)
-    return Response(t, reference(kind, size, t), loop_output(plant, K, r_k + c[0] * d1 + c[1] * d2))
+    t, r, r_k, d1, d2 = _reference_samples(plant, kind, size, horizon)
+    return Response(t, r, loop_output(plant, K, r_k + c[0] * d1 + c[1] * d2))
 
 
 def paper_values(plant: Plant, M: float) -> dict[str, float]:
