@@ -286,13 +286,13 @@ def slsqp_tracking(body: dict[str, Any]) -> tuple[float, float, bool]:
     search = tracking_tuning._Search(request, system, plant)
     K0 = tr.paper_values(plant, m_d_of(request.constraints))["K_max_eq15"]
     elapsed, res = slsqp(
-        lambda x: search(float(x[0]))[0],
-        lambda x: np.array([-search(float(x[0]))[1]]),
+        lambda x: search.objective(float(x[0])),
+        lambda x: np.array([-search.violation(float(x[0]))]),
         np.array([K0]),
         [(1e-6 * K_cr, K_cr * (1 - 1e-9))],
     )
-    value, violation, _ = search(float(res.x[0]))
-    return elapsed, value, violation <= 1e-9
+    K = float(res.x[0])
+    return elapsed, search.objective(K), search.violation(K) <= 1e-9
 
 
 def system_baseline(

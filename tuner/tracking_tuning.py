@@ -115,7 +115,7 @@ def _after(t: np.ndarray, outside: np.ndarray) -> float | None:
 def _measure(response: tr.Response, measure: str) -> float:
     e = response.error
     if measure == "max":
-        return float(np.max(np.abs(e)))
+        return max(float(e.max()), -float(e.min()))
     return float(np.trapezoid(e**2, response.t))
 
 
@@ -240,46 +240,61 @@ def analyze(request: AnalyzeRequest, system: DigitalTrackingSystem) -> AnalyzeRe
 
 
 class _Search:
-    """The objective and the worst relative constraint violation as functions of K."""
+    """The objective and the worst relative constraint violation as functions of K, each
+    computed only when asked for (an inadmissible K needs no simulation of its objective)."""
 
     def __init__(self, request: TuneRequest, system: DigitalTrackingSystem, plant: tr.Plant):
         self.request, self.system, self.plant = request, system, plant
         o = request.objective
         assert isinstance(o, TrackingObjective)
-        self.objective = o
+        self.objective_spec = o
         self.horizon = o.horizon or default_horizon(system)
         self.M_d = m_d_of(request.constraints)
-        self.cache: dict[float, tuple[float, float, tuple[float, float] | None]] = {}
+        self.filters: dict[float, tuple[float, float] | None] = {}  # every K tried
+        self.objectives: dict[float, float] = {}
+        self.violations: dict[float, float] = {}
         self.least_M = math.inf  # over every K tried, for the infeasibility message
         self.least_overshoot = math.inf
 
-    def filter_at(self, K: float) -> tuple[tuple[float, float] | None, float]:
-        """(c, objective) at K: the article's filter, or the optimal one."""
-        o, c = self.objective, self.request.constraints
-        if self.system.feedforward != "optimised":
-            f = tr.feedforward(self.system.feedforward, self.plant, K)
-            response = tr.simulate(
-                self.plant, K, f, o.reference.type, o.reference.size, self.horizon
-            )
-            return f, _measure(response, o.measure)
-        problem = feedforward.build_problem(
-            self.plant,
-            K,
-            o.reference.type,
-            o.reference.size,
-            self.horizon,
-            o.measure,
-            self.M_d,
-            c.overshoot_max,
-        )
-        return feedforward.optimal_filter(problem, (1.0, 0.0))
+    def filter(self, K: float) -> tuple[float, float] | None:
+        """The article's filter at K, or the optimal one (None if no filter meets the
+        constraints)."""
+        if K not in self.filters:
+            if self.system.feedforward != "optimised":
+                self.filters[K] = tr.feedforward(self.system.feedforward, self.plant, K)
+            else:
+                o, c = self.objective_spec, self.request.constraints
+                problem = feedforward.build_problem(
+                    self.plant,
+                    K,
+                    o.reference.type,
+                    o.reference.size,
+                    self.horizon,
+                    o.measure,
+                    self.M_d,
+                    c.overshoot_max,
+                )
+                self.filters[K], self.objectives[K] = feedforward.optimal_filter(
+                    problem, (1.0, 0.0)
+                )
+        return self.filters[K]
 
-    def __call__(self, K: float) -> tuple[float, float, tuple[float, float] | None]:
-        """(objective, violation, c); violation <= 0 where every constraint holds."""
-        if K not in self.cache:
-            c, value = self.filter_at(K)
+    def objective(self, K: float) -> float:
+        c = self.filter(K)
+        if K not in self.objectives:
+            o = self.objective_spec
+            response = tr.simulate(
+                self.plant, K, c or (0.0, 0.0), o.reference.type, o.reference.size, self.horizon
+            )
+            self.objectives[K] = _measure(response, o.measure)
+        return self.objectives[K] if c is not None else math.inf
+
+    def violation(self, K: float) -> float:
+        """max(M/M_d - 1, relative overshoot excess): <= 0 where every constraint holds."""
+        if K not in self.violations:
+            c = self.filter(K)
             if c is None:
-                self.cache[K] = (math.inf, math.inf, None)
+                self.violations[K] = math.inf
             else:
                 M = tr.oscillation_index(self.plant, K, c)[0]
                 self.least_M = min(self.least_M, M)
@@ -289,8 +304,8 @@ class _Search:
                     over = _overshoot(self.plant, K, c, self.horizon)
                     self.least_overshoot = min(self.least_overshoot, over)
                     violation = max(violation, (over - limit) / max(limit, 1.0))
-                self.cache[K] = (value, violation, c)
-        return self.cache[K]
+                self.violations[K] = violation
+        return self.violations[K]
 
 
 def tune(request: TuneRequest, system: DigitalTrackingSystem) -> TuneResult:
@@ -328,8 +343,8 @@ def tune(request: TuneRequest, system: DigitalTrackingSystem) -> TuneResult:
     paper_K = tr.paper_values(plant, M_d)["K_max_eq15"]
     paper = _paper_result(request, system, plant, search, paper_K, bounds, K_cr)
     stats = dict(  # a "start" here is one K evaluated, scan and refinement together
-        starts=len(search.cache),
-        starts_converged=len(search.cache),
+        starts=len(search.filters),
+        starts_converged=len(search.filters),
         starts_agreed=0,
         exchange_rounds=0,
         iterations=0,
@@ -338,7 +353,7 @@ def tune(request: TuneRequest, system: DigitalTrackingSystem) -> TuneResult:
     if best is None:
         return no_gains(system.type, "infeasible", reason, paper, stats)
     K = best
-    value, _, filt = search(K)
+    value, filt = search.objective(K), search.filter(K)
     assert filt is not None
     gains = {"K": K} | ({"c1": filt[0], "c2": filt[1]} if system.feedforward == "optimised" else {})
     reports = _reports(plant, K, filt, K_cr, c, bounds, {"K": K}, search.horizon)
@@ -351,8 +366,8 @@ def tune(request: TuneRequest, system: DigitalTrackingSystem) -> TuneResult:
             M=M,
             M_d=M_d,
             objective=value,
-            reference=search.objective.reference,
-            measure=search.objective.measure,
+            reference=search.objective_spec.reference,
+            measure=search.objective_spec.measure,
             overshoot_max=c.overshoot_max,
         )
         verification = verify_tracking(plant, K, filt, claims, search.horizon, request.options)
@@ -365,7 +380,9 @@ def tune(request: TuneRequest, system: DigitalTrackingSystem) -> TuneResult:
         message=message,
         system=system.type,
         gains=gains,
-        objective=ObjectiveValue(name=f"tracking_error ({search.objective.measure})", value=value),
+        objective=ObjectiveValue(
+            name=f"tracking_error ({search.objective_spec.measure})", value=value
+        ),
         constraints=reports,
         paper=paper,
         verification=verification,
@@ -377,34 +394,46 @@ def _best_K(search: _Search, K_lo: float, K_hi: float) -> float | None:
     """The admissible K of least objective: a geometric scan, then the best point refined
     within its admissible neighbourhood (whose ends are found exactly)."""
     grid = np.geomspace(K_lo, K_hi, SCAN)
-    values = [search(float(K)) for K in grid]
-    admissible = [i for i, v in enumerate(values) if v[1] <= 0 and math.isfinite(v[0])]
+    violations = [search.violation(float(K)) for K in grid]
+    objectives = [
+        search.objective(float(K)) if v <= 0 else math.inf
+        for K, v in zip(grid, violations, strict=True)
+    ]
+    admissible = [i for i, value in enumerate(objectives) if math.isfinite(value)]
     if not admissible:
         return None
-    i = min(admissible, key=lambda j: values[j][0])
+    i = min(admissible, key=lambda j: objectives[j])
     ends = []
     for j in (i - 1, i + 1):
         if not 0 <= j < len(grid):
             ends.append(float(grid[i]))
-        elif values[j][1] <= 0:
+        elif violations[j] <= 0:
             ends.append(float(grid[j]))
         else:  # the admissible range ends between: where the violation crosses zero
-            ends.append(
-                float(brentq(lambda K: search(K)[1], float(grid[i]), float(grid[j]), xtol=1e-14))
-            )
+            ends.append(float(brentq(search.violation, float(grid[i]), float(grid[j]), xtol=1e-14)))
     a, b = sorted(ends)
     candidates = [a, b, float(grid[i])]
-    if b > a:
-        worst = max(v[0] for v in values if math.isfinite(v[0]))
+    if b > a and not _minimum_at_an_end(search, a, b, float(grid[i])):
+        worst = max(objectives[j] for j in admissible)
         res = minimize_scalar(  # an inadmissible K scores worse than any admissible one
-            lambda K: search(K)[0] if search(K)[1] <= 0 else 2.0 * worst + 1.0,
+            lambda K: search.objective(K) if search.violation(K) <= 0 else 2.0 * worst + 1.0,
             bounds=(a, b),
             method="bounded",
             options={"xatol": 1e-10 * b},
         )
         candidates.append(float(res.x))
-    feasible = [K for K in candidates if search(K)[1] <= 1e-12]
-    return min(feasible, key=lambda K: search(K)[0]) if feasible else float(grid[i])
+    feasible = [K for K in candidates if search.violation(K) <= 1e-12]
+    return min(feasible, key=search.objective) if feasible else float(grid[i])
+
+
+def _minimum_at_an_end(search: _Search, a: float, b: float, centre: float) -> bool:
+    """Whether the best of the ends a, b and the scan point between is an end from which the
+    objective rises inwards (a local search would only creep towards that end)."""
+    best = min((a, b, centre), key=search.objective)
+    if best == centre:
+        return False
+    inside = best + (1e-6 if best == a else -1e-6) * (b - a)
+    return search.violation(inside) <= 0 and search.objective(inside) >= search.objective(best)
 
 
 def _paper_result(
@@ -419,7 +448,7 @@ def _paper_result(
     """The article's design: K of eq. 15 with the article's filter (none for "optimised")."""
     if system.feedforward == "optimised" or not 0 < K < K_cr:
         return None
-    value, _, c = search(K)
+    value, c = search.objective(K), search.filter(K)
     notes = [
         "K of eq. 15, K <= λ_c(M - 1)/M with λ_c = 1/τ (the equivalent open loop for "
         "velocity compensation and τ >> T1, T2)",
@@ -429,7 +458,9 @@ def _paper_result(
     assert c is not None
     return PaperResult(
         gains={"K": K},
-        objective=ObjectiveValue(name=f"tracking_error ({search.objective.measure})", value=value),
+        objective=ObjectiveValue(
+            name=f"tracking_error ({search.objective_spec.measure})", value=value
+        ),
         constraints=_reports(
             plant, K, c, K_cr, request.constraints, bounds, {"K": K}, search.horizon
         ),
