@@ -583,6 +583,14 @@ def tracking_loop(plant: Plant, K: float, c: tuple[float, float]) -> ct.Transfer
     return ct.feedback(K * delay * G, 1) * (1 + c[0] * d + c[1] * d * d)
 
 
+def _powers(A: np.ndarray, count: int) -> np.ndarray:
+    """A^0, A^1, ..., A^count, stacked."""
+    powers = [np.eye(len(A))]
+    for _ in range(count):
+        powers.append(A @ powers[-1])
+    return np.array(powers)
+
+
 def tracking_step(
     plant: Plant, K: float, c: tuple[float, float], ref: Reference, horizon: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -600,21 +608,30 @@ def tracking_step(
     d1 = np.diff(r_k, prepend=0.0)
     v = r_k + c[0] * d1 + c[1] * np.diff(d1, prepend=0.0)
     # the SUBSTEPS_VERIFY plant steps of a period at once: x_j = A^j x + (A^(j-1) + ... + I) B u
-    powers = [np.eye(len(B))]
-    for _ in range(SUBSTEPS_VERIFY):
-        powers.append(A @ powers[-1])
-    P = np.array([C @ Aj for Aj in powers[:-1]])
-    gains = np.cumsum([0.0] + [C @ Aj @ B for Aj in powers[:-2]])
-    A_T = powers[-1]
-    B_T = sum(Aj @ B for Aj in powers[:-1])
+    powers = _powers(A, SUBSTEPS_VERIFY)
+    P = C @ powers[:-1]  # rows C A^j
+    gains = np.cumsum(np.r_[0.0, P[:-1] @ B])
+    A_T, B_T = powers[-1], np.sum(powers[:-1] @ B, axis=0)
+    # The held input u_k = K*e_(k-l) of a block of l periods depends only on errors before the
+    # block, so a block's states follow at once: x_(s+i) = A_T^i x_s + sum_j A_T^(i-1-j) B_T u_j.
+    m = max(plant.l, 1)  # with no delay, blocks of one period (its own error comes first)
+    A_pows = _powers(A_T, m)
+    impulse = A_pows[:m] @ B_T  # (m, states): A_T^i B_T
     x = np.zeros(len(B))
-    errors = np.zeros(n)
-    y = np.empty((n, SUBSTEPS_VERIFY))
-    for k in range(n):
-        errors[k] = v[k] - C @ x
-        u = K * errors[k - plant.l] if k >= plant.l else 0.0
-        y[k] = P @ x + gains * u
-        x = A_T @ x + B_T * u
+    X, u, errors = np.empty((n, len(B))), np.zeros(n), np.empty(n)
+    for s in range(0, n, m):
+        width = min(m, n - s)
+        errors[s] = v[s] - C @ x
+        if s >= plant.l:  # u = 0 for the first l periods
+            u[s : s + width] = K * errors[s - plant.l : s - plant.l + width]
+        forced = np.column_stack(  # forced[i]: the inputs u_s ... u_(s+i) carried to x_(s+i+1)
+            [np.convolve(u[s : s + width], impulse[:width, j])[:width] for j in range(len(B))]
+        )
+        X[s] = x
+        X[s + 1 : s + width] = A_pows[1:width] @ x + forced[: width - 1]
+        x = A_pows[width] @ x + forced[width - 1]
+        errors[s : s + width] = v[s : s + width] - X[s : s + width] @ C
+    y = X @ P.T + np.outer(u, gains)
     t_arr = (t_k[:, None] + h * np.arange(SUBSTEPS_VERIFY)[None, :]).ravel()
     r = {
         "step": size * np.ones_like(t_arr),
@@ -640,19 +657,19 @@ def verify_tracking(
     def poles_at(gain: float) -> np.ndarray:
         return np.roots(np.polyadd(np.polymul(den, np.r_[1.0, np.zeros(plant.l)]), gain * num))
 
-    def radius(gain: float) -> float:
-        return float(np.max(np.abs(poles_at(gain))))
-
-    brackets = radius(claims.K_cr * (1 - 1e-4)) < 1.0 < radius(claims.K_cr * (1 + 1e-4))
+    # at K_cr a pole is on the unit circle and none outside: |z|max = 1 (to 1e-10, where a
+    # change of K by 1e-4 moves it by 1e-7 or more at l <= 1000)
+    finite = math.isfinite(claims.K_cr)
+    radius_cr = float(np.max(np.abs(poles_at(claims.K_cr)))) if finite else math.nan
     checks = [
         Check(
             name="critical gain K_cr",
-            passed=brackets,
+            passed=abs(radius_cr - 1.0) <= 1e-10,
             claimed=claims.K_cr,
             measured=None,
-            tolerance=1e-4,
-            detail="roots of z^l·den + K·num from python-control's ZOH sampling: inside the "
-            "unit circle at 0.9999·K_cr, outside at 1.0001·K_cr",
+            tolerance=1e-10,
+            detail="roots of z^l·den + K_cr·num from python-control's ZOH sampling: the "
+            f"largest |z| is 1 (measured 1 {radius_cr - 1.0:+.1e})",
         )
     ]
     loop = tracking_loop(plant, K, c)
