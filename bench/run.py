@@ -45,6 +45,7 @@ from tuner.solver import exchange
 from tuner.systems import drive
 from tuner.systems import tracking as tr
 from tuner.systems import unstable as u
+from tuner.tuning import _DriveTuning
 
 OUT = Path(__file__).with_name("results.json")
 
@@ -148,16 +149,27 @@ def slsqp(
     return time.perf_counter() - t, res
 
 
-def slsqp_drive(body: dict[str, Any]) -> tuple[float, float, bool]:
-    """(time, K_E, feasible by the exact check) of SLSQP on the same formulation."""
+def tuner_starts(body: dict[str, Any]) -> list[tuple[float, float]]:
+    """The (tau*alpha, beta) points the tuner starts its local solves from."""
+    request = tuner.TuneRequest.model_validate(body)
+    assert isinstance(request.system, DriveSystem)
+    tuning = _DriveTuning(request, request.system)
+    form = tuning.formulation(tuning.kind)
+    return [tuple(float(v) for v in form.ab(x)) for x in tuning.starts(form)]  # type: ignore[misc]
+
+
+def slsqp_drive(
+    body: dict[str, Any], starts: list[tuple[float, float]] | None = None
+) -> tuple[float, float, bool]:
+    """(time, K_E, feasible by the exact check) of SLSQP on the same formulation: from the
+    triple-pole start, or the best feasible end of runs from each of ``starts``."""
     system = DriveSystem.model_validate(body["system"])
     sc = drive.scaled(system)
     omega = body["objective"]["omega"] * system.tau
     eta = body["constraints"]["eta"] * system.tau + 1e-5
     M_d = body["constraints"]["M_d"]
     grid = np.logspace(-3, 3, 200)
-    a0, b0 = drive.triple_pole_start(sc, (1e-9, -0.999999), (1e9, 1e9))
-    x0 = np.log([a0, 1.0 + b0])
+    starts = starts or [drive.triple_pole_start(sc, (1e-9, -0.999999), (1e9, 1e9))]
 
     def loop(x: np.ndarray) -> drive.ClosedLoop:
         return sc.loop(math.exp(x[0]), math.exp(x[1]) - 1.0)
@@ -173,13 +185,18 @@ def slsqp_drive(body: dict[str, Any]) -> tuple[float, float, bool]:
         gain = np.abs(np.polyval(c.num, s) / np.polyval(c.den, s)) / abs(c.num[-1] / c.den[-1])
         return np.concatenate([rows, M_d - gain])
 
-    # the tuner's box is far inside: exp(25) ~ 7e10
-    elapsed, res = slsqp(objective, constraints, x0, [(-25.0, 25.0)] * 2)
-    c = loop(res.x)
-    degree = -float(np.max(np.roots(c.den).real))
-    M = peak_gain(c.num, c.den)[0] / abs(c.num[-1] / c.den[-1])
-    feasible = bool(res.success) and degree > eta - 1e-5 and M <= M_d * (1 + 1e-6)
-    return elapsed, math.exp(float(res.fun)), feasible
+    elapsed, ends = 0.0, []
+    for a0, b0 in starts:
+        # the tuner's box is far inside: exp(25) ~ 7e10
+        t, res = slsqp(objective, constraints, np.log([a0, 1.0 + b0]), [(-25.0, 25.0)] * 2)
+        elapsed += t
+        c = loop(res.x)
+        degree = -float(np.max(np.roots(c.den).real))
+        M = peak_gain(c.num, c.den)[0] / abs(c.num[-1] / c.den[-1])
+        feasible = bool(res.success) and degree > eta - 1e-5 and M <= M_d * (1 + 1e-6)
+        ends.append((not feasible, math.exp(float(res.fun))))
+    infeasible, value = min(ends)  # the best feasible end, if any
+    return elapsed, value, not infeasible
 
 
 def grid_drive(body: dict[str, Any]) -> tuple[float, float]:
@@ -209,6 +226,7 @@ def baselines(bodies: list[dict[str, Any]]) -> dict[str, Any]:
             continue
         ke = ours.objective.value
         t_slsqp, ke_slsqp, feasible = slsqp_drive(body)
+        t_multi, ke_multi, multi_feasible = slsqp_drive(body, tuner_starts(body))
         t_grid, ke_grid = grid_drive(body)
         rows.append(
             {
@@ -218,9 +236,12 @@ def baselines(bodies: list[dict[str, Any]]) -> dict[str, Any]:
                 "slsqp_over_tuner_K_E": ke_slsqp / ke if feasible else None,
                 "grid_over_tuner_K_E": ke_grid / ke,
                 "slsqp_feasible": feasible,
+                "multistart_s": t_multi,
+                "multistart_over_tuner_K_E": ke_multi / ke if multi_feasible else None,
             }
         )
     ok = [r for r in rows if r["slsqp_over_tuner_K_E"] is not None]
+    multi = [r for r in rows if r["multistart_over_tuner_K_E"] is not None]
     return {
         "problems": len(rows),
         "tuner_median_s": statistics.median(r["tuner_s"] for r in rows),
@@ -234,6 +255,19 @@ def baselines(bodies: list[dict[str, Any]]) -> dict[str, Any]:
         if ok
         else None,
         "grid_K_E_ratio_min": min(r["grid_over_tuner_K_E"] for r in rows),
+        # SLSQP from each of the tuner's own starts: the same global strategy, equal work
+        "multistart_time_ratio_median": statistics.median(
+            r["multistart_s"] / r["tuner_s"] for r in rows
+        ),
+        "multistart_feasible": len(multi),
+        "multistart_K_E_ratio_min": min(
+            (r["multistart_over_tuner_K_E"] for r in multi), default=None
+        ),
+        "multistart_K_E_ratio_median": statistics.median(
+            r["multistart_over_tuner_K_E"] for r in multi
+        )
+        if multi
+        else None,
     }
 
 
