@@ -400,14 +400,20 @@ class DriveFormulation:
         stable = _hurwitz_mask(loop.den, self.eta, A.shape)
         gain_free = self.sc.loop(0.0, 0.0)
 
+        # M and the objective only where the poles pass (often a tenth of the grid): the
+        # others rank last whatever their values
+        where = np.flatnonzero(stable)
+        A_s, B_s = A[where], B[where]
+
         def at(poly: list[Any], s: np.ndarray) -> np.ndarray:
-            """A polynomial of the loop at s for every grid point: the gains enter D and
-            the numerator of Phi only as beta*s + alpha."""
+            """A polynomial of the loop at s for every stable grid point: the gains enter D
+            and the numerator of Phi only as beta*s + alpha."""
             base = np.polyval(np.asarray(poly, dtype=float), s)[None, :]
-            return np.asarray(base + B[:, None] * s[None, :] + A[:, None])
+            return np.asarray(base + B_s[:, None] * s[None, :] + A_s[:, None])
 
         s = 1j * SCAN_FREQUENCIES
-        M = np.max(np.abs(at(gain_free.num, s) / at(gain_free.den, s)), axis=1)
+        M = np.full(A.shape, np.inf)
+        M[where] = np.max(np.abs(at(gain_free.num, s) / at(gain_free.den, s)), axis=1)
         if least_M or self.kind == "degree":
             objective = M
         else:
@@ -417,12 +423,15 @@ class DriveFormulation:
                 else np.array([self.w_lo])
             )
             efficiency_num = np.polyval(np.asarray(gain_free.efficiency_num, dtype=float), w)
-            objective = np.max(np.abs(efficiency_num[None, :] / at(gain_free.den, w)), axis=1)
+            objective = np.full(A.shape, np.inf)
+            objective[where] = np.max(
+                np.abs(efficiency_num[None, :] / at(gain_free.den, w)), axis=1
+            )
         limit = np.inf if least_M or self.kind == "degree" else self.M_d
         ok = stable & (M <= limit)
         # rank: points that pass first (by objective), then the rest by how far M is over
         key = np.where(ok, objective, np.inf)
-        order = np.lexsort((np.where(stable, M, np.inf), key))
+        order = np.lexsort((M, key))
         passing = bool(ok.any())
         chosen: list[int] = []
         shape = (len(a), len(b))
