@@ -496,7 +496,9 @@ def main() -> None:
     omega = band["objective"]["omega"]
     band["objective"] = {"name": "efficiency_band", "omega_lo": omega / 5, "omega_hi": omega}
     results["band_scaling_s"] = band_scaling(band)
-    results["tracking_scaling_s"] = {str(l): timed_tune(tracking(l))[0] for l in (10, 30, 100, 300)}
+    results["tracking_scaling_s"] = {  # warm: the median of three after a first run
+        str(l): latency([tracking(l)] * 3)["median_s"] for l in (10, 30, 100, 300)
+    }
     results["http"] = http(drives[: max(8, n // 2)], workers=2)
     results["throughput"] = throughput(small * (5 if args.quick else 10), dask=True)
     results["throughput_default_options"] = throughput(drives * 2, dask=False)
