@@ -14,8 +14,9 @@ from hypothesis import strategies as st
 from scipy import signal
 
 from tests.examples import TRACKING
-from tuner.models import AnalyzeRequest, TuneRequest
+from tuner.models import MAX_SAMPLES, AnalyzeRequest, DigitalTrackingSystem, TuneRequest
 from tuner.systems import tracking as tr
+from tuner.tracking_tuning import default_horizon
 from tuner.tuning import analyze, tune
 
 PLANT = tr.Plant((1.0,), tuple(np.polymul([0.1, 1.0], [0.02, 1.0])), 0.02, 30)
@@ -269,3 +270,26 @@ def test_no_K_of_a_dense_scan_beats_the_tuned_one(
         best = min(best, float(value))
     assert math.isfinite(best)
     assert r.objective.value is not None and r.objective.value <= best * (1 + 1e-9)
+
+
+def test_the_time_budget_ends_the_search_with_status_timeout() -> None:
+    r = tune(
+        TuneRequest.model_validate(
+            {
+                "system": TRACKING | {"l": 300, "feedforward": "velocity"},
+                "objective": {"name": "tracking_error", "reference": {"type": "ramp"}},
+                "options": {"max_wall_time": 0.05, "series": False},
+            }
+        )
+    )
+    assert r.status == "timeout" and not r.gains and "0.05 s" in r.message
+
+
+def test_the_default_horizon_is_at_most_max_samples_periods() -> None:
+    """A lag of 9e5 periods would ask for 100·9e5 periods of simulation: capped."""
+    system = DigitalTrackingSystem.model_validate(
+        {"type": "digital_tracking", "T": 0.001, "l": 2, "T1": 900.0}
+    )
+    assert default_horizon(system) == MAX_SAMPLES * 0.001
+    small = DigitalTrackingSystem.model_validate(TRACKING)
+    assert default_horizon(small) == pytest.approx(100 * (30 * 0.02 + 0.02 + 0.12))

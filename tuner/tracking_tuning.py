@@ -15,6 +15,7 @@ from scipy.optimize import brentq, minimize_scalar
 
 from tuner import feedforward
 from tuner.models import (
+    MAX_SAMPLES,
     AnalyzeRequest,
     AnalyzeResult,
     ConstraintReport,
@@ -26,6 +27,7 @@ from tuner.models import (
     Pole,
     Reference,
     SolverStats,
+    Status,
     TrackingAnalysis,
     TrackingMetrics,
     TrackingObjective,
@@ -49,9 +51,10 @@ def plant_of(system: DigitalTrackingSystem) -> tr.Plant:
 
 
 def default_horizon(system: DigitalTrackingSystem) -> float:
-    """100*(tau + T + q1): many times the loop's own delay and lags."""
+    """100*(tau + T + q1): many times the loop's own delay and lags, but at most
+    MAX_SAMPLES periods (a lag a million periods long would otherwise ask for 10^8)."""
     plant = plant_of(system)
-    return 100.0 * (plant.tau + plant.T + plant.q1)
+    return min(100.0 * (plant.tau + plant.T + plant.q1), MAX_SAMPLES * plant.T)
 
 
 def _filter(
@@ -239,6 +242,10 @@ def analyze(request: AnalyzeRequest, system: DigitalTrackingSystem) -> AnalyzeRe
     )
 
 
+class _OutOfTimeError(Exception):
+    """options.max_wall_time ran out during the search."""
+
+
 class _Search:
     """The objective and the worst relative constraint violation as functions of K, each
     computed only when asked for (an inadmissible K needs no simulation of its objective)."""
@@ -255,11 +262,17 @@ class _Search:
         self.violations: dict[float, float] = {}
         self.least_M = math.inf  # over every K tried, for the infeasibility message
         self.least_overshoot = math.inf
+        self.deadline = time.monotonic() + request.options.max_wall_time
+
+    def _in_time(self) -> None:
+        if time.monotonic() >= self.deadline:
+            raise _OutOfTimeError
 
     def filter(self, K: float) -> tuple[float, float] | None:
         """The article's filter at K, or the optimal one (None if no filter meets the
         constraints)."""
         if K not in self.filters:
+            self._in_time()
             if self.system.feedforward != "optimised":
                 self.filters[K] = tr.feedforward(self.system.feedforward, self.plant, K)
             else:
@@ -282,6 +295,7 @@ class _Search:
     def objective(self, K: float) -> float:
         c = self.filter(K)
         if K not in self.objectives:
+            self._in_time()
             o = self.objective_spec
             response = tr.simulate(
                 self.plant, K, c or (0.0, 0.0), o.reference.type, o.reference.size, self.horizon
@@ -325,9 +339,17 @@ def tune(request: TuneRequest, system: DigitalTrackingSystem) -> TuneResult:
             f"/ΔA_min = {K_cr / c.gain_margin_min:.6g}" if c.gain_margin_min else ""
         )
     best = None
+    verdict: Status = "infeasible"  # of a search that finds no K
     if not reason:
-        best = _best_K(search, K_lo, K_hi)
-        if best is None:
+        try:
+            best = _best_K(search, K_lo, K_hi)
+        except _OutOfTimeError:
+            verdict = "timeout"
+            reason = (
+                f"the time budget of {request.options.max_wall_time:g} s ran out after "
+                f"{len(search.filters)} values of K"
+            )
+        if best is None and verdict != "timeout":
             span = f"for every K in [{K_lo:.6g}, {K_hi:.6g}]"
             M_d = m_d_of(c)
             if search.least_M > M_d:
@@ -341,7 +363,11 @@ def tune(request: TuneRequest, system: DigitalTrackingSystem) -> TuneResult:
                 reason = f"no filter meets M <= M_d and the overshoot limit {span}"
     M_d = m_d_of(c)
     paper_K = tr.paper_values(plant, M_d)["K_max_eq15"]
-    paper = _paper_result(request, system, plant, search, paper_K, bounds, K_cr)
+    paper = (
+        None
+        if verdict == "timeout"
+        else _paper_result(request, system, plant, search, paper_K, bounds, K_cr)
+    )
     stats = dict(  # a "start" here is one K evaluated, scan and refinement together
         starts=len(search.filters),
         starts_converged=len(search.filters),
@@ -351,7 +377,7 @@ def tune(request: TuneRequest, system: DigitalTrackingSystem) -> TuneResult:
         solve_time=time.perf_counter() - t_start,
     )
     if best is None:
-        return no_gains(system.type, "infeasible", reason, paper, stats)
+        return no_gains(system.type, verdict, reason, paper, stats)
     K = best
     value, filt = search.objective(K), search.filter(K)
     assert filt is not None
