@@ -40,7 +40,8 @@ CREATE TABLE IF NOT EXISTS jobs (
     body_hash TEXT NOT NULL,
     size INTEGER NOT NULL,
     created REAL NOT NULL,
-    cancelled INTEGER NOT NULL DEFAULT 0
+    cancelled INTEGER NOT NULL DEFAULT 0,
+    owner TEXT  -- the digest of the API key that submitted it (NULL: open service)
 );
 CREATE TABLE IF NOT EXISTS items (
     job_id TEXT NOT NULL REFERENCES jobs(id),
@@ -103,6 +104,9 @@ class Store:
         self.db.execute("PRAGMA synchronous = FULL")
         self.db.execute("PRAGMA foreign_keys = ON")
         self.db.executescript(SCHEMA)
+        columns = {row[1] for row in self.db.execute("PRAGMA table_info(jobs)")}
+        if "owner" not in columns:  # a store from before API keys: its jobs have no owner
+            self.db.execute("ALTER TABLE jobs ADD COLUMN owner TEXT")
 
     @contextmanager
     def _transaction(self) -> Iterator[sqlite3.Connection]:
@@ -115,11 +119,18 @@ class Store:
         self.db.execute("COMMIT")
 
     def submit(
-        self, requests: list[str], body: Any, idempotency_key: str | None
+        self,
+        requests: list[str],
+        body: Any,
+        idempotency_key: str | None,
+        owner: str | None = None,
     ) -> tuple[str, bool]:
         """(job id, created): a repeated key with the same body gives the same job; with
-        another body, KeyError."""
+        another body, KeyError. Idempotency keys are the owner's own: another owner's same
+        key is another job."""
         digest = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+        if idempotency_key is not None and owner is not None:
+            idempotency_key = f"{owner}/{idempotency_key}"
         with self._transaction() as db:
             if idempotency_key is not None:
                 row = db.execute(
@@ -131,9 +142,9 @@ class Store:
                     return str(row[0]), False
             job_id = uuid.uuid4().hex
             db.execute(
-                "INSERT INTO jobs (id, idempotency_key, body_hash, size, created) "
-                "VALUES (?, ?, ?, ?, ?)",
-                (job_id, idempotency_key, digest, len(requests), time.time()),
+                "INSERT INTO jobs (id, idempotency_key, body_hash, size, created, owner) "
+                "VALUES (?, ?, ?, ?, ?, ?)",
+                (job_id, idempotency_key, digest, len(requests), time.time(), owner),
             )
             db.executemany(
                 "INSERT INTO items (job_id, idx, request, state) VALUES (?, ?, ?, 'queued')",
@@ -141,9 +152,11 @@ class Store:
             )
         return job_id, True
 
-    def status(self, job_id: str) -> JobStatus | None:
+    def status(self, job_id: str, owner: str | None = None) -> JobStatus | None:
+        """None when there is no such job of this owner."""
         row = self.db.execute(
-            "SELECT size, created, cancelled FROM jobs WHERE id = ?", (job_id,)
+            "SELECT size, created, cancelled FROM jobs WHERE id = ? AND owner IS ?",
+            (job_id, owner),
         ).fetchone()
         if row is None:
             return None
@@ -168,15 +181,19 @@ class Store:
             (job_id, offset, limit),
         ).fetchall()
 
-    def cancel(self, job_id: str) -> bool:
+    def cancel(self, job_id: str, owner: str | None = None) -> bool:
         with self._transaction() as db:
-            found = db.execute("UPDATE jobs SET cancelled = 1 WHERE id = ?", (job_id,)).rowcount
+            found = db.execute(
+                "UPDATE jobs SET cancelled = 1 WHERE id = ? AND owner IS ?", (job_id, owner)
+            ).rowcount
+            if not found:
+                return False
             db.execute(
                 "UPDATE items SET state = 'cancelled', finished = ? "
                 "WHERE job_id = ? AND state = 'queued'",
                 (time.time(), job_id),
             )
-        return bool(found)
+        return True
 
     def claim(self, worker: str) -> Claim | None:
         """The oldest queued item, now running under this worker (None: the queue is empty)."""
