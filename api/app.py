@@ -2,35 +2,77 @@
 
 from __future__ import annotations
 
+import logging
 import os
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
 
-from fastapi import FastAPI, Request, Response
+from fastapi import Depends, FastAPI, HTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 import tuner
+from api.auth import owner
 from api.problems import install_handlers, problem_response
 from api.routes import analyze, health, jobs, region, tune
+from api.settings import Settings
 from tuner.dask_runner import DaskDispatcher
 from tuner.store import default_data_dir
 from tuner.workers import Supervisor
 
-__all__ = ["MAX_BODY_BYTES", "app", "create_app"]
+__all__ = ["app", "create_app"]
 
-MAX_BODY_BYTES = 1_000_000
+log = logging.getLogger("tuner.api")
+
+
+class _BodyLimit:
+    """413 for a body over the limit, declared (Content-Length) or streamed (chunked)."""
+
+    def __init__(self, app: ASGIApp, limit: int) -> None:
+        self.app, self.limit = app, limit
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        detail = f"the body may have at most {self.limit} bytes"
+        length = dict(scope["headers"]).get(b"content-length")
+        if length is not None and (not length.isdigit() or int(length) > self.limit):
+            await problem_response(413, "Request too large", detail)(scope, receive, send)
+            return
+        seen = 0
+
+        async def counted() -> Message:
+            nonlocal seen
+            message = await receive()
+            seen += len(message.get("body", b""))
+            if seen > self.limit:  # read by the route: its handlers answer the problem
+                raise HTTPException(413, detail)
+            return message
+
+        await self.app(scope, counted, send)
 
 
 def create_app(
-    data_dir: Path | None = None, workers: int | None = None, dask: str | None = None
+    data_dir: Path | None = None,
+    workers: int | None = None,
+    dask: str | None = None,
+    settings: Settings | None = None,
 ) -> FastAPI:
     """The API; the job store lives in ``data_dir`` (default: $TUNER_DATA_DIR or
     ~/.local/share/tuner) and ``workers`` local processes run its items (default:
     $TUNER_WORKERS or one per core; 0: none) — or, with the address of a Dask scheduler
-    (``dask``, else $TUNER_DASK_SCHEDULER), that cluster does."""
+    (``dask``, else $TUNER_DASK_SCHEDULER), that cluster does. Limits and API keys:
+    ``settings`` (default: from the environment, see api.settings)."""
+    settings = settings or Settings.from_env()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        if not settings.api_keys:
+            log.warning(
+                "no API keys configured (TUNER_API_KEYS, TUNER_API_KEYS_FILE): the service "
+                "is open to anyone who can reach it; serve it on loopback only"
+            )
         count = (
             workers
             if workers is not None
@@ -57,21 +99,12 @@ def create_app(
         lifespan=lifespan,
     )
     app.state.data_dir = data_dir or default_data_dir()
+    app.state.settings = settings
     install_handlers(app)
-
-    @app.middleware("http")
-    async def limit_body(
-        request: Request, call_next: Callable[[Request], Awaitable[Response]]
-    ) -> Response:
-        length = request.headers.get("content-length")
-        if length is not None and (not length.isdigit() or int(length) > MAX_BODY_BYTES):
-            return problem_response(
-                413, "Request too large", f"the body may have at most {MAX_BODY_BYTES} bytes"
-            )
-        return await call_next(request)
-
-    for module in (health, tune, analyze, region, jobs):
-        app.include_router(module.router)
+    app.add_middleware(_BodyLimit, limit=settings.max_body_bytes)
+    app.include_router(health.router)  # open: a liveness probe needs no key
+    for module in (tune, analyze, region, jobs):
+        app.include_router(module.router, dependencies=[Depends(owner)])
     return app
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from http import HTTPStatus
 from typing import Any, cast
 
 import numpy as np
@@ -12,7 +13,16 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
 from starlette.exceptions import HTTPException
 
-__all__ = ["FieldError", "Problem", "install_handlers", "problem_response"]
+__all__ = [
+    "JOB_RESPONSES",
+    "PROBLEM_RESPONSES",
+    "SYNC_RESPONSES",
+    "FieldError",
+    "Problem",
+    "install_handlers",
+    "problem_doc",
+    "problem_response",
+]
 
 MEDIA_TYPE = "application/problem+json"
 log = logging.getLogger("tuner.api")
@@ -93,7 +103,11 @@ async def _validation(_: Request, exc: Exception) -> JSONResponse:
 
 async def _http(_: Request, exc: Exception) -> JSONResponse:
     http = cast(HTTPException, exc)
-    return problem_response(http.status_code, str(http.detail), str(http.detail))
+    response = problem_response(
+        http.status_code, HTTPStatus(http.status_code).phrase, str(http.detail)
+    )
+    response.headers.update(http.headers or {})
+    return response
 
 
 async def _numerical(_: Request, exc: Exception) -> JSONResponse:
@@ -126,7 +140,17 @@ def install_handlers(app: FastAPI) -> None:
     app.add_exception_handler(Exception, _unexpected)
 
 
+def problem_doc(description: str) -> dict[str, Any]:
+    return {"model": Problem, "content": {MEDIA_TYPE: {}}, "description": description}
+
+
 PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
-    422: {"model": Problem, "content": {MEDIA_TYPE: {}}, "description": "Invalid request"},
-    413: {"model": Problem, "content": {MEDIA_TYPE: {}}, "description": "Request too large"},
+    401: problem_doc("No valid API key (when the service has keys)"),
+    413: problem_doc("Request too large"),
+    422: problem_doc("Invalid request"),
 }
+SYNC_RESPONSES = {
+    **PROBLEM_RESPONSES,
+    504: problem_doc("No answer within the synchronous deadline"),
+}
+JOB_RESPONSES = {**PROBLEM_RESPONSES, 404: problem_doc("No such job of this API key")}

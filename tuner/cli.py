@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import json
+import socket
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -46,9 +48,27 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "serve":
         import uvicorn
 
-        from api.app import create_app
+        from api.settings import Settings
 
-        app = create_app(data_dir=args.data_dir, workers=args.workers, dask=args.dask)
+        try:
+            settings = Settings.from_env()
+        except ValueError as exc:
+            sys.stderr.write(f"tuner serve: {exc}\n")
+            return 2
+        try:
+            loopback = ipaddress.ip_address(socket.gethostbyname(args.host)).is_loopback
+        except OSError as exc:
+            sys.stderr.write(f"tuner serve: cannot resolve --host {args.host}: {exc}\n")
+            return 2
+        if not settings.api_keys and not loopback:
+            sys.stderr.write(
+                f"tuner serve: refusing to serve on {args.host} without API keys; set "
+                "TUNER_API_KEYS or TUNER_API_KEYS_FILE, or serve on 127.0.0.1\n"
+            )
+            return 2
+        from api.app import create_app  # after the check: api.app builds an app on import
+
+        app = create_app(args.data_dir, args.workers, args.dask, settings)
         uvicorn.run(app, host=args.host, port=args.port)
         return 0
     if args.command == "openapi":

@@ -7,7 +7,8 @@
         job.wait(progress=True)
         items = job.results()
 
-Results are the server's own models (``tuner.models``). Problem-details errors become typed
+The API key (for a service that has keys) is ``api_key=`` or $TUNER_API_KEY. Results are the
+server's own models (``tuner.models``). Problem-details errors become typed
 exceptions. Calls are retried with capped exponential backoff (or the server's
 Retry-After) on connection errors, 429 and 503, but not on timeouts (the server may still be
 solving). Every call is safe to repeat: tune and analyze are pure, and a submission carries
@@ -17,6 +18,7 @@ an Idempotency-Key generated here.
 from __future__ import annotations
 
 import asyncio
+import os
 import sys
 import time
 import uuid
@@ -40,6 +42,7 @@ from tuner.models import (
 __all__ = [
     "AsyncClient",
     "AsyncJob",
+    "AuthenticationError",
     "BadRequestError",
     "Client",
     "ConflictError",
@@ -73,8 +76,12 @@ class BadRequestError(TunerError):
     """422 (or another 4xx): the request is invalid; ``problem['errors']`` says where."""
 
 
+class AuthenticationError(TunerError):
+    """401: the service has API keys and this client sent none or another one."""
+
+
 class NotFoundError(TunerError):
-    """404: no such job."""
+    """404: no such job (of this API key)."""
 
 
 class ConflictError(TunerError):
@@ -96,14 +103,19 @@ def _raise_for(response: httpx.Response) -> None:
         problem = response.json()
     except ValueError:
         problem = {"title": response.reason_phrase, "detail": response.text[:500]}
-    kind: type[TunerError] = {404: NotFoundError, 409: ConflictError}.get(
-        response.status_code, BadRequestError
-    )
+    kinds = {401: AuthenticationError, 404: NotFoundError, 409: ConflictError}
+    kind: type[TunerError] = kinds.get(response.status_code, BadRequestError)
     if response.status_code in RETRY_STATUS:
         kind = UnavailableError
     elif response.status_code >= 500:
         kind = ServerError
     raise kind(response.status_code, problem)
+
+
+def _auth(api_key: str | None) -> dict[str, str]:
+    """The Authorization header of the key given, else of $TUNER_API_KEY (none if unset)."""
+    key = api_key or os.environ.get("TUNER_API_KEY")
+    return {"Authorization": f"Bearer {key}"} if key else {}
 
 
 @dataclass(frozen=True)
@@ -179,9 +191,12 @@ class Client:
         retries: int = 4,
         backoff: float = 0.25,
         max_backoff: float = 5.0,
+        api_key: str | None = None,
         transport: httpx.BaseTransport | None = None,
     ) -> None:
-        self.http = httpx.Client(base_url=base_url, timeout=timeout, transport=transport)
+        self.http = httpx.Client(
+            base_url=base_url, timeout=timeout, transport=transport, headers=_auth(api_key)
+        )
         self.retry = _Retry(retries, backoff, max_backoff)
 
     def __enter__(self) -> Client:
@@ -297,9 +312,12 @@ class AsyncClient:
         retries: int = 4,
         backoff: float = 0.25,
         max_backoff: float = 5.0,
+        api_key: str | None = None,
         transport: httpx.AsyncBaseTransport | None = None,
     ) -> None:
-        self.http = httpx.AsyncClient(base_url=base_url, timeout=timeout, transport=transport)
+        self.http = httpx.AsyncClient(
+            base_url=base_url, timeout=timeout, transport=transport, headers=_auth(api_key)
+        )
         self.retry = _Retry(retries, backoff, max_backoff)
 
     async def __aenter__(self) -> AsyncClient:

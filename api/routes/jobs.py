@@ -6,10 +6,11 @@ import asyncio
 import json
 from collections.abc import AsyncIterator
 
-from fastapi import APIRouter, Header, HTTPException, Query, Request, Response
-from fastapi.responses import StreamingResponse
+from fastapi import APIRouter, Depends, Header, HTTPException, Query, Request, Response
+from fastapi.responses import JSONResponse, StreamingResponse
 
-from api.problems import PROBLEM_RESPONSES
+from api.auth import owner
+from api.problems import JOB_RESPONSES, PROBLEM_RESPONSES, FieldError, problem_doc, problem_response
 from tuner.models import JobInfo, JobItem, JobRequest, JobResults
 from tuner.store import Store
 
@@ -30,8 +31,9 @@ def _store(request: Request) -> Store:
     return store
 
 
-def _info(store: Store, job_id: str) -> JobInfo:
-    status = store.status(job_id)
+def _info(store: Store, job_id: str, who: str | None) -> JobInfo:
+    """The job of this owner (another owner's job is as absent as a missing one)."""
+    status = store.status(job_id, who)
     if status is None:
         raise HTTPException(404, f"no job {job_id}")
     finished = status.counts["done"] + status.counts["failed"] + status.counts["cancelled"]
@@ -51,30 +53,41 @@ def _info(store: Store, job_id: str) -> JobInfo:
     "/v1/jobs",
     status_code=202,
     response_model=JobInfo,
-    responses={**PROBLEM_RESPONSES, 409: {"description": "Idempotency-Key reused"}},
+    responses={**PROBLEM_RESPONSES, 409: problem_doc("Idempotency-Key reused with another body")},
 )
 async def submit(
     body: JobRequest,
     request: Request,
     response: Response,
     idempotency_key: str | None = Header(None, max_length=200),
-) -> JobInfo:
+    who: str | None = Depends(owner),
+) -> JobInfo | JSONResponse:
     """Queue a list of tune requests, or the Cartesian product of a sweep. With an
     Idempotency-Key, the same submission again returns the same job (200)."""
     store = _store(request)
-    items = [r.model_dump_json() for r in body.expand()]
+    requests = body.expand()
+    limit: int = request.app.state.settings.max_job_items
+    if len(requests) > limit:
+        where = "body.requests" if body.requests is not None else "body.sweep"
+        detail = f"the job has {len(requests)} items; this service takes at most {limit}"
+        return problem_response(
+            422, "Invalid request", detail, [FieldError(path=where, message=detail, type="limit")]
+        )
+    items = [r.model_dump_json() for r in requests]
     try:
-        job_id, created = store.submit(items, body.model_dump(mode="json"), idempotency_key)
+        job_id, created = store.submit(
+            items, body.model_dump(mode="json"), idempotency_key, owner=who
+        )
     except KeyError:
         raise HTTPException(409, "this Idempotency-Key was used with a different body") from None
     if not created:
         response.status_code = 200
-    return _info(store, job_id)
+    return _info(store, job_id, who)
 
 
-@router.get("/v1/jobs/{job_id}", response_model=JobInfo, responses=PROBLEM_RESPONSES)
-async def status(job_id: str, request: Request) -> JobInfo:
-    return _info(_store(request), job_id)
+@router.get("/v1/jobs/{job_id}", response_model=JobInfo, responses=JOB_RESPONSES)
+async def status(job_id: str, request: Request, who: str | None = Depends(owner)) -> JobInfo:
+    return _info(_store(request), job_id, who)
 
 
 def _items(store: Store, job_id: str, offset: int, limit: int) -> list[JobItem]:
@@ -92,18 +105,19 @@ def _items(store: Store, job_id: str, offset: int, limit: int) -> list[JobItem]:
 @router.get(
     "/v1/jobs/{job_id}/results",
     response_model=JobResults,
-    responses={**PROBLEM_RESPONSES, 200: {"content": {NDJSON: {}}}},
+    responses={**JOB_RESPONSES, 200: {"content": {NDJSON: {}}}},
 )
 async def results(
     job_id: str,
     request: Request,
     offset: int = Query(0, ge=0),
     limit: int = Query(100, ge=1, le=PAGE_MAX),
+    who: str | None = Depends(owner),
 ) -> JobResults | StreamingResponse:
     """The items in submission order, a page at a time; with ``Accept: application/x-ndjson``
     every item from ``offset`` on, one JSON object a line."""
     store = _store(request)
-    info = _info(store, job_id)
+    info = _info(store, job_id, who)
     if NDJSON in request.headers.get("accept", ""):
 
         async def lines() -> AsyncIterator[str]:
@@ -121,10 +135,10 @@ async def results(
     return JobResults(items=page, next_offset=end if end < info.size else None)
 
 
-@router.delete("/v1/jobs/{job_id}", response_model=JobInfo, responses=PROBLEM_RESPONSES)
-async def cancel(job_id: str, request: Request) -> JobInfo:
+@router.delete("/v1/jobs/{job_id}", response_model=JobInfo, responses=JOB_RESPONSES)
+async def cancel(job_id: str, request: Request, who: str | None = Depends(owner)) -> JobInfo:
     """Cancel: queued items are not run; finished ones stay."""
     store = _store(request)
-    if not store.cancel(job_id):
+    if not store.cancel(job_id, who):
         raise HTTPException(404, f"no job {job_id}")
-    return _info(store, job_id)
+    return _info(store, job_id, who)

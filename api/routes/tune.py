@@ -2,23 +2,35 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter
-from starlette.concurrency import run_in_threadpool
+from fastapi import APIRouter, Request
 
 import tuner
-from api.problems import PROBLEM_RESPONSES
+from api.deadline import within_deadline
+from api.problems import SYNC_RESPONSES
 from tuner.models import TuneRequest, TuneResult
 
 __all__ = ["router"]
 
 router = APIRouter()
+JOBS_HINT = "submit it as a job (POST /v1/jobs), where options.max_wall_time applies in full"
 
 
-@router.post("/v1/tune", response_model=TuneResult, responses=PROBLEM_RESPONSES)
-async def tune(request: TuneRequest) -> TuneResult:
+@router.post("/v1/tune", response_model=TuneResult, responses=SYNC_RESPONSES)
+async def tune(body: TuneRequest, request: Request) -> TuneResult:
     """Optimal gains with their independent verification.
 
     An impossible problem is not an error: it answers 200 with status "infeasible" and the
-    reason. The solve runs off the event loop, so /v1/health stays responsive.
+    reason. The search gets at most half the synchronous deadline (the rest is for the
+    verification); a longer options.max_wall_time is cut to it, and a search that then runs
+    out answers "timeout" pointing to the jobs API. No answer within the deadline: 504.
     """
-    return await run_in_threadpool(tuner.tune, request)
+    deadline: float = request.app.state.settings.sync_deadline
+    budget = min(body.options.max_wall_time, deadline / 2)
+    capped = body.model_copy(
+        update={"options": body.options.model_copy(update={"max_wall_time": budget})}
+    )
+    result = await within_deadline(request, tuner.tune, capped, JOBS_HINT)
+    if result.status == "timeout" and budget < body.options.max_wall_time:
+        message = f"{result.message}; a synchronous search gets at most {budget:g} s: {JOBS_HINT}"
+        result = result.model_copy(update={"message": message})
+    return result

@@ -1,0 +1,174 @@
+"""Operating the service: API keys and job ownership, the configured limits, the synchronous
+deadline and the settings from the environment."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from api.app import create_app
+from api.settings import Settings
+from tests.api.servers import serving
+from tests.examples import TRACKING
+from tuner.client import AuthenticationError, Client
+
+DRIVE = {
+    "system": {"type": "drive", "tau": 0.05, "tau_m": 0.5, "r_over_s": 0.3},
+    "objective": {"name": "efficiency", "omega": 2.0},
+    "constraints": {"M_d": 1.5},
+    "options": {"series": False, "starts": 1},
+}
+ALPHA, BETA = {"Authorization": "Bearer alpha-key"}, {"Authorization": "Bearer beta-key"}
+
+
+@pytest.fixture(scope="module")
+def keyed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    settings = Settings(api_keys=frozenset({"alpha-key", "beta-key"}), max_job_items=3)
+    app = create_app(tmp_path_factory.mktemp("keyed"), workers=0, settings=settings)
+    with serving(app) as url:
+        yield url
+
+
+ENDPOINTS = [
+    ("POST", "/v1/tune", DRIVE),
+    ("POST", "/v1/analyze", {"system": DRIVE["system"], "gains": {"k": 1.0, "k1": 0.1}}),
+    ("POST", "/v1/stability-region", {"system": DRIVE["system"]}),
+    ("POST", "/v1/jobs", {"requests": [DRIVE]}),
+    ("GET", "/v1/jobs/0123", None),
+    ("GET", "/v1/jobs/0123/results", None),
+    ("DELETE", "/v1/jobs/0123", None),
+]
+
+
+@pytest.mark.parametrize(("method", "path", "body"), ENDPOINTS)
+@pytest.mark.parametrize("headers", [{}, {"Authorization": "Bearer wrong"}, {"X-Key": "alpha"}])
+def test_every_endpoint_but_health_needs_a_key(
+    keyed: str, method: str, path: str, body: Any, headers: dict[str, str]
+) -> None:
+    r = httpx.request(method, keyed + path, json=body, headers=headers, timeout=60)
+    assert r.status_code == 401, r.text
+    assert r.headers["www-authenticate"] == "Bearer"
+    assert r.headers["content-type"] == "application/problem+json"
+    assert "Authorization: Bearer" in r.json()["detail"]
+
+
+def test_health_is_open_and_a_key_opens_the_rest(keyed: str) -> None:
+    assert httpx.get(keyed + "/v1/health").status_code == 200
+    r = httpx.post(keyed + "/v1/tune", json=DRIVE, headers=ALPHA, timeout=60)
+    assert r.status_code == 200 and r.json()["status"] == "optimal"
+
+
+def test_a_job_is_visible_only_to_the_key_that_created_it(keyed: str) -> None:
+    key = {"Idempotency-Key": "same-key"}
+    job = httpx.post(keyed + "/v1/jobs", json={"requests": [DRIVE]}, headers=ALPHA | key)
+    assert job.status_code == 202
+    url = f"{keyed}/v1/jobs/{job.json()['id']}"
+    for method, path in (("GET", ""), ("GET", "/results"), ("DELETE", "")):
+        assert httpx.request(method, url + path, headers=BETA).status_code == 404
+        assert httpx.request(method, url + path, headers=ALPHA).status_code == 200
+    # the same Idempotency-Key from another key is that key's own, new job
+    other = httpx.post(keyed + "/v1/jobs", json={"requests": [DRIVE]}, headers=BETA | key)
+    assert other.status_code == 202 and other.json()["id"] != job.json()["id"]
+    again = httpx.post(keyed + "/v1/jobs", json={"requests": [DRIVE]}, headers=ALPHA | key)
+    assert again.status_code == 200 and again.json()["id"] == job.json()["id"]
+
+
+def test_the_client_sends_its_key(keyed: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    with Client(keyed, api_key="beta-key") as c:
+        assert c.tune(DRIVE).status == "optimal"
+    monkeypatch.setenv("TUNER_API_KEY", "alpha-key")
+    with Client(keyed) as c:
+        assert c.tune(DRIVE).status == "optimal"
+    monkeypatch.delenv("TUNER_API_KEY")
+    with Client(keyed, retries=0) as c, pytest.raises(AuthenticationError):
+        c.tune(DRIVE)
+
+
+def test_the_configured_job_size_is_a_422_naming_the_limit(keyed: str) -> None:
+    r = httpx.post(keyed + "/v1/jobs", json={"requests": [DRIVE] * 4}, headers=ALPHA)
+    assert r.status_code == 422
+    assert "at most 3" in r.json()["detail"]
+    assert r.json()["errors"][0]["path"] == "body.requests"
+    sweep = {"base": DRIVE, "vary": {"system.tau": [0.02, 0.03], "constraints.M_d": [1.2, 1.5]}}
+    r = httpx.post(keyed + "/v1/jobs", json={"sweep": sweep}, headers=ALPHA)
+    assert r.status_code == 422 and r.json()["errors"][0]["path"] == "body.sweep"
+
+
+def test_a_streamed_body_over_the_limit_is_413(tmp_path: Path) -> None:
+    app = create_app(tmp_path, workers=0, settings=Settings(max_body_bytes=10_000))
+
+    def chunks() -> Iterator[bytes]:  # no Content-Length: chunked transfer encoding
+        yield b'{"system": {"type": "drive", "tau": 0.05, "pad": "'
+        for _ in range(100):
+            yield b"x" * 1000
+        yield b'"}}'
+
+    with serving(app) as url:
+        r = httpx.post(url + "/v1/tune", content=chunks(), timeout=60)
+        assert r.status_code == 413 and "at most 10000 bytes" in r.json()["detail"]
+        small = httpx.post(url + "/v1/tune", content=iter([b"{}"]), timeout=60)
+        assert small.status_code == 422  # a small chunked body is read as usual
+
+
+def test_the_synchronous_deadline(tmp_path: Path) -> None:
+    """Half the deadline for the search (then "timeout", pointing to the jobs API); no
+    answer at all within the deadline: 504, with what to do instead."""
+    slow = {
+        "system": TRACKING | {"l": 1000, "feedforward": "velocity"},
+        "objective": {"name": "tracking_error", "reference": {"type": "ramp"}},
+        "options": {"max_wall_time": 60, "series": False},
+    }
+    with serving(create_app(tmp_path, workers=0, settings=Settings(sync_deadline=4.0))) as url:
+        r = httpx.post(url + "/v1/tune", json=slow, timeout=60)
+        assert r.status_code == 200, r.text
+        assert r.json()["status"] == "timeout" and "POST /v1/jobs" in r.json()["message"]
+        assert "at most 2 s" in r.json()["message"]
+    with serving(create_app(tmp_path, workers=0, settings=Settings(sync_deadline=0.5))) as url:
+        analysis = {"system": slow["system"], "gains": {"K": 0.01}, "horizon": 3000.0}
+        r = httpx.post(url + "/v1/analyze", json=analysis, timeout=60)
+        assert r.status_code == 504, r.text
+        assert "deadline of 0.5 s" in r.json()["detail"]
+        assert httpx.get(url + "/v1/health").status_code == 200
+
+
+def test_an_open_service_says_so_at_start(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level(logging.WARNING, logger="tuner.api"):
+        with serving(create_app(tmp_path, workers=0, settings=Settings())):
+            pass
+        assert "no API keys configured" in caplog.text
+        caplog.clear()
+        keyed = Settings(api_keys=frozenset({"k"}))
+        with serving(create_app(tmp_path, workers=0, settings=keyed)):
+            pass
+        assert "no API keys" not in caplog.text
+
+
+def test_settings_from_the_environment(tmp_path: Path) -> None:
+    keys = tmp_path / "keys"
+    keys.write_text("# one key a line\nfile-key\n\n  other-key  # the ops team\n")
+    s = Settings.from_env(
+        {
+            "TUNER_API_KEYS": "a, b,,",
+            "TUNER_API_KEYS_FILE": str(keys),
+            "TUNER_MAX_BODY_BYTES": "5000",
+            "TUNER_MAX_JOB_ITEMS": "50",
+            "TUNER_SYNC_DEADLINE": "2.5",
+        }
+    )
+    assert s.api_keys == {"a", "b", "file-key", "other-key"}
+    assert (s.max_body_bytes, s.max_job_items, s.sync_deadline) == (5000, 50, 2.5)
+    assert Settings.from_env({}) == Settings()
+    for name, value, says in [
+        ("TUNER_SYNC_DEADLINE", "soon", "is not a number"),
+        ("TUNER_MAX_JOB_ITEMS", "20000", "must be in (0, 10000]"),
+        ("TUNER_MAX_BODY_BYTES", "-1", "must be in"),
+        ("TUNER_API_KEYS_FILE", str(tmp_path / "missing"), "cannot read"),
+    ]:
+        with pytest.raises(ValueError, match=name) as err:
+            Settings.from_env({name: value})
+        assert says in str(err.value)
