@@ -12,6 +12,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
 from starlette.exceptions import HTTPException
+from starlette.routing import Match, Route
 
 __all__ = [
     "JOB_RESPONSES",
@@ -56,17 +57,23 @@ def problem_response(
 def _user_path(loc: tuple[Any, ...], body: Any) -> str:
     """The error's location as the user wrote it.
 
-    Pydantic puts the tag of a discriminated union (a system "type" or an objective "name")
-    into the location; walking the request body drops those steps again.
+    Pydantic puts the tag of a discriminated union (a system "type" or an objective "name"),
+    or the branch of another union ("list[...]", "none"), into the location; walking the
+    request body drops those steps again.
     """
     parts = [str(loc[0])] if loc else []
     node = body
     for step in loc[1:]:
-        if (
+        tag = (
             isinstance(node, dict)
             and step not in node
-            and step in (node.get("type"), node.get("name"))
-        ):
+            and step
+            in (
+                node.get("type"),
+                node.get("name"),
+            )
+        )
+        if tag or (isinstance(node, list) and not isinstance(step, int)):
             continue
         parts.append(str(step))
         node = (
@@ -83,13 +90,20 @@ def _user_path(loc: tuple[Any, ...], body: Any) -> str:
 
 def _field_errors(exc: RequestValidationError) -> list[FieldError]:
     body = getattr(exc, "body", None)
-    return [
+    errors = [
         FieldError(
             path=_user_path(tuple(err.get("loc", ())), body),
             message=str(err.get("msg", "invalid")),
             type=str(err.get("type", "")),
         )
         for err in exc.errors()
+    ]
+    # an optional field that fails reports its "or null" branch too: that one says nothing
+    wrong = [e.path for e in errors if e.type != "none_required"]
+    return [
+        e
+        for e in errors
+        if e.type != "none_required" or not any(w.startswith(e.path) for w in wrong)
     ]
 
 
@@ -101,13 +115,23 @@ async def _validation(_: Request, exc: Exception) -> JSONResponse:
     )
 
 
-async def _http(_: Request, exc: Exception) -> JSONResponse:
+async def _http(request: Request, exc: Exception) -> JSONResponse:
     http = cast(HTTPException, exc)
     response = problem_response(
         http.status_code, HTTPStatus(http.status_code).phrase, str(http.detail)
     )
     response.headers.update(http.headers or {})
+    if http.status_code == 405:  # every method of the path, not only the first route's
+        response.headers["Allow"] = ", ".join(sorted(_methods_of(request)))
     return response
+
+
+def _methods_of(request: Request) -> set[str]:
+    methods: set[str] = set()
+    for route in request.app.router.routes:
+        if isinstance(route, Route) and route.matches(request.scope)[0] != Match.NONE:
+            methods |= route.methods or set()
+    return methods
 
 
 async def _numerical(_: Request, exc: Exception) -> JSONResponse:
@@ -145,6 +169,7 @@ def problem_doc(description: str) -> dict[str, Any]:
 
 
 PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
+    400: problem_doc("The body could not be read (not UTF-8)"),
     401: problem_doc("No valid API key (when the service has keys)"),
     413: problem_doc("Request too large"),
     422: problem_doc("Invalid request"),

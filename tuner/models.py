@@ -11,7 +11,8 @@ import math
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic.json_schema import SkipJsonSchema
 
 __all__ = [
     "AnalyzeRequest",
@@ -59,15 +60,7 @@ __all__ = [
 
 # Limits that keep every computation inside double precision: physical quantities within
 # 18 decades, gains within ±1e12. Requests outside them are rejected (422), not attempted.
-def _at_least_1e_9(value: float) -> float:
-    if value < 1e-9:
-        raise ValueError("must be at least 1e-9")
-    return value
-
-
-Magnitude = Annotated[
-    float, Field(gt=0, le=1e9, allow_inf_nan=False), AfterValidator(_at_least_1e_9)
-]
+Magnitude = Annotated[float, Field(ge=1e-9, le=1e9, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0, le=1e9, allow_inf_nan=False)]
 Gain = Annotated[float, Field(ge=-1e12, le=1e12, allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -77,6 +70,16 @@ Status = Literal["optimal", "infeasible", "failed", "timeout"]
 
 class _Request(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def _tagged(tag: str) -> ConfigDict:
+    """The config of a member of a discriminated union: its tag (which has a default for
+    Python callers) is required in JSON, where the union needs it to choose."""
+
+    def require_tag(schema: dict[str, Any]) -> None:
+        schema["required"] = [tag, *schema.get("required", [])]
+
+    return ConfigDict(extra="forbid", frozen=True, json_schema_extra=require_tag)
 
 
 class _Result(BaseModel):
@@ -94,6 +97,8 @@ class DriveSystem(_Request):
     The optional program amplitude (a, i12, R3) gives q_P0 = a*i12/R3 so that the error
     amplitudes are also reported in the program's units.
     """
+
+    model_config = _tagged("type")
 
     type: Literal["drive"] = "drive"
     tau: Magnitude = Field(description="motor electromagnetic time constant τ, s")
@@ -133,6 +138,8 @@ class UnstableObjectSystem(_Request):
     under two-loop (PD + derivative feedback inside, P outside) or three-loop control (plus
     the integral regulator 1/(T_u*p))."""
 
+    model_config = _tagged("type")
+
     type: Literal["unstable_object"] = "unstable_object"
     a0: Magnitude = Field(description="a0 > 0, s^3")
     a1: Signed = Field(description="a1, s^2")
@@ -165,6 +172,8 @@ class DigitalTrackingSystem(_Request):
     """Seed 003: the continuous part K/(p*(T1*p + 1)*(T2*p + 1)), or K*R(p)/(p*Q(p)), behind
     a zero-order hold of period T, a pure delay of l periods, unity feedback and the
     feed-forward filter phi(z) on the reference."""
+
+    model_config = _tagged("type")
 
     type: Literal["digital_tracking"] = "digital_tracking"
     T: Magnitude = Field(description="sampling period T, s")
@@ -230,12 +239,16 @@ System = Annotated[
 class EfficiencyObjective(_Request):
     """Minimise the efficiency coefficient K_E at one program frequency ω (eq. 15)."""
 
+    model_config = _tagged("name")
+
     name: Literal["efficiency"] = "efficiency"
     omega: Magnitude = Field(description="program frequency ω, rad/s")
 
 
 class BandEfficiencyObjective(_Request):
     """Minimise the largest K_E over the band [omega_lo, omega_hi]."""
+
+    model_config = _tagged("name")
 
     name: Literal["efficiency_band"] = "efficiency_band"
     omega_lo: Magnitude = Field(description="lower end of the band, rad/s")
@@ -252,6 +265,8 @@ class StepErrorObjective(_Request):
     """Minimise an error of the unit step response (unstable object), of e = 1 - x(t)/x(inf):
     "ise", the integral of e^2 (exact, from a Lyapunov equation), or "itae", the integral of
     t*|e| (from the exact step response on a fine grid)."""
+
+    model_config = _tagged("name")
 
     name: Literal["ise", "itae"] = "ise"
 
@@ -287,6 +302,8 @@ class Reference(_Request):
 class TrackingObjective(_Request):
     """Minimise the tracking error of the digital tracking system for a reference: "ise",
     the integral of the squared error over the horizon, or "max", its largest magnitude."""
+
+    model_config = _tagged("name")
 
     name: Literal["tracking_error"] = "tracking_error"
     reference: Reference
@@ -564,15 +581,22 @@ class Sweep(_Request):
 class JobRequest(_Request):
     """A batch: a list of tune requests, or a sweep."""
 
-    requests: list[TuneRequest] | None = Field(None, max_length=MAX_JOB_ITEMS)
-    sweep: Sweep | None = None
+    model_config = ConfigDict(
+        extra="forbid",
+        frozen=True,
+        json_schema_extra={"oneOf": [{"required": ["requests"]}, {"required": ["sweep"]}]},
+    )
+
+    requests: (
+        Annotated[list[TuneRequest], Field(min_length=1, max_length=MAX_JOB_ITEMS)]
+        | SkipJsonSchema[None]
+    ) = None
+    sweep: Sweep | SkipJsonSchema[None] = None
 
     @model_validator(mode="after")
     def _one_form(self) -> JobRequest:
         if (self.requests is None) == (self.sweep is None):
             raise ValueError("give requests or sweep, not both")
-        if self.requests is not None and not self.requests:
-            raise ValueError("requests: the list is empty")
         if self.sweep is not None:
             self.sweep.expand()  # every combination must be a valid request
         return self
