@@ -1,0 +1,109 @@
+"""kill -9, again and again: of the server (then started again on the same data directory)
+and of its worker processes, at random moments of a batch. Nothing may be lost or doubled,
+and every item must reach a final state."""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+
+from tests.api.servers import free_port, wait_until_up
+from tuner.store import MAX_ATTEMPTS
+
+ITEMS = 24
+REQUEST = {
+    "system": {"type": "drive", "tau": 0.05, "tau_m": 0.2, "r_over_s": 1.0},
+    "objective": {"name": "efficiency", "omega": 5.0},
+    "options": {"series": False, "starts": 2},
+}
+
+
+def children(pid: int) -> list[int]:
+    """The processes whose parent is pid (from /proc: no psutil on a fresh machine)."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:  # gone meanwhile
+                continue
+            if int(fields[1]) == pid and fields[0] != "Z":
+                out.append(int(entry.name))
+    return out
+
+
+class Server:
+    def __init__(self, data_dir: Path) -> None:
+        self.env = os.environ | {"TUNER_DATA_DIR": str(data_dir), "TUNER_WORKERS": "2"}
+        self.process: subprocess.Popen[bytes] | None = None
+        self.url = ""
+
+    def start(self) -> None:
+        port = free_port()
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "tuner.cli", "serve", "--port", str(port)],
+            env=self.env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        self.url = f"http://127.0.0.1:{port}"
+        wait_until_up(self.url)
+
+    def kill(self) -> None:
+        assert self.process is not None
+        self.process.send_signal(signal.SIGKILL)
+        self.process.wait()
+
+    def kill_a_worker(self) -> bool:
+        assert self.process is not None
+        workers = children(self.process.pid)
+        if workers:
+            os.kill(random.choice(workers), signal.SIGKILL)
+        return bool(workers)
+
+    def stop(self) -> None:
+        if self.process is not None and self.process.poll() is None:
+            self.process.send_signal(signal.SIGTERM)
+            self.process.wait(timeout=30)
+
+
+def test_repeated_kills_lose_and_double_nothing(tmp_path: Path) -> None:
+    rng = random.Random(7)
+    server = Server(tmp_path)
+    server.start()
+    try:
+        job = httpx.post(f"{server.url}/v1/jobs", json={"requests": [REQUEST] * ITEMS}).json()
+        kills = {"server": 0, "worker": 0}
+        for _ in range(8):  # random moments, random victims
+            time.sleep(rng.uniform(0.2, 1.2))
+            if rng.random() < 0.35:
+                server.kill()
+                kills["server"] += 1
+                server.start()
+            elif server.kill_a_worker():
+                kills["worker"] += 1
+        deadline = time.monotonic() + 300
+        while (info := httpx.get(f"{server.url}/v1/jobs/{job['id']}").json())["state"] != "done":
+            assert time.monotonic() < deadline, info
+            time.sleep(0.3)
+        page = httpx.get(f"{server.url}/v1/jobs/{job['id']}/results", params={"limit": 1000}).json()
+    finally:
+        server.stop()
+    assert kills["server"] >= 1 and kills["worker"] >= 1, kills
+    items = page["items"]
+    assert [i["index"] for i in items] == list(range(ITEMS))  # none lost, none twice
+    assert info["counts"]["done"] + info["counts"]["failed"] == ITEMS
+    for item in items:
+        if item["state"] == "done":
+            assert item["result"]["status"] == "optimal"
+            assert item["result"]["verification"]["passed"]
+        else:  # an item that happened to be running at MAX_ATTEMPTS kills
+            assert item["state"] == "failed"
+            assert f"stopped its worker {MAX_ATTEMPTS} times" in item["error"]
