@@ -9,8 +9,8 @@
   of 200 frequencies) from the same start, and the zoomed brute-force grid of the tests;
   SLSQP likewise on the unstable object (ISE) and the tracking system (K);
 - the drive's band objective on fixed grids of 10 ... 1000 frequencies against the exchange;
-- POST /v1/tune over loopback HTTP (uvicorn), one client and four at once, and /v1/health
-  while the workers are saturated;
+- POST /v1/tune over loopback HTTP (uvicorn), one client and four at once, /v1/health
+  while the workers are saturated, and 16 concurrent clients on tune, analyze and jobs;
 - batch throughput with the local workers and with a Dask LocalCluster (small problems: one
   start, no verification), and with the default options;
 - the tracking system's tune time for l = 10 ... 300.
@@ -37,6 +37,7 @@ from scipy.optimize import OptimizeResult, minimize
 
 import tuner
 from tests import independent as ref
+from tests.api.load import run_load
 from tests.examples import BEARING, RAMP_ERROR, TRACKING
 from tuner import tracking_tuning, unstable_tuning
 from tuner.criteria import lienard_chipart, peak_gain, poly_shift
@@ -436,6 +437,8 @@ def http(bodies: list[dict[str, Any]], workers: int) -> dict[str, Any]:
             "p99_s": percentile(health, 99),
             "n": len(health),
         }
+        # the suite's load test, heavier: concurrent clients on tune, analyze and jobs
+        out["load_16_clients"] = run_load(url, clients=16, rounds=3)
     return out
 
 
