@@ -40,6 +40,9 @@ def main(argv: list[str] | None = None) -> int:
     batch.add_argument("--out", type=Path, required=True, help="results, one JSON line each")
     batch.add_argument("--server", help="run it as a job of this service")
     batch.add_argument("--processes", type=int, help="local worker processes (default: cores)")
+    backup = sub.add_parser("backup", help="copy the job store, safely while it is served")
+    backup.add_argument("out", type=Path, help="the new SQLite file")
+    backup.add_argument("--data-dir", type=Path, help="job store (default $TUNER_DATA_DIR)")
     plot = sub.add_parser("plot", help="draw a result JSON (tune, analyze, stability region)")
     plot.add_argument("file", type=Path)
     plot.add_argument("--out", type=Path, required=True, help="PNG, SVG or PDF")
@@ -79,6 +82,19 @@ def main(argv: list[str] | None = None) -> int:
             sys.stdout.write(text)
         return 0
 
+    if args.command == "backup":
+        from tuner.store import Store, default_data_dir
+
+        source = args.data_dir or default_data_dir()
+        if not (source / "tuner.sqlite3").exists():
+            sys.stderr.write(f"tuner backup: no job store in {source}\n")
+            return 2
+        try:
+            Store(source).backup(args.out)
+        except FileExistsError:
+            sys.stderr.write(f"tuner backup: {args.out} exists; give a new file\n")
+            return 2
+        return 0
     if args.command == "plot":
         return _plot(args.file, args.out)
     if args.command == "batch":

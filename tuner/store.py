@@ -223,6 +223,17 @@ class Store:
                 ).rowcount
             )
 
+    def backup(self, target: Path) -> None:
+        """A consistent copy of the store in ``target`` (SQLite's online backup: safe while
+        the server and its workers write)."""
+        if target.exists():
+            raise FileExistsError(target)
+        copy = sqlite3.connect(target)
+        try:
+            self.db.backup(copy)
+        finally:
+            copy.close()
+
     def running_owners(self) -> list[str]:
         """The workers that hold running items."""
         rows = self.db.execute("SELECT DISTINCT worker FROM items WHERE state = 'running'")

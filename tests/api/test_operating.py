@@ -15,7 +15,9 @@ from api.app import create_app
 from api.settings import Settings
 from tests.api.servers import serving
 from tests.examples import TRACKING
+from tuner.cli import main
 from tuner.client import AuthenticationError, Client
+from tuner.store import Store
 
 DRIVE = {
     "system": {"type": "drive", "tau": 0.05, "tau_m": 0.5, "r_over_s": 0.3},
@@ -172,3 +174,22 @@ def test_settings_from_the_environment(tmp_path: Path) -> None:
         with pytest.raises(ValueError, match=name) as err:
             Settings.from_env({name: value})
         assert says in str(err.value)
+
+
+def test_a_backup_of_the_store_while_it_is_in_use(tmp_path: Path) -> None:
+    store = Store(tmp_path / "live")
+    job_id, _ = store.submit(["a", "b", "c"], {"n": 3}, "key-1", owner="someone")
+    claim = store.claim("w1")
+    assert claim is not None
+    store.finish(claim, "w1", '{"status": "optimal"}', None)
+    assert (
+        main(["backup", str(tmp_path / "copy.sqlite3"), "--data-dir", str(tmp_path / "live")]) == 0
+    )
+    (tmp_path / "restored").mkdir()
+    (tmp_path / "copy.sqlite3").rename(tmp_path / "restored" / "tuner.sqlite3")
+    restored = Store(tmp_path / "restored")
+    status = restored.status(job_id, "someone")
+    assert status is not None and status.counts["done"] == 1 and status.counts["queued"] == 2
+    assert restored.results(job_id, 0, 10)[0][2] == '{"status": "optimal"}'
+    again = ["backup", str(tmp_path / "restored" / "tuner.sqlite3"), "--data-dir", str(tmp_path)]
+    assert main(again) == 2  # never over an existing file (nor from a missing store)
