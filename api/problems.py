@@ -64,16 +64,9 @@ def _user_path(loc: tuple[Any, ...], body: Any) -> str:
     parts = [str(loc[0])] if loc else []
     node = body
     for step in loc[1:]:
-        tag = (
-            isinstance(node, dict)
-            and step not in node
-            and step
-            in (
-                node.get("type"),
-                node.get("name"),
-            )
-        )
-        if tag or (isinstance(node, list) and not isinstance(step, int)):
+        tags = (node.get("type"), node.get("name")) if isinstance(node, dict) else ()
+        branch = isinstance(node, list) and not isinstance(step, int)
+        if (step in tags and step not in node) or branch:
             continue
         parts.append(str(step))
         node = (

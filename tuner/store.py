@@ -10,6 +10,7 @@ again. Items of workers whose server process is gone are orphans and return to t
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -106,7 +107,8 @@ class Store:
         self.db.executescript(SCHEMA)
         columns = {row[1] for row in self.db.execute("PRAGMA table_info(jobs)")}
         if "owner" not in columns:  # a store from before API keys: its jobs have no owner
-            self.db.execute("ALTER TABLE jobs ADD COLUMN owner TEXT")
+            with contextlib.suppress(sqlite3.OperationalError):  # another process was first
+                self.db.execute("ALTER TABLE jobs ADD COLUMN owner TEXT")
 
     @contextmanager
     def _transaction(self) -> Iterator[sqlite3.Connection]:

@@ -361,6 +361,8 @@ def tune(request: TuneRequest, system: DigitalTrackingSystem) -> TuneResult:
                 )
             else:
                 reason = f"no filter meets M <= M_d and the overshoot limit {span}"
+    search.deadline = math.inf  # the budget is the search's: the article's design and the
+    # reports after it are a few evaluations, always computed
     M_d = m_d_of(c)
     paper_K = tr.paper_values(plant, M_d)["K_max_eq15"]
     paper = (

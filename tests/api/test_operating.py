@@ -4,6 +4,7 @@ deadline and the settings from the environment."""
 from __future__ import annotations
 
 import logging
+import sqlite3
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -193,3 +194,17 @@ def test_a_backup_of_the_store_while_it_is_in_use(tmp_path: Path) -> None:
     assert restored.results(job_id, 0, 10)[0][2] == '{"status": "optimal"}'
     again = ["backup", str(tmp_path / "restored" / "tuner.sqlite3"), "--data-dir", str(tmp_path)]
     assert main(again) == 2  # never over an existing file (nor from a missing store)
+
+
+def test_a_store_from_before_api_keys_opens_with_its_jobs_ownerless(tmp_path: Path) -> None:
+    old = sqlite3.connect(tmp_path / "tuner.sqlite3")
+    old.executescript(  # the jobs table as it was
+        "CREATE TABLE jobs (id TEXT PRIMARY KEY, idempotency_key TEXT UNIQUE, body_hash TEXT "
+        "NOT NULL, size INTEGER NOT NULL, created REAL NOT NULL, cancelled INTEGER NOT NULL "
+        "DEFAULT 0); INSERT INTO jobs (id, body_hash, size, created) VALUES ('j1', 'h', 0, 0);"
+    )
+    old.commit()
+    old.close()
+    store = Store(tmp_path)
+    assert store.status("j1") is not None  # open service: ownerless jobs stay visible
+    assert store.status("j1", owner="someone") is None
