@@ -129,7 +129,8 @@ def tune_example(feedforward: str, reference: dict[str, Any], **constraints: Any
                 "system": TRACKING | {"feedforward": feedforward},
                 "objective": {"name": "tracking_error", "reference": reference, "measure": "max"},
                 "constraints": {"sigma_d": 0.2} | constraints,
-                "options": {"series": False},
+                # the optimised filter's search takes ~10 s here: more than the default budget
+                "options": {"series": False, "max_wall_time": 30.0},
             }
         )
     )
@@ -216,7 +217,7 @@ def test_a_looser_M_d_never_makes_the_optimised_filter_infeasible() -> None:
                         "measure": "max",
                     },
                     "constraints": {"M_d": M_d, "overshoot_max": 30.0},
-                    "options": {"series": False},
+                    "options": {"series": False, "max_wall_time": 30.0},
                 }
             )
         )
@@ -293,3 +294,13 @@ def test_the_default_horizon_is_at_most_max_samples_periods() -> None:
     assert default_horizon(system) == MAX_SAMPLES * 0.001
     small = DigitalTrackingSystem.model_validate(TRACKING)
     assert default_horizon(small) == pytest.approx(100 * (30 * 0.02 + 0.02 + 0.12))
+
+
+@pytest.mark.parametrize("l", [0, 3, 200])
+def test_the_block_recursion_equals_the_whole_one(l: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    plant = tr.Plant(PLANT.R, PLANT.Q, PLANT.T, l)
+    v = 30.0 * PLANT.T * np.arange(4000) + 1.0
+    whole = tr.loop_output(plant, 0.1, v)
+    monkeypatch.setattr(tr, "BLOCKS_FROM", 0)
+    blocks = tr.loop_output(plant, 0.1, v)
+    assert np.max(np.abs(blocks - whole)) <= 1e-11 * np.max(np.abs(whole))

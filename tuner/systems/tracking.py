@@ -236,23 +236,51 @@ def sample_times(plant: Plant, horizon: float) -> tuple[np.ndarray, np.ndarray]:
     return plant.T * k, fine.ravel()
 
 
+BLOCKS_FROM = 150  # delays from which a block at a time is faster (measured: from ~120)
+
+
 def loop_output(plant: Plant, K: float, v: np.ndarray) -> np.ndarray:
     """The output on the fine grid for the loop input v_k from rest.
 
     The held input is u = K*D/(z^l*D + K*N) v (the error v_k - y(kT) delayed l periods),
     and the output at the fraction j/SUBSTEPS of each period is H_j(z) u, H_j from the
-    exact state transition over that fraction: recursions in z^-1, run by lfilter.
+    exact state transition over that fraction. The H_j share D, so everything follows from
+    w = u/D = K*z^-l/(z^l*D + K*N) v: then each numerator is a short moving sum.
     """
-    N, D = plant.pulse_transfer()
-    closed = np.polyadd(np.r_[D, np.zeros(plant.l)], K * N)
-    u = signal.lfilter(np.r_[np.zeros(plant.l), K * D], closed, v)
-    # the H_j share D: one recursion 1/D, then each numerator as a short moving sum
-    w = signal.lfilter([1.0], D, u)
+    w = _loop_state(plant, K, v)
     nums = plant.fraction_matrix()
     past = np.lib.stride_tricks.sliding_window_view(
         np.r_[np.zeros(nums.shape[1] - 1), w], nums.shape[1]
     )
     return np.asarray(past[:, ::-1] @ nums.T).ravel()  # row k: w_k, w_(k-1), ...
+
+
+def _loop_state(plant: Plant, K: float, v: np.ndarray) -> np.ndarray:
+    """w of D w = K*z^-l (v - N w), N w being the sampled output.
+
+    One recursion of order l + len(D) - 1 costs l operations a sample; past BLOCKS_FROM the
+    sparsity pays: the output delayed l periods is known a whole block of l + 1 samples
+    ahead (N has no z^0 term), so each block is a short recursion in D alone.
+    """
+    N, D = plant.pulse_transfer()
+    l, n = plant.l, len(v)
+    if l < BLOCKS_FROM:
+        closed = np.polyadd(np.r_[D, np.zeros(l)], K * N)
+        return np.asarray(signal.lfilter(np.r_[np.zeros(l), K], closed, v))
+    order = len(D) - 1
+    N_pad = np.r_[np.zeros(len(D) - len(N)), N]  # N_pad[i] multiplies z^-i; N_pad[0] = 0
+    w = np.zeros(n + order)  # w[order + k] is w_k: zeros before the start
+    state = np.zeros(order)
+    for start in range(0, n, l + 1):
+        stop = min(start + l + 1, n)
+        first = max(start - l, 0)  # the delayed samples of the block, from rest before 0
+        rhs = np.zeros(stop - start)
+        if stop - l > first:
+            past = w[first : stop - l + order]  # w_(first - order) ... w_(stop - l - 1)
+            y = np.convolve(past, N_pad, mode="valid")  # y_first ... y_(stop - l - 1)
+            rhs[first - (start - l) :] = K * (v[first : stop - l] - y)
+        w[order + start : order + stop], state = signal.lfilter([1.0], D, rhs, zi=state)
+    return w[order:]
 
 
 def differences(r_k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
