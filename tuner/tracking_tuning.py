@@ -438,7 +438,8 @@ def _best_K(search: _Search, K_lo: float, K_hi: float) -> float | None:
         elif violations[j] <= 0:
             ends.append(float(grid[j]))
         else:  # the admissible range ends between: where the violation crosses zero
-            ends.append(float(brentq(search.violation, float(grid[i]), float(grid[j]), xtol=1e-14)))
+            lo, hi = sorted((float(grid[i]), float(grid[j])))  # M = M_d there to ~1e-11
+            ends.append(float(brentq(search.violation, lo, hi, xtol=1e-11 * hi)))
     a, b = sorted(ends)
     candidates = [a, b, float(grid[i])]
     if b > a and not _minimum_at_an_end(search, a, b, float(grid[i])):
