@@ -1,5 +1,13 @@
 """tuner: optimisation-based controller tuning with independent verification."""
 
+import os
+
+# The matrices here are small (at most ~1000 square): OpenBLAS's thread pool costs more than
+# it gives (a tracking tune at l = 300 is ~20 % faster on one thread), and the service runs a
+# process per core. Set before numpy loads; an explicit setting wins, and a numpy imported
+# before tuner keeps its own.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 from tuner.models import (
     AnalyzeRequest,
     AnalyzeResult,
