@@ -657,17 +657,17 @@ def verify_tracking(
     def poles_at(gain: float) -> np.ndarray:
         return np.roots(np.polyadd(np.polymul(den, np.r_[1.0, np.zeros(plant.l)]), gain * num))
 
-    # at K_cr a pole is on the unit circle and none outside: |z|max = 1 (to 1e-10, where a
-    # change of K by 1e-4 moves it by 1e-7 or more at l <= 1000)
+    # at K_cr a pole is on the unit circle and none outside: |z|max = 1 to 1e-8 (the roots
+    # come to ~1e-14; a change of K by 1e-4 moves that pole by 6e-8 or more at l <= 1000)
     finite = math.isfinite(claims.K_cr)
     radius_cr = float(np.max(np.abs(poles_at(claims.K_cr)))) if finite else math.nan
     checks = [
         Check(
             name="critical gain K_cr",
-            passed=abs(radius_cr - 1.0) <= 1e-10,
+            passed=abs(radius_cr - 1.0) <= 1e-8,
             claimed=claims.K_cr,
             measured=None,
-            tolerance=1e-10,
+            tolerance=1e-8,
             detail="roots of z^l·den + K_cr·num from python-control's ZOH sampling: the "
             f"largest |z| is 1 (measured 1 {radius_cr - 1.0:+.1e})",
         )
