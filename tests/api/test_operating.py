@@ -15,10 +15,12 @@ import pytest
 from api.app import create_app
 from api.settings import Settings
 from tests.api.servers import serving
-from tests.examples import TRACKING
+from tests.examples import BEARING, TRACKING
 from tuner.cli import main
 from tuner.client import AuthenticationError, Client
+from tuner.models import TuneRequest
 from tuner.store import Store
+from tuner.tuning import tune
 
 DRIVE = {
     "system": {"type": "drive", "tau": 0.05, "tau_m": 0.5, "r_over_s": 0.3},
@@ -214,3 +216,25 @@ def test_a_store_from_before_api_keys_opens_with_its_jobs_ownerless(tmp_path: Pa
     store = Store(tmp_path)
     assert store.status("j1") is not None  # open service: ownerless jobs stay visible
     assert store.status("j1", owner="someone") is None
+
+
+@pytest.mark.parametrize(
+    "body",
+    [
+        DRIVE,
+        {
+            "system": BEARING | {"loops": 3},
+            "objective": {"name": "itae"},
+            "bounds": {"k_nd": [1, 32], "k_n": [1, 32]},
+        },
+        {
+            "system": TRACKING | {"l": 300, "feedforward": "velocity"},
+            "objective": {"name": "tracking_error", "reference": {"type": "ramp"}},
+        },
+    ],
+    ids=["drive", "unstable_object", "digital_tracking"],
+)
+def test_a_spent_time_budget_is_status_timeout(body: dict[str, Any]) -> None:
+    request = TuneRequest.model_validate(body | {"options": {"max_wall_time": 0.001}})
+    r = tune(request)
+    assert r.status == "timeout" and not r.success and "time budget" in r.message
