@@ -6,7 +6,8 @@
   first tune in a fresh process), with the verification's share;
 - the drive against two baselines on the same problems: SciPy SLSQP with finite-difference
   gradients on the same formulation (log-variables, Liénard–Chipart rows, M on a fixed grid
-  of 200 frequencies) from the same start, and the zoomed brute-force grid of the tests;
+  of 200 frequencies) from the same start and from each of the tuner's own starts, and the
+  zoomed brute-force grid of the tests;
   SLSQP likewise on the unstable object (ISE) and the tracking system (K);
 - the drive's band objective on fixed grids of 10 ... 1000 frequencies against the exchange;
 - POST /v1/tune over loopback HTTP (uvicorn), one client and four at once, /v1/health
