@@ -121,6 +121,7 @@ gain_boxes = st.sampled_from(
 @settings(
     max_examples=12,
     deadline=None,
+    derandomize=True,  # the same examples in CI as here
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
 )
 @given(bearing_like, st.sampled_from(["ise", "itae"]), st.floats(1.05, 3.0), gain_boxes)
@@ -159,6 +160,7 @@ references = st.sampled_from(
 @settings(
     max_examples=12,
     deadline=None,
+    derandomize=True,  # the same examples in CI as here
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
 )
 @given(

@@ -61,7 +61,12 @@ def valid_data_accepted(ctx: Any, response: Any, case: schemathesis.Case) -> boo
 
 
 @schema.parametrize()
-@settings(max_examples=12, deadline=None, suppress_health_check=list(HealthCheck))
+@settings(
+    max_examples=12,
+    deadline=None,
+    derandomize=True,  # the same examples in CI as here
+    suppress_health_check=list(HealthCheck),
+)
 def test_the_api_keeps_its_schema(case: schemathesis.Case, fuzzed_url: str) -> None:
     case.call_and_validate(
         base_url=fuzzed_url,
