@@ -289,7 +289,9 @@ def differences(r_k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return d1, signal.lfilter([1.0, -1.0], [1.0], d1)
 
 
-@functools.lru_cache(maxsize=8)  # the same reference for every K of a search
+# the same references for every K of a search (its objective's and the step); up to 64 MB
+# each at the longest horizon, so only the last two
+@functools.lru_cache(maxsize=2)
 def _reference_samples(
     plant: Plant, kind: str, size: float, horizon: float
 ) -> tuple[np.ndarray, ...]:
