@@ -294,14 +294,16 @@ class _Search:
 
     def objective(self, K: float) -> float:
         c = self.filter(K)
+        if c is None:
+            return math.inf
         if K not in self.objectives:
             self._in_time()
             o = self.objective_spec
             response = tr.simulate(
-                self.plant, K, c or (0.0, 0.0), o.reference.type, o.reference.size, self.horizon
+                self.plant, K, c, o.reference.type, o.reference.size, self.horizon
             )
             self.objectives[K] = _measure(response, o.measure)
-        return self.objectives[K] if c is not None else math.inf
+        return self.objectives[K]
 
     def violation(self, K: float) -> float:
         """max(M/M_d - 1, relative overshoot excess): <= 0 where every constraint holds."""
