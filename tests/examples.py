@@ -23,3 +23,10 @@ RAMP_ERROR: dict[str, Any] = {
     "reference": {"type": "ramp", "rate": 30},
     "measure": "max",
 }
+
+# a small drive problem for the service's tests: the job, crash and load tests
+SMALL_DRIVE: dict[str, Any] = {
+    "system": {"type": "drive", "tau": 0.05, "tau_m": 0.2, "r_over_s": 1.0},
+    "objective": {"name": "efficiency", "omega": 5.0},
+    "options": {"series": False},
+}

@@ -10,18 +10,11 @@ from typing import Any
 
 import httpx
 
-from tests.examples import TRACKING
+from tests.examples import SMALL_DRIVE, TRACKING
 
-DRIVE = {"type": "drive", "tau": 0.05, "tau_m": 0.2, "r_over_s": 1.0}
+DRIVE = SMALL_DRIVE["system"]
 CALLS: list[tuple[str, dict[str, Any]]] = [
-    (
-        "tune",
-        {
-            "system": DRIVE,
-            "objective": {"name": "efficiency", "omega": 5.0},
-            "options": {"series": False, "starts": 1},
-        },
-    ),
+    ("tune", SMALL_DRIVE | {"options": {"series": False, "starts": 1}}),
     ("analyze", {"system": DRIVE, "gains": {"k": 40.0, "k1": 1.0}, "options": {"series": False}}),
     (
         "analyze",

@@ -1,12 +1,17 @@
-"""A real uvicorn server on loopback, in a thread of the test process."""
+"""A real uvicorn server on loopback: in a thread of the test process, or as `tuner serve`
+in a process of its own (to be killed)."""
 
 from __future__ import annotations
 
+import os
 import socket
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import httpx
@@ -43,3 +48,18 @@ def serving(app: Any) -> Iterator[str]:
     finally:
         server.should_exit = True
         thread.join(timeout=30)
+
+
+def start_server(data_dir: Path, workers: int = 2) -> tuple[subprocess.Popen[bytes], str]:
+    """`tuner serve` on a free port in a new process, with its own worker processes; returns
+    the process and its URL once it answers."""
+    port = free_port()
+    process = subprocess.Popen(
+        [sys.executable, "-m", "tuner.cli", "serve", "--port", str(port)],
+        env=os.environ | {"TUNER_DATA_DIR": str(data_dir), "TUNER_WORKERS": str(workers)},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    url = f"http://127.0.0.1:{port}"
+    wait_until_up(url)
+    return process, url

@@ -8,21 +8,17 @@ import os
 import random
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import httpx
 
-from tests.api.servers import free_port, wait_until_up
+from tests.api.servers import start_server
+from tests.examples import SMALL_DRIVE
 from tuner.store import MAX_ATTEMPTS
 
 ITEMS = 24
-REQUEST = {
-    "system": {"type": "drive", "tau": 0.05, "tau_m": 0.2, "r_over_s": 1.0},
-    "objective": {"name": "efficiency", "omega": 5.0},
-    "options": {"series": False, "starts": 2},
-}
+REQUEST = SMALL_DRIVE | {"options": {"series": False, "starts": 2}}
 
 
 def children(pid: int) -> list[int]:
@@ -40,21 +36,15 @@ def children(pid: int) -> list[int]:
 
 
 class Server:
+    """`tuner serve` with two workers on one data directory, to be killed and started again."""
+
     def __init__(self, data_dir: Path) -> None:
-        self.env = os.environ | {"TUNER_DATA_DIR": str(data_dir), "TUNER_WORKERS": "2"}
+        self.data_dir = data_dir
         self.process: subprocess.Popen[bytes] | None = None
         self.url = ""
 
     def start(self) -> None:
-        port = free_port()
-        self.process = subprocess.Popen(
-            [sys.executable, "-m", "tuner.cli", "serve", "--port", str(port)],
-            env=self.env,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
-        self.url = f"http://127.0.0.1:{port}"
-        wait_until_up(self.url)
+        self.process, self.url = start_server(self.data_dir)
 
     def kill(self) -> None:
         assert self.process is not None

@@ -6,8 +6,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -17,14 +15,11 @@ import httpx
 import pytest
 
 from api.app import create_app
-from tests.api.servers import free_port, serving, wait_until_up
+from tests.api.servers import serving, start_server
+from tests.examples import SMALL_DRIVE
 from tuner.store import MAX_ATTEMPTS, Store
 
-DRIVE = {
-    "system": {"type": "drive", "tau": 0.05, "tau_m": 0.2, "r_over_s": 1.0},
-    "objective": {"name": "efficiency", "omega": 5.0},
-    "options": {"series": False},
-}
+DRIVE = SMALL_DRIVE
 
 
 @pytest.fixture(scope="module")
@@ -167,23 +162,9 @@ def test_an_item_that_keeps_killing_its_worker_fails(tmp_path: Path) -> None:
 
 def test_a_killed_server_finishes_the_job_after_a_restart(tmp_path: Path) -> None:
     """kill -9 of the server (its workers notice and stop) mid-batch, restart, check."""
-    env = os.environ | {"TUNER_DATA_DIR": str(tmp_path), "TUNER_WORKERS": "2"}
-
-    def start() -> tuple[subprocess.Popen[bytes], str]:
-        port = free_port()
-        process = subprocess.Popen(
-            [sys.executable, "-m", "tuner.cli", "serve", "--port", str(port)],
-            env=env,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
-        url = f"http://127.0.0.1:{port}"
-        wait_until_up(url)
-        return process, url
-
     from tuner.client import Client
 
-    server, url = start()
+    server, url = start_server(tmp_path)
     with Client(url) as c:  # submitted with the client
         job = c.submit(sweep=sweep([0.02, 0.04, 0.06, 0.08], [1.2, 1.5])["sweep"])
         deadline = time.monotonic() + 60
@@ -192,7 +173,7 @@ def test_a_killed_server_finishes_the_job_after_a_restart(tmp_path: Path) -> Non
             time.sleep(0.1)
     server.send_signal(signal.SIGKILL)
     server.wait()
-    server, url = start()
+    server, url = start_server(tmp_path)
     try:
         with Client(url) as c:
             info = c.job(job.id).wait(poll=0.2, timeout=240)
