@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any, cast
 import control as ct
 
 from tuner.family import Family, Panel
-from tuner.systems.loop import plots, tuning
+from tuner.systems.loop import digital, plots, tuning
 from tuner.systems.loop.models import LoopConstraints, LoopSystem
 from tuner.vocabulary import AnalyzeResult, StepErrorObjective, TuneResult
 
@@ -54,22 +54,38 @@ class Loop(Family):
             _check_objective(cast(LoopSystem, request.system), request.objective)
 
     def tune(self, request: TuneRequest) -> TuneResult:
+        if cast(LoopSystem, request.system).controller.T is not None:
+            return digital.tune(request)
         return tuning.tune(request)
 
     def analyze(self, request: AnalyzeRequest) -> AnalyzeResult:
+        if cast(LoopSystem, request.system).controller.T is not None:
+            return digital.analyze(request)
         return tuning.analyze(request)
 
     def panels(self, result: TuneResult | AnalyzeResult) -> list[Panel]:
         return plots.panels(result)
 
     def controller(self, system: Any, gains: dict[str, float]) -> Any:
-        c = cast(LoopSystem, system).controller_of(gains)
+        """C(s), or for a digital controller C(z) with its period as dt."""
+        loop = cast(LoopSystem, system)
+        if loop.controller.T is not None:
+            d = digital.controller_of(loop, gains)
+            return ct.tf(list(d.num), list(d.den), dt=d.T)
+        c = loop.controller_of(gains)
         return ct.tf(list(c.num), list(c.den))
 
     def closed_loop(self, system: Any, gains: dict[str, float], pade_order: int | None) -> Any:
         """T = C·P/(1 + C·P) from the set point to the output; with a dead time only on
-        request, through a Padé approximation of ``pade_order``."""
-        plant = cast(LoopSystem, system).plant.plant()
+        request, through a Padé approximation of ``pade_order``. With a digital controller,
+        the sampled loop at its period, exact (ZOH, the delay as z^-l and its fraction by
+        the modified z-transform; ``pade_order`` unused)."""
+        loop = cast(LoopSystem, system)
+        if loop.controller.T is not None:
+            from tuner.systems.loop.digital_verification import digital_blocks
+
+            return digital_blocks(loop, gains).T_cl
+        plant = loop.plant.plant()
         P = ct.tf(list(plant.num), list(plant.den))
         if plant.delay:
             if pade_order is None:

@@ -24,9 +24,17 @@ from tuner.vocabulary import (
     tagged,
 )
 
-__all__ = ["MAX_ORDER", "ControllerModel", "LoopConstraints", "LoopSystem", "PlantModel"]
+__all__ = [
+    "DIGITAL_T",
+    "MAX_ORDER",
+    "ControllerModel",
+    "LoopConstraints",
+    "LoopSystem",
+    "PlantModel",
+]
 
 MAX_ORDER = 8  # of the plant's denominator
+DIGITAL_T = (1e-3, 1.0)  # a digital controller's period, in units of the plant's time unit
 Coefficients = Annotated[list[Signed], Field(min_length=1, max_length=MAX_ORDER + 1)]
 Root = Annotated[list[Signed], Field(min_length=1, max_length=2)]  # [re] or [re, im]
 Roots = Annotated[list[Signed | Root], Field(max_length=MAX_ORDER)]
@@ -151,13 +159,25 @@ def _expand(roots: list[float | list[float]]) -> list[complex]:
 class ControllerModel(Request):
     """C(s) = kp + ki/s + kd·s/(Tf·s + 1) in parallel form: p, pi, pd or pid. ``Tf`` fixed when
     given; otherwise tuned with the other gains (then give a noise limit Mks or bounds on Tf,
-    or take the default bounds [1e-2, 1]·the plant's time unit)."""
+    or take the default bounds [1e-2, 1]·the plant's time unit). With a sampling period
+    ``T`` the controller is digital (tuner.systems.loop.sampled)."""
 
     form: Literal["p", "pi", "pd", "pid"] = Field("pid", description="which terms")
     Tf: Magnitude | None = Field(
         None,
         description="the derivative filter's time constant, s (pd and pid): fixed when given, "
         "tuned when not",
+    )
+    T: Magnitude | None = Field(
+        None,
+        description="sampling period, s: a digital controller behind a zero-order hold, "
+        "discretised by backward differences, C(z) = kp + ki·T·z/(z - 1) + "
+        "kd·(z - 1)/((Tf + T)·z - Tf) (the integral I_k = I_(k-1) + T·e_k, the filtered "
+        "derivative D_k = (Tf·D_(k-1) + kd·(e_k - e_(k-1)))/(Tf + T)); the loop is computed "
+        "exactly at the samples (the plant sampled with its hold, a delay of l whole periods "
+        "as z^-l and its fraction by the modified z-transform). Fixed data, not a gain; "
+        f"between {DIGITAL_T[0]:g} and {DIGITAL_T[1]:g} times the plant's time unit τ; "
+        "omitted: a continuous controller",
     )
 
     @model_validator(mode="after")
@@ -186,6 +206,8 @@ class LoopSystem(Request):
                 Tf / self.plant.plant().time_unit,
                 "the filter's time constant and the plant's",
             )
+        if self.controller.T is not None:
+            _check_period(self.plant.plant(), self.controller.T)
         return self
 
     def gains(self) -> tuple[str, ...]:
@@ -201,6 +223,26 @@ class LoopSystem(Request):
         Tf = self.controller.Tf if self.controller.Tf is not None else gains.get("Tf", 0.0)
         return Controller(
             kp=gains.get("kp", 0.0), ki=gains.get("ki", 0.0), kd=gains.get("kd", 0.0), Tf=Tf
+        )
+
+
+def _check_period(plant: Plant, T: float) -> None:
+    """A sampling period on the plant's time scale, and a plant the sampled loop is
+    defined for (strictly proper: a direct feedthrough would close an algebraic loop through
+    the sampler)."""
+    unit = plant.time_unit
+    lo, hi = DIGITAL_T
+    if not lo * unit * (1 - 1e-9) <= T <= hi * unit * (1 + 1e-9):
+        raise ValueError(
+            f"controller.T = {T:g} s: the sampling period must lie within [{lo:g}, {hi:g}] "
+            f"times the plant's time unit τ = {unit:.4g} s (a longer period sees a plant that "
+            "has settled within one period; a shorter one needs more periods than the "
+            "simulation of the objective takes)"
+        )
+    if len(plant.num) >= len(plant.den):
+        raise ValueError(
+            "controller.T: a digital controller needs a strictly proper plant (a direct "
+            "feedthrough closes an algebraic loop through the sampler)"
         )
 
 
