@@ -84,7 +84,7 @@ class Loop(Family):
         if loop.controller.T is not None:
             from tuner.systems.loop.digital_verification import digital_blocks
 
-            return digital_blocks(loop, gains).T_cl
+            return digital_blocks(loop, gains).closed()
         plant = loop.plant.plant()
         P = ct.tf(list(plant.num), list(plant.den))
         if plant.delay:

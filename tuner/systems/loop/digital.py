@@ -13,7 +13,6 @@ passes, its optimality check included.
 
 from __future__ import annotations
 
-import functools
 import math
 import time
 from dataclasses import dataclass, replace
@@ -48,10 +47,14 @@ __all__ = ["DigitalDesign", "analyze", "controller_of", "evaluate", "loop_of", "
 LIMIT_RTOL = continuous.LIMIT_RTOL
 AGREE_RTOL = 1e-5
 FD_STEP = 1e-6  # central differences in the scaled gains
-SLSQP_FTOL = 1e-13
+SLSQP_FTOL = 1e-12
 SLSQP_ITER = 200
 DEGREE_CAP = 1e3  # a deadbeat loop's infinite degree, in units of 1/τ, for the solver
 UNSTABLE = 1e3  # the solver's objective (log J/J0) at an unstable point
+INITIAL_POINTS = 40  # each limit's first frequencies: log-spaced up to π/T, ...
+FOLLOW_RATIO = 2.0  # ... and the start's peaks within this ratio of its largest
+EXCHANGE_RTOL = 1e-10  # a true peak this far above its limit joins the set: solve again
+MAX_ROUNDS = 20  # exchange rounds of one start
 KINDS = ("S", "T", "CS", "Md")
 NAMES = {"S": "Ms", "T": "Mt", "CS": "Mks", "Md": "oscillation index M"}
 DESCRIPTIONS = {
@@ -238,13 +241,21 @@ def _infeasibility(system: LoopSystem, c: LoopConstraints) -> str:
 
 
 class _Solve:
-    """SLSQP on the scaled gains of one request, its evaluations cached."""
+    """SLSQP on the scaled gains of one request, with the exchange method for the peaks.
+
+    Each peak limit holds at a finite set of frequencies, one smooth constraint row each
+    (the largest of several peaks is not smooth in the gains, and a followed local maximum
+    that flattens out is not either). After each solve the true peaks (dense grid,
+    refined) are found; where one exceeds its limit its frequency joins the set and SLSQP
+    runs again from there, until every true peak holds (within EXCHANGE_RTOL)."""
 
     def __init__(self, tuning: _Tuning, horizon: float) -> None:
         self.t = tuning
         self.horizon = horizon
         self.kinds = tuple(k for k, v in _limits(tuning.c).items() if v is not None)
         self.J0 = 1.0
+        self.sets: dict[str, np.ndarray] = {}
+        self.cache: dict[tuple[float, ...], tuple[float, tuple[float, ...]]] = {}
 
     def gains_of(self, x: np.ndarray) -> dict[str, float]:
         t = self.t
@@ -259,22 +270,26 @@ class _Solve:
             [math.log(gains[n] / t.unit) if n == "Tf" else gains[n] / t.sizes[n] for n in t.names]
         )
 
-    @functools.lru_cache(maxsize=4096)  # noqa: B019 - one solve's points
     def values(self, key: tuple[float, ...]) -> tuple[float, tuple[float, ...]]:
         """(log J/J0, the constraints >= 0) at the scaled gains."""
+        if key in self.cache:
+            return self.cache[key]
         t = self.t
-        self.t.evaluations += 1
+        t.evaluations += 1
         loop = loop_of(t.system, self.gains_of(np.array(key)))
         tau = t.unit
         degree = min(loop.degree, DEGREE_CAP / tau)
         rows = [(degree - t.target) * tau]
         limits = _limits(t.c)
         if loop.degree <= 0:
-            return UNSTABLE, tuple(rows + [-UNSTABLE] * (len(self.kinds) + t.n_margins))
-        for kind in self.kinds:
+            count = sum(len(w) for w in self.sets.values()) + t.n_margins
+            out = UNSTABLE, tuple(rows + [-UNSTABLE] * count)
+            self.cache[key] = out
+            return out
+        for kind, w in self.sets.items():
             limit = limits[kind]
             assert limit is not None
-            rows.append(math.log(limit) - math.log(loop.peaks(kind)[0][0]))
+            rows += list(math.log(limit) - np.log(loop.magnitude(kind)[1](w)))
         if t.n_margins:
             m = loop.margins()
             if t.c.gain_margin_min is not None:
@@ -283,7 +298,8 @@ class _Solve:
                 rows.append((min(m.phase, 180.0) - t.c.phase_margin_min) / t.c.phase_margin_min)
         value = _objective(loop, t.objective, self.horizon)
         f = math.log(value / self.J0) if math.isfinite(value) and value > 0 else UNSTABLE
-        return f, tuple(rows)
+        self.cache[key] = f, tuple(rows)
+        return self.cache[key]
 
     def at(self, x: np.ndarray) -> tuple[float, tuple[float, ...]]:
         return self.values(tuple(float(v) for v in x))
@@ -304,31 +320,66 @@ class _Solve:
             dg[:, i] = (np.array(gu) - np.array(gd)) / width
         return df, dg
 
+    def _exchange(self, loop: SampledLoop) -> bool:
+        """Add the frequencies of the true peaks that exceed their limits (at the start:
+        of every peak within FOLLOW_RATIO of the largest, beside a log-spaced set); True
+        when one was added (solve again)."""
+        limits = _limits(self.t.c)
+        added = False
+        for kind in self.kinds:
+            limit = limits[kind]
+            assert limit is not None
+            if kind not in self.sets:
+                found = loop.peaks(kind, ratio=FOLLOW_RATIO)
+                lo, hi = loop.grid()[0], math.pi / loop.plant.T
+                start = np.logspace(math.log10(lo), math.log10(hi), INITIAL_POINTS)
+                self.sets[kind] = np.unique(np.r_[start, [w for _, w in found]])
+                continue
+            new = [w for v, w in loop.peaks(kind) if v > limit * (1 + EXCHANGE_RTOL)]
+            if new:
+                self.sets[kind] = np.unique(np.r_[self.sets[kind], new])
+                added = True
+        self.cache = {}
+        return added
+
     def run(self, start: dict[str, float]) -> tuple[dict[str, float], bool, int]:
-        x0 = np.clip(self.x_of(start), self.t.lo, self.t.hi)
-        loop = loop_of(self.t.system, self.gains_of(x0))
+        x = np.clip(self.x_of(start), self.t.lo, self.t.hi)
+        loop = loop_of(self.t.system, self.gains_of(x))
         if loop.degree <= 0:
-            return self.gains_of(x0), False, 0
+            return self.gains_of(x), False, 0
         J0 = _objective(loop, self.t.objective, self.horizon)
         if not (math.isfinite(J0) and J0 > 0):
-            return self.gains_of(x0), False, 0
+            return self.gains_of(x), False, 0
         self.J0 = J0
-        res = minimize(
-            lambda x: self.at(x)[0],
-            x0,
-            jac=lambda x: self.gradients(x)[0],
-            method="SLSQP",
-            bounds=list(zip(self.t.lo, self.t.hi, strict=True)),
-            constraints=[
-                {
-                    "type": "ineq",
-                    "fun": lambda x: np.array(self.at(x)[1]),
-                    "jac": lambda x: self.gradients(x)[1],
-                }
-            ],
-            options={"ftol": SLSQP_FTOL, "maxiter": SLSQP_ITER},
-        )
-        return self.gains_of(np.clip(res.x, self.t.lo, self.t.hi)), bool(res.success), int(res.nit)
+        self._exchange(loop)
+        iterations, success = 0, False
+        for _ in range(MAX_ROUNDS):
+            res = minimize(
+                lambda x: self.at(x)[0],
+                x,
+                jac=lambda x: self.gradients(x)[0],
+                method="SLSQP",
+                bounds=list(zip(self.t.lo, self.t.hi, strict=True)),
+                constraints=[
+                    {
+                        "type": "ineq",
+                        "fun": lambda x: np.array(self.at(x)[1]),
+                        "jac": lambda x: self.gradients(x)[1],
+                    }
+                ],
+                options={"ftol": SLSQP_FTOL, "maxiter": SLSQP_ITER},
+            )
+            iterations += int(res.nit)
+            self.t.solves += 1
+            x = np.clip(res.x, self.t.lo, self.t.hi)
+            success = bool(res.success)
+            loop = loop_of(self.t.system, self.gains_of(x))
+            if loop.degree <= 0 or not self._exchange(loop):
+                break
+            if time.monotonic() >= self.t.deadline:
+                success = False
+                break
+        return self.gains_of(x), success, iterations
 
 
 class _Tuning:
@@ -396,7 +447,6 @@ class _Tuning:
         for _ in range(3):
             solve = _Solve(self, horizon)
             gains, converged, nit = solve.run(start)
-            self.solves += 1
             self.iterations += nit
             design = evaluate(self.system, gains, self.objective, horizon)
             design = replace(design, converged=converged, origin=name)

@@ -117,18 +117,25 @@ class DigitalClaims:
 
 @dataclass(frozen=True)
 class DigitalBlocks:
-    """The sampled loop's python-control blocks."""
+    """The sampled loop's python-control blocks: the continuous plant P (undelayed), its
+    sampled model ``plant`` (c2d with ZOH; with a fraction θ of a period, the modified
+    z-transform's model, whose state is x((k - 1)T + θ)), the delay z^-``shift`` before it,
+    the controller, and the loop closed by ``control.interconnect`` (inputs r and d at the
+    plant input; outputs y, v, u)."""
 
-    P: ct.StateSpace  # the continuous plant without its delay
-    G: ct.StateSpace  # the sampled plant with its delay (dt = T)
-    C: ct.TransferFunction  # the controller
-    S: ct.StateSpace
-    T_cl: ct.StateSpace
-    CS: ct.StateSpace
-    L: ct.StateSpace
+    P: ct.StateSpace
+    plant: ct.StateSpace
+    shift: int
+    theta: float
+    C: ct.TransferFunction
+    loop: ct.StateSpace
     T: float
     delay: float
     time_unit: float
+
+    def closed(self) -> ct.StateSpace:
+        """The closed loop from the set point to the output."""
+        return self.loop[0, 0]
 
 
 def _controller(kp: float, ki: float, kd: float, Tf: float, T: float) -> ct.TransferFunction:
@@ -138,28 +145,41 @@ def _controller(kp: float, ki: float, kd: float, Tf: float, T: float) -> ct.Tran
         C = C + ki * T * z / (z - 1)
     if kd:
         C = C + kd * (z - 1) / ((Tf + T) * z - Tf)
-    return ct.minreal(C, verbose=False) if ki and kd else C
+    return C
 
 
 def _shift(count: int, T: float) -> ct.StateSpace:
     """z^-count."""
+    if not count:
+        return ct.ss([], [], [], [[1.0]], dt=T)
     return ct.ss(ct.tf([1.0], [1.0] + [0.0] * count, dt=T))
 
 
-def sampled_plant(P: ct.StateSpace, delay: float, T: float) -> ct.StateSpace:
-    """The plant under the hold with its delay: c2d (ZOH) of P, z^-l, and a fraction θ of a
-    period by the modified z-transform."""
+def split_delay(delay: float, T: float) -> tuple[int, float]:
+    """(l, θ): L = l·T + θ, 0 <= θ < T (θ = 0 within 1e-9 of a period)."""
     l = math.floor(delay / T + 1e-9)
     theta = delay - l * T
+    return l, theta if theta > 1e-9 * T else 0.0
+
+
+def sampled_plant(P: ct.StateSpace, delay: float, T: float) -> tuple[ct.StateSpace, int, float]:
+    """The plant under the hold: (its c2d model, the whole periods of delay before it, θ).
+    With a fraction θ the model reads its output T - θ into the period before (the
+    modified z-transform): y_k = C x((k - 1)T + θ + (T - θ)), from ``c2d`` over T - θ."""
+    l, theta = split_delay(delay, T)
     whole = ct.c2d(P, T, method="zoh")
-    if theta <= 1e-9 * T:
-        return ct.ss(whole) * _shift(l, T) if l else ct.ss(whole)
-    # y_k = y_P((k - 1)T + (T - θ)): the state over T - θ of the period before
+    if not theta:
+        return ct.ss(whole), l, 0.0
     part = ct.c2d(P, T - theta, method="zoh")
     C = np.asarray(P.C) @ np.asarray(part.A)
     D = np.asarray(P.C) @ np.asarray(part.B)
-    H = ct.ss(whole.A, whole.B, C, D, T)
-    return H * _shift(l + 1, T)
+    return ct.ss(whole.A, whole.B, C, D, T), l + 1, theta
+
+
+def sampled_with_delay(P: ct.StateSpace, delay: float, T: float) -> ct.StateSpace:
+    """The sampled plant with its delay as one python-control system."""
+    model, shift, _ = sampled_plant(P, delay, T)
+    return model * _shift(shift, T) if shift else model
 
 
 def digital_blocks(system: LoopSystem, gains: dict[str, float]) -> DigitalBlocks:
@@ -167,44 +187,56 @@ def digital_blocks(system: LoopSystem, gains: dict[str, float]) -> DigitalBlocks
     T = system.controller.T
     assert T is not None
     c = system.controller_of(gains)
-    P = ct.ss(ct.tf(list(plant.num), list(plant.den)))
-    G = sampled_plant(P, plant.delay, T)
+    P = _continuous(plant.num, plant.den)
+    model, shift, theta = sampled_plant(P, plant.delay, T)
     C = _controller(c.kp, c.ki, c.kd, c.Tf, T)
-    Css = ct.ss(C)
-    one = ct.ss([], [], [], [[1.0]], dt=T)
-    L = Css * G
-    return DigitalBlocks(
-        P,
-        G,
-        C,
-        ct.feedback(one, L),
-        ct.feedback(L, one),
-        ct.feedback(Css, G),
-        L,
-        T,
-        plant.delay,
-        plant.time_unit,
-    )
+    blocks = [
+        ct.ss(model, inputs="vd", outputs="y", name="plant"),
+        ct.ss(_shift(shift, T), inputs="v", outputs="vd", name="delay"),
+        ct.ss(C, inputs="e", outputs="u", name="controller"),
+        ct.summing_junction(inputs=["r", "-y"], output="e", dt=T),
+        ct.summing_junction(inputs=["u", "d"], output="v", dt=T),
+    ]
+    loop = ct.interconnect(blocks, inplist=["r", "d"], outlist=["y", "v", "u"])
+    return DigitalBlocks(P, model, shift, theta, C, loop, T, plant.delay, plant.time_unit)
 
 
-def _at(sys: ct.StateSpace, w: np.ndarray, T: float) -> np.ndarray:
-    return frequency_response(sys, np.exp(1j * np.asarray(w, dtype=float) * T))[:, 0, 0]
+@functools.lru_cache(maxsize=32)
+def _continuous(num: tuple[float, ...], den: tuple[float, ...]) -> ct.StateSpace:
+    return ct.ss(ct.tf(list(num), list(den)))
+
+
+def _z(w: np.ndarray, T: float) -> np.ndarray:
+    return np.exp(1j * np.asarray(w, dtype=float) * T)
+
+
+def responses(b: DigitalBlocks, w: np.ndarray) -> dict[str, np.ndarray]:
+    """L, S, T and C·S at z = e^{jωT}, from each block's response: the sampled plant's
+    state-space model, z^-shift, and the controller's transfer function."""
+    z = _z(w, b.T)
+    G = frequency_response(b.plant, z)[:, 0, 0] * z ** (-b.shift)
+    C = np.asarray(b.C(z), dtype=complex)
+    L = C * G
+    S = 1.0 / (1.0 + L)
+    return {"L": L, "S": S, "T": L * S, "CS": C * S}
 
 
 def grid(b: DigitalBlocks) -> np.ndarray:
     """The verifier's own dense grid of (0, π/T]: evenly spaced, GRID_PER_TURN points per
     period of delay and state, and log-spaced below."""
     nyquist = math.pi / b.T
-    turns = math.ceil(b.delay / b.T) + 2 + b.L.nstates
+    turns = b.shift + 2 + b.plant.nstates + 2
     even = np.linspace(0.0, nyquist, GRID_PER_TURN * turns + 1)[1:]
     lo = min(1e-4 / b.time_unit, 1e-4 * nyquist)
     return np.unique(np.r_[np.logspace(math.log10(lo), math.log10(nyquist), 600), even])
 
 
 def magnitude(b: DigitalBlocks, kind: str) -> Callable[[np.ndarray], np.ndarray]:
-    sys = {"S": b.S, "T": b.T_cl, "CS": b.CS, "Md": b.T_cl}[kind]
-    dc = abs(complex(_at(b.T_cl, np.array([1e-9 / b.time_unit]), b.T)[0])) if kind == "Md" else 1
-    return lambda w: np.abs(_at(sys, w, b.T)) / dc
+    key = "T" if kind == "Md" else kind
+    dc = 1.0
+    if kind == "Md":
+        dc = abs(complex(responses(b, np.array([1e-9 / b.time_unit]))["T"][0]))
+    return lambda w: np.asarray(np.abs(responses(b, w)[key]) / dc)
 
 
 def peaks(b: DigitalBlocks, kind: str, ratio: float = 1.0) -> list[tuple[float, float]]:
@@ -234,7 +266,7 @@ def peaks(b: DigitalBlocks, kind: str, ratio: float = 1.0) -> list[tuple[float, 
 
 
 def open_loop(b: DigitalBlocks) -> Callable[[np.ndarray], np.ndarray]:
-    return lambda w: _at(b.L, w, b.T)
+    return lambda w: responses(b, w)["L"]
 
 
 def margins(b: DigitalBlocks) -> Margins:
@@ -242,8 +274,8 @@ def margins(b: DigitalBlocks) -> Margins:
 
 
 def poles(b: DigitalBlocks) -> np.ndarray:
-    """The closed loop's poles in z (python-control's), largest modulus first."""
-    p = np.asarray(ct.poles(b.T_cl), dtype=complex)
+    """The closed loop's poles in z (python-control's interconnection), largest first."""
+    p = np.asarray(ct.poles(b.loop), dtype=complex)
     return p[np.argsort(-np.abs(p))]
 
 
@@ -264,73 +296,63 @@ class Response:
     y_samples: np.ndarray  # the discrete loop's output at the samples
 
 
+@functools.lru_cache(maxsize=64)
+def _fine(
+    P: ct.StateSpace, T: float, theta: float, substeps: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each point j·T/substeps of a period: (from which sampled state, 0: the plant
+    model's state at k, 1: at k + 1; the c2d transition A and input B from it)."""
+    h = T / substeps
+    which, As, Bs = [], [], []
+    n = P.nstates
+    for j in range(substeps):
+        t = j * h
+        if theta and t < theta:  # from x((k - 1)T + θ), over T - θ + t, input v_(k-l-1)
+            length, source = T - theta + t, 0
+        elif theta:  # from x(kT + θ), the state at k + 1, over t - θ, input v_(k-l)
+            length, source = t - theta, 1
+        else:  # from x(kT) over t
+            length, source = t, 0
+        if length > 0:
+            d = ct.c2d(P, length, method="zoh")
+            A, B = np.asarray(d.A), np.asarray(d.B).ravel()
+        else:
+            A, B = np.eye(n), np.zeros(n)
+        which.append(source)
+        As.append(A)
+        Bs.append(B)
+    return np.array(which), np.array(As), np.array(Bs)
+
+
 def simulate(b: DigitalBlocks, load: bool, horizon: float, substeps: int = SUBSTEPS) -> Response:
-    """A unit step of the load (at the plant input) or the set point: the discrete loop by
-    python-control, the plant between the samples stepped finely with the held, delayed
-    input."""
+    """A unit step of the load (at the plant input) or the set point: python-control's
+    discrete loop, its plant model's state at the samples, and from it the continuous
+    plant between the samples with the held, delayed input (c2d over each point's time
+    since that state; the state is the closed loop's, so an unstable plant's own mode is
+    never integrated open-loop)."""
     T = b.T
     N = max(math.ceil(horizon / T * (1 - 1e-12)), 2)
-    t_k = T * np.arange(N)
-    one = ct.ss([], [], [], [[1.0]], dt=T)
-    Css = ct.ss(b.C)
-    if load:  # v = d/(1 + C·G), y = G/(1 + C·G) d
-        V, Y = ct.feedback(one, b.L), ct.feedback(b.G, Css)
-    else:  # v = u = C/(1 + C·G) r, y = C·G/(1 + C·G) r
-        V, Y = ct.feedback(Css, b.G), b.T_cl
-    ones = np.ones(N)
-    v = np.asarray(ct.forced_response(V, T=t_k, U=ones).outputs).ravel()
-    y_k = np.asarray(ct.forced_response(Y, T=t_k, U=ones).outputs).ravel()
-    y = _between(b, v, N, substeps)
-    h = T / substeps
-    t = (t_k[:, None] + h * np.arange(substeps)[None, :]).ravel()
-    r = 0.0 if load else 1.0
-    u = np.repeat(v - (1.0 if load else 0.0), substeps)
-    return Response(t, y, r - y, u, y_k)
-
-
-def _between(b: DigitalBlocks, v: np.ndarray, N: int, substeps: int) -> np.ndarray:
-    """The plant's output at ``substeps`` points a period, driven by v held and delayed by
-    L = l·T + θ: over a period the input is v_(k-l-1) until θ, v_(k-l) after it."""
-    T, P = b.T, b.P
-    l = math.floor(b.delay / T + 1e-9)
-    theta = b.delay - l * T
-    if theta <= 1e-9 * T:
-        theta = 0.0
-    h = T / substeps
-    fine = ct.c2d(P, h, method="zoh")
-    Ah, Bh = np.asarray(fine.A), np.asarray(fine.B).ravel()
-    n = len(Bh)
-    # the state at the j-th point of a period: M_j x_k + a_j v_old + c_j v_new
-    M, a, c = [np.eye(n)], [np.zeros(n)], [np.zeros(n)]
+    t_k = T * np.arange(N + 1)
+    U = np.zeros((2, N + 1))
+    U[1 if load else 0] = 1.0
+    r = ct.forced_response(b.loop, T=t_k, U=U, return_x=True)
+    y_k, v = np.asarray(r.outputs[0]), np.asarray(r.outputs[1])
+    u_k = np.asarray(r.outputs[2])
+    states = [i for i, name in enumerate(b.loop.state_labels) if name.startswith("plant_")]
+    X = np.asarray(r.states)[states].T  # (N + 1, n): the plant model's state at each k
+    padded = np.r_[np.zeros(b.shift), v]  # the delayed input: v_(k - shift) is padded[k]
+    held = padded[: N + 1]
+    which, As, Bs = _fine(b.P, T, b.theta, substeps)
+    C = np.asarray(b.P.C).ravel()
+    y = np.empty((N, substeps))
     for j in range(substeps):
-        start, stop = j * h, (j + 1) * h
-        if stop <= theta * (1 + 1e-12):
-            A_, B_old, B_new = Ah, Bh, np.zeros(n)
-        elif start >= theta * (1 - 1e-12):
-            A_, B_old, B_new = Ah, np.zeros(n), Bh
-        else:  # the switch inside this step: c2d over each part
-            first = ct.c2d(P, theta - start, method="zoh")
-            rest = ct.c2d(P, stop - theta, method="zoh")
-            A1, B1 = np.asarray(first.A), np.asarray(first.B).ravel()
-            A2, B2 = np.asarray(rest.A), np.asarray(rest.B).ravel()
-            A_, B_old, B_new = A2 @ A1, A2 @ B1, B2
-        M.append(A_ @ M[-1])
-        a.append(A_ @ a[-1] + B_old)
-        c.append(A_ @ c[-1] + B_new)
-    C = np.asarray(P.C).ravel()
-    padded = np.r_[np.zeros(l + 1), v]  # v_(k-l-1) is padded[k], v_(k-l) padded[k + 1]
-    old, new = padded[:N], padded[1 : N + 1]
-    X = np.zeros((N, n))
-    x = np.zeros(n)
-    M_T, a_T, c_T = M[-1], a[-1], c[-1]
-    for k in range(N):
-        X[k] = x
-        x = M_T @ x + a_T * old[k] + c_T * new[k]
-    CM = np.array([C @ m for m in M[:-1]])  # (substeps, n)
-    Ca = np.array([C @ v_ for v_ in a[:-1]])
-    Cc = np.array([C @ v_ for v_ in c[:-1]])
-    y = X @ CM.T + np.outer(old, Ca) + np.outer(new, Cc)
-    return np.asarray(y.ravel())
+        k = np.arange(N) + which[j]
+        y[:, j] = X[k] @ (C @ As[j]) + held[k] * float(C @ Bs[j])
+    h = T / substeps
+    t = (t_k[:N, None] + h * np.arange(substeps)[None, :]).ravel()
+    y_flat = y.ravel()
+    e = (0.0 if load else 1.0) - y_flat
+    return Response(t, y_flat, e, np.repeat(u_k[:N], substeps), y_k[:N])
 
 
 def integral(t: np.ndarray, e: np.ndarray, name: str) -> float:
@@ -443,8 +465,8 @@ def verify_digital(
                 )
             )
         horizon = claims.horizon
-        responses = {name: simulate(b, name == "load", horizon) for name in ("load", "setpoint")}
-        for name, r in responses.items():
+        steps = {name: simulate(b, name == "load", horizon) for name in ("load", "setpoint")}
+        for name, r in steps.items():
             at_samples = r.y[::SUBSTEPS]
             scale = max(float(np.max(np.abs(r.y_samples))), 1e-300)
             gap = float(np.max(np.abs(at_samples - r.y_samples))) / scale
@@ -459,14 +481,14 @@ def verify_digital(
                 )
             )
         if claims.objective is not None:
-            checks += _objective_checks(b, claims, responses)
-        set_point, load_step = responses["setpoint"], responses["load"]
-        final = abs(complex(_at(b.T_cl, np.array([1e-9 / b.time_unit]), T)[0]))
+            checks += _objective_checks(b, claims, steps)
+        set_point, load_step = steps["setpoint"], steps["load"]
+        final = abs(complex(responses(b, np.array([1e-9 / b.time_unit]))["T"][0]))
         step = step_metrics(set_point.t, set_point.y, final, options.settling_band)
         u_peak = float(np.max(np.abs(set_point.u)))
         load = _load_metrics(load_step, options.settling_band)
         if options.series:
-            series = _series(b, responses)
+            series = _series(b, steps)
         if claims.optimal_within is not None and claims.objective is not None:
             check, optimality = digital_optimality(system, gains, claims)
             checks.append(check)
@@ -499,13 +521,13 @@ def _objective_value(
 
 
 def _objective_checks(
-    b: DigitalBlocks, claims: DigitalClaims, responses: dict[str, Response]
+    b: DigitalBlocks, claims: DigitalClaims, steps: dict[str, Response]
 ) -> list[Check]:
     o = claims.objective
     assert o is not None
     which = o.input or "load"
     name = f"{o.name.upper()} of the {which} step"
-    r = responses[which]
+    r = steps[which]
     if o.name == "ie":
         value = abs(b.T * float(np.sum(r.y_samples)))
         return [
@@ -567,8 +589,8 @@ def _load_metrics(r: Response, band: float) -> LoadStep:
     )
 
 
-def _series(b: DigitalBlocks, responses: dict[str, Response]) -> dict[str, dict[str, list[float]]]:
-    out = {name: sampled(r.t, y=r.y, u=r.u, e=r.e) for name, r in responses.items()}
+def _series(b: DigitalBlocks, steps: dict[str, Response]) -> dict[str, dict[str, list[float]]]:
+    out = {name: sampled(r.t, y=r.y, u=r.u, e=r.e) for name, r in steps.items()}
     nyquist = math.pi / b.T
     w = np.logspace(math.log10(1e-3 * nyquist), math.log10(nyquist), 400)
     out["sensitivity"] = {
@@ -577,7 +599,7 @@ def _series(b: DigitalBlocks, responses: dict[str, Response]) -> dict[str, dict[
         "T": magnitude(b, "T")(w).tolist(),
         "CS": magnitude(b, "CS")(w).tolist(),
     }
-    L = open_loop(b)(w)
+    L = responses(b, w)["L"]
     out["nyquist"] = {"re": L.real.tolist(), "im": L.imag.tolist()}
     return out
 

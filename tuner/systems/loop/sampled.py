@@ -233,14 +233,18 @@ def interpolant_integral(t: np.ndarray, e: np.ndarray, name: str) -> float:
     """∫ f(ê) dt of the piecewise-linear interpolant ê of the samples e at the times t:
     |ê| (IAE), ê² (ISE), t·|ê| (ITAE), each exact for the interpolant (|ê| split at its
     zero crossings)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return _interpolant_integral(t, e, name)
+
+
+def _interpolant_integral(t: np.ndarray, e: np.ndarray, name: str) -> float:
     a, b = e[:-1], e[1:]
     t0, h = t[:-1], np.diff(t)
     if name == "ise":
         return float(np.sum(h * (a * a + a * b + b * b) / 3.0))
     same = a * b >= 0
-    with np.errstate(invalid="ignore", divide="ignore"):
-        # the zero crossing's fraction of the interval where the signs differ
-        c = np.where(same, 0.5, np.abs(a) / (np.abs(a) + np.abs(b)))
+    # the zero crossing's fraction of the interval where the signs differ
+    c = np.where(same, 0.5, np.abs(a) / (np.abs(a) + np.abs(b)))
     if name == "iae":
         whole = h * (np.abs(a) + np.abs(b)) / 2.0
         split = h * (a * a + b * b) / (2.0 * (np.abs(a) + np.abs(b)))
@@ -390,6 +394,22 @@ class SampledLoop:
             out.append((best, where))
         largest = max(v for v, _ in out)
         return sorted(((v, x) for v, x in out if v * ratio >= largest), reverse=True)
+
+    def local_peak(self, kind: str, w: float, window: float) -> tuple[float, float]:
+        """The largest magnitude of one kind within ``window`` (a ratio) of ω = w, below
+        the Nyquist frequency: a peak followed as the gains move."""
+        _, f = self.magnitude(kind)
+        nyquist = math.pi / self.plant.T
+        lo, hi = w / window, min(w * window, nyquist)
+        res = minimize_scalar(
+            lambda x: -float(f(np.array([x]))[0]),
+            bounds=(lo, hi),
+            method="bounded",
+            options={"xatol": 1e-13 * hi},
+        )
+        ends = f(np.array([lo, hi]))
+        candidates = [(-float(res.fun), float(res.x)), (float(ends[0]), lo), (float(ends[1]), hi)]
+        return max(candidates)
 
     def margins(self) -> fr.Margins:
         """The gain and phase margins on the unit circle."""
