@@ -255,6 +255,7 @@ class _Solve:
         self.kinds = tuple(k for k, v in _limits(tuning.c).items() if v is not None)
         self.J0 = 1.0
         self.sets: dict[str, np.ndarray] = {}
+        self.degree_row = True
         self.cache: dict[tuple[float, ...], tuple[float, tuple[float, ...]]] = {}
 
     def gains_of(self, x: np.ndarray) -> dict[str, float]:
@@ -278,10 +279,16 @@ class _Solve:
         t.evaluations += 1
         loop = loop_of(t.system, self.gains_of(np.array(key)))
         tau = t.unit
-        degree = min(loop.degree, DEGREE_CAP / tau)
-        rows = [(degree - t.target) * tau]
+        rows = []
         limits = _limits(t.c)
-        if loop.degree <= 0:
+        # the poles (an eigenvalue problem of the order of the delay in periods) only where
+        # the degree's row is needed; else an unstable point shows in its objective
+        unstable = False
+        if self.degree_row:
+            rows.append((min(loop.degree, DEGREE_CAP / tau) - t.target) * tau)
+            unstable = loop.degree <= 0
+        value = math.inf if unstable else _objective(loop, t.objective, self.horizon)
+        if not (math.isfinite(value) and value > 0):
             count = sum(len(w) for w in self.sets.values()) + t.n_margins
             out = UNSTABLE, tuple(rows + [-UNSTABLE] * count)
             self.cache[key] = out
@@ -296,7 +303,6 @@ class _Solve:
                 rows.append(math.log(min(m.gain, 1e6)) - math.log(t.c.gain_margin_min))
             if t.c.phase_margin_min is not None:
                 rows.append((min(m.phase, 180.0) - t.c.phase_margin_min) / t.c.phase_margin_min)
-        value = _objective(loop, t.objective, self.horizon)
         f = math.log(value / self.J0) if math.isfinite(value) and value > 0 else UNSTABLE
         self.cache[key] = f, tuple(rows)
         return self.cache[key]
@@ -352,6 +358,7 @@ class _Solve:
             return self.gains_of(x), False, 0
         self.J0 = J0
         self._exchange(loop)
+        self.degree_row = bool(self.t.c.eta) or (loop.degree - self.t.target) * self.t.unit < 0.5
         iterations, success = 0, False
         for _ in range(MAX_ROUNDS):
             res = minimize(
@@ -374,7 +381,12 @@ class _Solve:
             x = np.clip(res.x, self.t.lo, self.t.hi)
             success = bool(res.success)
             loop = loop_of(self.t.system, self.gains_of(x))
-            if loop.degree <= 0 or not self._exchange(loop):
+            if loop.degree <= 0:
+                break
+            added = self._exchange(loop)
+            if not self.degree_row and loop.degree <= self.t.target * (1 + 1e-9):
+                self.degree_row = added = True  # the degree holds in the NLP from now on
+            if not added:
                 break
             if time.monotonic() >= self.t.deadline:
                 success = False

@@ -232,31 +232,35 @@ def sampled_plant(plant: Plant, T: float) -> SampledPlant:
 def interpolant_integral(t: np.ndarray, e: np.ndarray, name: str) -> float:
     """∫ f(ê) dt of the piecewise-linear interpolant ê of the samples e at the times t:
     |ê| (IAE), ê² (ISE), t·|ê| (ITAE), each exact for the interpolant (|ê| split at its
-    zero crossings)."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return _interpolant_integral(t, e, name)
-
-
-def _interpolant_integral(t: np.ndarray, e: np.ndarray, name: str) -> float:
+    zero crossings: the trapezoid rule, corrected on the few intervals where e changes
+    sign)."""
     a, b = e[:-1], e[1:]
     t0, h = t[:-1], np.diff(t)
     if name == "ise":
-        return float(np.sum(h * (a * a + a * b + b * b) / 3.0))
-    same = a * b >= 0
-    # the zero crossing's fraction of the interval where the signs differ
-    c = np.where(same, 0.5, np.abs(a) / (np.abs(a) + np.abs(b)))
-    if name == "iae":
-        whole = h * (np.abs(a) + np.abs(b)) / 2.0
-        split = h * (a * a + b * b) / (2.0 * (np.abs(a) + np.abs(b)))
-        return float(np.sum(np.where(same, whole, np.nan_to_num(split))))
-    if name == "itae":
-        # ∫ (t0 + s)|a + (b - a)s/h| ds, s in [0, h]
-        whole = np.abs(h * (t0 * (a + b) / 2.0 + h * (a + 2.0 * b) / 6.0))
-        ca, cb = c * h, (1.0 - c) * h  # the pieces before and after the crossing
-        before = np.abs(a) * ca * (t0 / 2.0 + ca / 6.0)
-        after = np.abs(b) * cb * ((t0 + ca) / 2.0 + cb / 3.0)
-        return float(np.sum(np.where(same, whole, np.nan_to_num(before + after))))
-    raise ValueError(f"unknown objective {name!r}")
+        return float(np.sum(h * (a * a + a * b + b * b)) / 3.0)
+    if name not in ("iae", "itae"):
+        raise ValueError(f"unknown objective {name!r}")
+    weight = name == "itae"
+    abs_e = np.abs(e)
+    if weight:  # ∫ (t0 + s)|a + (b - a)s/h| ds over [0, h] where the sign holds
+        whole = h * (t0 * (abs_e[:-1] + abs_e[1:]) / 2.0 + h * (abs_e[:-1] + 2.0 * abs_e[1:]) / 6.0)
+    else:
+        whole = h * (abs_e[:-1] + abs_e[1:]) / 2.0
+    total = float(np.sum(whole))
+    cross = np.flatnonzero(a * b < 0)
+    if len(cross):
+        ca_, cb_ = np.abs(a[cross]), np.abs(b[cross])
+        hc, tc = h[cross], t0[cross]
+        c = ca_ / (ca_ + cb_)  # the crossing's fraction of the interval
+        if weight:
+            first, second = c * hc, (1.0 - c) * hc
+            split = ca_ * first * (tc / 2.0 + first / 6.0) + cb_ * second * (
+                (tc + first) / 2.0 + second / 3.0
+            )
+        else:
+            split = hc * (ca_**2 + cb_**2) / (2.0 * (ca_ + cb_))
+        total += float(np.sum(split - whole[cross]))
+    return total
 
 
 @dataclass(frozen=True)
