@@ -53,7 +53,10 @@ DEGREE_CAP = 1e3  # a deadbeat loop's infinite degree, in units of 1/τ, for the
 UNSTABLE = 1e3  # the solver's objective (log J/J0) at an unstable point
 INITIAL_POINTS = 40  # each limit's first frequencies: log-spaced up to π/T, ...
 FOLLOW_RATIO = 2.0  # ... and the start's peaks within this ratio of its largest
-EXCHANGE_RTOL = 1e-10  # a true peak this far above its limit joins the set: solve again
+COARSE_RTOL = 1e-6  # a true peak this far above its limit joins the set: solve again; ...
+EXCHANGE_RTOL = 1e-10  # ... this far, once the polish follows the peaks at their limits
+POLISH_NEAR = 1e-3  # the polish follows the true peaks this close to their limits, ...
+POLISH_WINDOW = 1.02  # ... each as the local maximum within this ratio of its frequency
 MAX_ROUNDS = 20  # exchange rounds of one start
 KINDS = ("S", "T", "CS", "Md")
 NAMES = {"S": "Ms", "T": "Mt", "CS": "Mks", "Md": "oscillation index M"}
@@ -255,6 +258,7 @@ class _Solve:
         self.kinds = tuple(k for k, v in _limits(tuning.c).items() if v is not None)
         self.J0 = 1.0
         self.sets: dict[str, np.ndarray] = {}
+        self.followed: list[tuple[str, float]] = []  # the polish's peaks (kind, ω)
         self.degree_row = True
         self.cache: dict[tuple[float, ...], tuple[float, tuple[float, ...]]] = {}
 
@@ -289,7 +293,7 @@ class _Solve:
             unstable = loop.degree <= 0
         value = math.inf if unstable else _objective(loop, t.objective, self.horizon)
         if not (math.isfinite(value) and value > 0):
-            count = sum(len(w) for w in self.sets.values()) + t.n_margins
+            count = sum(len(w) for w in self.sets.values()) + len(self.followed) + t.n_margins
             out = UNSTABLE, tuple(rows + [-UNSTABLE] * count)
             self.cache[key] = out
             return out
@@ -297,6 +301,10 @@ class _Solve:
             limit = limits[kind]
             assert limit is not None
             rows += list(math.log(limit) - np.log(loop.magnitude(kind)[1](w)))
+        for kind, w in self.followed:
+            limit = limits[kind]
+            assert limit is not None
+            rows.append(math.log(limit) - math.log(loop.local_peak(kind, w, POLISH_WINDOW)[0]))
         if t.n_margins:
             m = loop.margins()
             if t.c.gain_margin_min is not None:
@@ -326,7 +334,7 @@ class _Solve:
             dg[:, i] = (np.array(gu) - np.array(gd)) / width
         return df, dg
 
-    def _exchange(self, loop: SampledLoop) -> bool:
+    def _exchange(self, loop: SampledLoop, rtol: float = 0.0) -> bool:
         """Add the frequencies of the true peaks that exceed their limits (at the start:
         of every peak within FOLLOW_RATIO of the largest, beside a log-spaced set); True
         when one was added (solve again)."""
@@ -341,12 +349,22 @@ class _Solve:
                 start = np.logspace(math.log10(lo), math.log10(hi), INITIAL_POINTS)
                 self.sets[kind] = np.unique(np.r_[start, [w for _, w in found]])
                 continue
-            new = [w for v, w in loop.peaks(kind) if v > limit * (1 + EXCHANGE_RTOL)]
+            new = [w for v, w in loop.peaks(kind) if v > limit * (1 + rtol)]
             if new:
                 self.sets[kind] = np.unique(np.r_[self.sets[kind], new])
                 added = True
         self.cache = {}
         return added
+
+    def _near_limits(self, loop: SampledLoop) -> list[tuple[str, float]]:
+        """The true peaks within POLISH_NEAR of their limits."""
+        limits = _limits(self.t.c)
+        out = []
+        for kind in self.kinds:
+            limit = limits[kind]
+            assert limit is not None
+            out += [(kind, w) for v, w in loop.peaks(kind) if v >= limit * (1 - POLISH_NEAR)]
+        return out
 
     def run(self, start: dict[str, float]) -> tuple[dict[str, float], bool, int]:
         x = np.clip(self.x_of(start), self.t.lo, self.t.hi)
@@ -360,6 +378,7 @@ class _Solve:
         self._exchange(loop)
         self.degree_row = bool(self.t.c.eta) or (loop.degree - self.t.target) * self.t.unit < 0.5
         iterations, success = 0, False
+        rtol, polished = COARSE_RTOL, False
         for _ in range(MAX_ROUNDS):
             res = minimize(
                 lambda x: self.at(x)[0],
@@ -383,9 +402,17 @@ class _Solve:
             loop = loop_of(self.t.system, self.gains_of(x))
             if loop.degree <= 0:
                 break
-            added = self._exchange(loop)
+            added = self._exchange(loop, rtol)
             if not self.degree_row and loop.degree <= self.t.target * (1 + 1e-9):
                 self.degree_row = added = True  # the degree holds in the NLP from now on
+            if not added and not polished:
+                # the fixed sets leave the true peaks up to COARSE_RTOL above their limits:
+                # one more solve follows those at their limits as local maxima (smooth near
+                # a solution, where the peaks are distinct), then the exchange goes on at
+                # EXCHANGE_RTOL
+                polished, rtol, added = True, EXCHANGE_RTOL, True
+                self.followed = self._near_limits(loop)
+                self.cache = {}
             if not added:
                 break
             if time.monotonic() >= self.t.deadline:
