@@ -246,6 +246,9 @@ def test_analyze_at_the_tuned_digital_gains_agrees() -> None:
     assert analysis.objective.value == pytest.approx(result.objective.value, rel=1e-9)
     # the poles are in z: inside the unit circle
     assert max(math.hypot(p.re, p.im) for p in analysis.poles) < 1
+    C = result.controller()  # the tuned result's own: C(z) with its period
+    assert isinstance(C, ct.TransferFunction) and C.dt == 0.1
+    assert result.closed_loop().dt == 0.1
 
 
 # --- python-control objects ------------------------------------------------------------------

@@ -301,10 +301,10 @@ class _Solve:
             limit = limits[kind]
             assert limit is not None
             rows += list(math.log(limit) - np.log(loop.magnitude(kind)[1](w)))
-        for kind, w in self.followed:
+        for kind, at in self.followed:
             limit = limits[kind]
             assert limit is not None
-            rows.append(math.log(limit) - math.log(loop.local_peak(kind, w, POLISH_WINDOW)[0]))
+            rows.append(math.log(limit) - math.log(loop.local_peak(kind, at, POLISH_WINDOW)[0]))
         if t.n_margins:
             m = loop.margins()
             if t.c.gain_margin_min is not None:
