@@ -1,14 +1,16 @@
 """Tuning and analysis of the loop under a digital controller (``controller.T`` given).
 
 The optimiser works on the exact sampled loop of tuner.systems.loop.sampled: the objective
-between the samples, the true peaks on the unit circle and the margins there, and the
-stability degree -ln(max|z|)/T of the closed-loop poles, each evaluated afresh at every
-point (the peaks from a dense grid refined: no fixed frequency set to exchange). SLSQP
-solves it in the gains' natural sizes with central-difference gradients, from the AMIGO and
-SIMC designs (their continuous gains in the digital controller) and a scan, like the
-continuous loop; two starts that agree end the search. The optimum is returned as
-"optimal" only when the independent verification (tuner.systems.loop.digital_verification)
-passes, its optimality check included.
+between the samples, the peaks on the unit circle and the margins there, and the stability
+degree -ln(max|z|)/T of the closed-loop poles. SLSQP solves it in the gains' natural sizes
+with central-difference gradients, the peak limits by the exchange method (each holds at a
+set of frequencies that grows by the true peak's wherever that exceeds its limit, then a
+polish that follows the peaks at their limits), from the AMIGO and SIMC designs (their
+continuous gains in the digital controller) and a scan, like the continuous loop; two
+starts that agree end the search. SLSQP rather than IPOPT: the objective is a numpy
+simulation, not a CasADi expression, and the problem has two to four variables. The
+optimum is returned as "optimal" only when the independent verification
+(tuner.systems.loop.digital_verification) passes, its optimality check included.
 """
 
 from __future__ import annotations
