@@ -31,6 +31,10 @@ The family supplies
 - ``panels(result)``: plot panels of its own beside the core's step and frequency panels;
 - optional ``controller(system, gains)`` and ``closed_loop(system, gains, pade_order)``:
   python-control objects of a family whose controller is one transfer function;
+- ``evaluator(request, near)``: the objective and the constraint reports as functions of
+  the gains by its own formulas (the optimiser's), exact near ``near`` (a discretisation
+  it needs is fixed there, so the functions are smooth): what the core's robust tuning
+  over scenarios (``tuner/scenarios.py``) solves on, verified then by ``analyze``;
 - ``example()``: a small tune request (JSON) that tunes to a verified optimum, for the
   conformance suite.
 
@@ -42,15 +46,46 @@ from __future__ import annotations
 
 import abc
 import builtins
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar
 
 from tuner.plots import Panel
-from tuner.vocabulary import AnalyzeResult, Request, Result, TuneResult
+from tuner.vocabulary import (
+    AnalyzeResult,
+    ConstraintReport,
+    ObjectiveValue,
+    Request,
+    Result,
+    TuneResult,
+)
 
 if TYPE_CHECKING:
     from tuner.models import AnalyzeRequest, StabilityRegionRequest, TuneRequest
 
-__all__ = ["Family", "Panel"]
+__all__ = ["Evaluation", "Evaluator", "Family", "Panel"]
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """A design by the family's formulas: the objective (inf where it is not finite: an
+    unstable loop) and the report of every limited constraint (bounds apart); ``held``:
+    how far beyond its limit the family's optimiser holds a constraint (the stability
+    degree's stated margin), in the constraint's units."""
+
+    objective: float
+    report: ObjectiveValue | None
+    constraints: list[ConstraintReport]
+    held: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Evaluator:
+    """A request's functions of the gains (see :meth:`Family.evaluator`) and its gain box
+    (the request's bounds, the family's defaults for the others)."""
+
+    bounds: dict[str, tuple[float, float]]
+    evaluate: Callable[[dict[str, float]], Evaluation]
 
 
 class Family(abc.ABC):
@@ -115,6 +150,11 @@ class Family(abc.ABC):
     def closed_loop(self, system: Any, gains: dict[str, float], pade_order: int | None) -> Any:
         """The closed loop at the gains as a python-control system."""
         raise ValueError(f"a {self.type} system's closed loop is not given as one system")
+
+    @abc.abstractmethod
+    def evaluator(self, request: TuneRequest, near: dict[str, float]) -> Evaluator:
+        """The objective and the constraints of the request as functions of the gains, by
+        the family's formulas, exact near the gains ``near``."""
 
     @abc.abstractmethod
     def example(self) -> dict[str, Any]:

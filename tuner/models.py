@@ -147,6 +147,9 @@ def _check_objective(family: Family, objective: Any) -> None:
         raise ValueError(f"objective: a {family.type} system takes {family.objective_names}")
 
 
+MAX_SCENARIOS = 32
+
+
 class _Constraints(BaseConstraints):
     pass
 
@@ -161,6 +164,13 @@ else:
 
 class _TuneRequest(Request):
     system: System
+    scenarios: list[System] = Field(
+        default_factory=list,
+        max_length=MAX_SCENARIOS,
+        description="robust tuning: other systems of the same type and gains (a gain ±20 %, "
+        "a longer delay, another operating point); the constraints hold on the system and "
+        "on each, the objective is aggregated over all (objective.aggregate)",
+    )
     objective: Objective
     constraints: Constraints = Constraints()
     bounds: Bounds = Field(
@@ -194,6 +204,17 @@ class _TuneRequest(Request):
                 {g: (v,) for g, v in start.items()},
             )
         family.check_tune(self)
+        for i, scenario in enumerate(self.scenarios):
+            where = f"scenarios[{i}]"
+            if family_of(scenario) is not family:
+                raise ValueError(f"{where}: a {scenario.type} system; give {family.type} systems")
+            if family.gains(scenario) != names:
+                raise ValueError(
+                    f"{where}: its gains {list(family.gains(scenario))} are not the system's "
+                    f"{list(names)} (the same controller for every system)"
+                )
+            check_eta(f"{where}: constraints.eta", self.constraints.eta, family.time_unit(scenario))
+            family.check_tune(self.model_copy(update={"system": scenario, "scenarios": []}))
         return self
 
 

@@ -17,6 +17,7 @@ from tuner.models import (
     as_request,
 )
 from tuner.reports import priced
+from tuner.scenarios import robust_tune
 from tuner.systems import family_of
 from tuner.vocabulary import Result, TuneResult
 
@@ -42,7 +43,7 @@ def tune(request: TuneRequest | Mapping[str, Any] | None = None, /, **fields: An
     """
     checked = as_request(TuneRequest, request, **fields)
     family = family_of(checked.system)
-    result = priced(family.tune(checked))
+    result = priced(robust_tune(family, checked) if checked.scenarios else family.tune(checked))
     result._made_by = (family, checked.system)
     return result
 

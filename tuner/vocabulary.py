@@ -24,6 +24,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, PrivateAttr
 from tuner import plots
 
 __all__ = [
+    "AGGREGATES",
     "ANY_SIZE",
     "LARGEST",
     "MAX_GAIN_RATIO",
@@ -32,6 +33,7 @@ __all__ = [
     "SPREAD",
     "TIME_UNIT",
     "WINDOW",
+    "Aggregated",
     "AnalyzeResult",
     "ArticleCondition",
     "BaseConstraints",
@@ -52,6 +54,7 @@ __all__ = [
     "Positive",
     "Request",
     "Result",
+    "ScenarioResult",
     "Signed",
     "SolverStats",
     "Status",
@@ -231,7 +234,21 @@ class BaseConstraints(Request):
         return SEED_M_D if self.M_d is None else self.M_d
 
 
-class StepErrorObjective(Request):
+AGGREGATES = ("worst", "mean", "nominal")
+
+
+class Aggregated(Request):
+    """The objective of a robust request (one with ``scenarios``), over the systems."""
+
+    aggregate: Literal["worst", "mean", "nominal"] | None = Field(
+        None,
+        description="with scenarios: minimise the largest objective over the system and its "
+        "scenarios (worst, the default), their mean, or the system's own (nominal); the "
+        "constraints hold on every one",
+    )
+
+
+class StepErrorObjective(Aggregated):
     """Minimise an integral of the error after a unit step: "ise" (of e^2), "itae" (of
     t*|e|), "iae" (of |e|) or "ie" (|∫e|, of a load step), of the step at ``input``.
 
@@ -424,6 +441,16 @@ class PaperResult(Result):
     )
 
 
+class ScenarioResult(Result):
+    """One system of a robust request at the tuned gains."""
+
+    scenario: str = Field(description='"system" or "scenarios[i]"')
+    objective: ObjectiveValue | None
+    constraints: list[ConstraintReport]
+    verification: Verification | None
+    binding: bool = Field(description="its objective or one of its constraints binds")
+
+
 class TuneResult(_AtGains):
     """The outcome of a tuning request (scipy-like: success, status, message)."""
 
@@ -448,6 +475,16 @@ class TuneResult(_AtGains):
         default_factory=dict,
         description="the tuned controller in other parametrisations (the loop family's "
         "standard form K, Ti, Td)",
+    )
+    scenarios: list[ScenarioResult] = Field(
+        default_factory=list,
+        description="a robust request's systems (the system, then each scenario) at the "
+        "gains: each one's objective, constraints and verification",
+    )
+    binding: list[str] = Field(
+        default_factory=list,
+        description="the systems that bind the robust optimum: whose objective is the "
+        "largest (worst) or that hold a constraint at its limit",
     )
 
     def plot(self, path: str | None = None) -> Any:

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Any, cast
 
 import control as ct
 
-from tuner.family import Family, Panel
+from tuner.family import Evaluator, Family, Panel
 from tuner.systems.drive import loop, plots, region, tuning
 from tuner.systems.drive.models import (
     BandEfficiencyObjective,
@@ -78,6 +78,9 @@ class Drive(Family):
 
     def tune(self, request: TuneRequest) -> TuneResult:
         return tuning.tune(request)
+
+    def evaluator(self, request: TuneRequest, near: dict[str, float]) -> Evaluator:
+        return tuning.evaluator(request, near)
 
     def analyze(self, request: AnalyzeRequest) -> AnalyzeResult:
         return tuning.analyze(request)

@@ -15,6 +15,7 @@ from tuner.vocabulary import (
     RELATIVE,
     SPREAD,
     WINDOW,
+    Aggregated,
     Gain,
     Magnitude,
     NonNegative,
@@ -72,7 +73,7 @@ class DriveSystem(Request):
         return self.a * self.i12 / self.R3
 
 
-class EfficiencyObjective(Request):
+class EfficiencyObjective(Aggregated):
     """Minimise the efficiency coefficient K_E at one program frequency ω (eq. 15)."""
 
     model_config = tagged("name")
@@ -81,7 +82,7 @@ class EfficiencyObjective(Request):
     omega: Magnitude = Field(description=f"program frequency ω, rad/s: ω·τ {SPREAD} of 1")
 
 
-class BandEfficiencyObjective(Request):
+class BandEfficiencyObjective(Aggregated):
     """Minimise the largest K_E over the band [omega_lo, omega_hi]."""
 
     model_config = tagged("name")

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
+from tuner import family as protocol
 from tuner.criteria import (
     peak_gain,
 )
@@ -452,3 +453,25 @@ def analyze(request: AnalyzeRequest) -> AnalyzeResult:
         constraints=report.constraints,
         verification=verification,
     )
+
+
+def evaluator(request: TuneRequest, near: dict[str, float]) -> protocol.Evaluator:
+    """K_E, the stability degree and M as functions of the gains, from the closed-loop
+    formulas (exact everywhere: ``near`` is not needed)."""
+    system = cast(DriveSystem, request.system)
+    objective = cast(EfficiencyObjective | BandEfficiencyObjective, request.objective)
+    eta, M_d = request.constraints.eta, request.constraints.seed_M_d
+    tau = scaled(system).tau
+    margin = stability_margins(eta * tau)[0] / tau
+
+    def evaluate(gains: dict[str, float]) -> protocol.Evaluation:
+        r = _report(system, gains, objective, eta, M_d, None, margin)
+        value = r.objective.value if r.stable and r.objective else None
+        return protocol.Evaluation(
+            math.inf if value is None else value,
+            r.objective,
+            r.constraints,
+            {"stability degree": margin},
+        )
+
+    return protocol.Evaluator({**default_bounds(system), **request.bounds}, evaluate)

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any, cast
 
 import control as ct
 
-from tuner.family import Family, Panel
+from tuner.family import Evaluator, Family, Panel
 from tuner.systems.loop import plots, tuning
 from tuner.systems.loop.models import LoopConstraints, LoopSystem
 from tuner.vocabulary import AnalyzeResult, StepErrorObjective, TuneResult
@@ -58,6 +58,9 @@ class Loop(Family):
 
     def analyze(self, request: AnalyzeRequest) -> AnalyzeResult:
         return tuning.analyze(request)
+
+    def evaluator(self, request: TuneRequest, near: dict[str, float]) -> Evaluator:
+        return tuning.evaluator(request, near)
 
     def panels(self, result: TuneResult | AnalyzeResult) -> list[Panel]:
         return plots.panels(result)

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any, cast
 import numpy as np
 from scipy.optimize import minimize
 
+from tuner.family import Evaluation, Evaluator
 from tuner.reports import after_verification, bound_reports, found_message, no_gains
 from tuner.solver import exchange, stability_margins
 from tuner.systems.loop import frequency as fr
@@ -37,7 +38,15 @@ from tuner.vocabulary import (
 if TYPE_CHECKING:
     from tuner.models import AnalyzeRequest, TuneRequest
 
-__all__ = ["Design", "analyze", "default_bounds", "evaluate", "natural_sizes", "tune"]
+__all__ = [
+    "Design",
+    "analyze",
+    "default_bounds",
+    "evaluate",
+    "evaluator",
+    "natural_sizes",
+    "tune",
+]
 
 LIMIT_RTOL = 1e-6  # a design meets a limit within this (relative)
 BOX = 1e2  # default bounds: this many times each gain's natural size
@@ -796,3 +805,26 @@ def analyze(request: AnalyzeRequest) -> AnalyzeResult:
         constraints=reports(system, design, c, {}, 0.0),
         verification=verification,
     )
+
+
+def evaluator(request: TuneRequest, near: dict[str, float]) -> Evaluator:
+    """The design's exact values as functions of the gains, the objective simulated on the
+    grid of ``near`` (one grid for all: a smooth function of the gains)."""
+    tuning = _Tuning(request)
+    try:
+        grid = tuning.grid_for(near)
+    except ValueError:  # unstable there: no objective until a stable point is given
+        grid = None
+    margin = tuning.margin_scaled / tuning.loop.unit
+    unknown = grid is None and tuning.objective.name != "ie"
+
+    def evaluate_at(gains: dict[str, float]) -> Evaluation:
+        design = evaluate(tuning.system, gains, None if unknown else tuning.objective, grid)
+        return Evaluation(
+            design.objective,
+            _objective_report(tuning.objective, design.objective),
+            reports(tuning.system, design, tuning.c, {}, margin),
+            {"stability degree": margin},
+        )
+
+    return Evaluator(tuning.bounds, evaluate_at)

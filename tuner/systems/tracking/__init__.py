@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any, cast
 
-from tuner.family import Family, Panel
+from tuner.family import Evaluator, Family, Panel
 from tuner.systems.tracking import plots, tuning
 from tuner.systems.tracking.models import (
     MAX_SAMPLES,
@@ -69,6 +69,9 @@ class Tracking(Family):
 
     def tune(self, request: TuneRequest) -> TuneResult:
         return tuning.tune(request)
+
+    def evaluator(self, request: TuneRequest, near: dict[str, float]) -> Evaluator:
+        return tuning.evaluator(request, near)
 
     def analyze(self, request: AnalyzeRequest) -> AnalyzeResult:
         return tuning.analyze(request)

@@ -13,6 +13,7 @@ from tuner.systems.tracking.plant import m_d_from_overshoot
 from tuner.vocabulary import (
     SPREAD,
     WINDOW,
+    Aggregated,
     AnalyzeResult,
     BaseConstraints,
     Magnitude,
@@ -132,7 +133,7 @@ class Reference(Request):
         return 1.0 if value is None else value
 
 
-class TrackingObjective(Request):
+class TrackingObjective(Aggregated):
     """Minimise the tracking error of the digital tracking system for a reference: "ise",
     the integral of the squared error over the horizon, or "max", its largest magnitude."""
 

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, cast
 import numpy as np
 from scipy.optimize import minimize_scalar
 
+from tuner.family import Evaluation, Evaluator
 from tuner.reports import after_verification, constraint_reports, found_message, no_gains
 from tuner.systems.tracking import feedforward
 from tuner.systems.tracking import plant as tr
@@ -558,3 +559,36 @@ def _paper_result(
         verification=None,
         notes=notes,
     )
+
+
+def evaluator(request: TuneRequest, near: dict[str, float]) -> Evaluator:
+    """The tracking error and the constraints as functions of the gains, simulated as the
+    tuning does; the feed-forward filter the system's own (the article's formula for its
+    plant, or c1 and c2 among the gains when optimised)."""
+    system = cast(DigitalTrackingSystem, request.system)
+    plant = plant_of(system)
+    c = cast(TrackingConstraints, request.constraints)
+    spec = cast(TrackingObjective, request.objective)
+    horizon = spec.horizon or default_horizon(system)
+    K_cr, _ = tr.critical_gain(plant)
+    bounds = {"K": (0.0, K_cr), **request.bounds}
+    name = f"tracking_error ({spec.measure})"
+
+    def evaluate_at(gains: dict[str, float]) -> Evaluation:
+        K = gains["K"]
+        filt = feedforward_filter(system, plant, gains)
+        stable = float(np.max(np.abs(tr.closed_loop_poles(plant, K)))) < 1
+        value = math.inf
+        if stable:
+            response = tr.simulate(
+                plant, K, filt, spec.reference.type, spec.reference.size, horizon
+            )
+            value = _measure(response, spec.measure)
+        return Evaluation(
+            value,
+            ObjectiveValue(name=name, value=value if math.isfinite(value) else None),
+            _reports(system, plant, K, filt, K_cr, c, {}, gains, horizon),
+            {"stability degree": STABILITY_MARGIN / plant.T},
+        )
+
+    return Evaluator(bounds, evaluate_at)

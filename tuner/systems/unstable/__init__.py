@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any, cast
 
-from tuner.family import Family
+from tuner.family import Evaluator, Family
 from tuner.systems.unstable import loops, region, tuning
 from tuner.systems.unstable.models import (
     UnstableConstraints,
@@ -133,6 +133,9 @@ class Unstable(Family):
 
     def tune(self, request: TuneRequest) -> TuneResult:
         return tuning.tune(request)
+
+    def evaluator(self, request: TuneRequest, near: dict[str, float]) -> Evaluator:
+        return tuning.evaluator(request, near)
 
     def analyze(self, request: AnalyzeRequest) -> AnalyzeResult:
         return tuning.analyze(request)

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
+from tuner.family import Evaluation, Evaluator
 from tuner.reports import (
     FEASIBILITY_RTOL,
     after_verification,
@@ -355,3 +356,25 @@ def analyze(request: AnalyzeRequest) -> AnalyzeResult:
         constraints=_reports(system, design, c, {}),
         verification=verification,
     )
+
+
+def evaluator(request: TuneRequest, near: dict[str, float]) -> Evaluator:
+    """ISE (or ITAE), the stability degree, M and the peak |u| as functions of the gains,
+    from the closed-loop formulas (exact everywhere: ``near`` is not needed)."""
+    system = cast(UnstableObjectSystem, request.system)
+    c = cast(UnstableConstraints, request.constraints)
+    obj = object_of(system)
+    name = request.objective.name
+    margin = _margin(system, c)
+
+    def evaluate_at(gains: dict[str, float]) -> Evaluation:
+        design = evaluate(obj, gains, with_itae=name == "itae", with_effort=c.u_max is not None)
+        report = _objective(name, design)
+        return Evaluation(
+            math.inf if report.value is None else report.value,
+            report,
+            _reports(system, design, c, {}, margin),
+            {"stability degree": margin},
+        )
+
+    return Evaluator(default_bounds(system, dict(request.bounds)), evaluate_at)

@@ -1,0 +1,521 @@
+"""Robust tuning: one set of gains for a system and its scenarios.
+
+A request's ``scenarios`` are systems of the system's family (a gain 20 % lower, a longer
+delay, another operating point). Every constraint holds on every system; the objective is
+aggregated over them (``objective.aggregate``): the largest ("worst", the default), the
+mean, or the system's own ("nominal").
+
+The solve is the core's, on each family's formulas (:meth:`Family.evaluator`): each system
+is tuned alone first (an infeasible one proves the whole request infeasible; the optima are
+the starts, the hardest first), then SLSQP solves the epigraph form (minimise t subject to
+J_i <= t) in the gains relative to their sizes, with central-difference Jacobians. A
+solution is re-evaluated with evaluators made at it (a family's discretisation is fixed
+where it is made) and solved again while the two disagree. The answer is verified as a tune
+is: each system analysed at the gains by its family (the block-diagram verification), and
+the optimality check (KKT and a probe, :mod:`tuner.optimality`) on the aggregated problem,
+whose objective's pieces are the systems within ``PIECE_RTOL`` of the largest.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.optimize import minimize
+
+from tuner.family import Evaluation, Evaluator, Family
+from tuner.models import AnalyzeRequest, TuneRequest
+from tuner.optimality import Piece, Problem, check_optimality
+from tuner.reports import bound_reports, found_message
+from tuner.vocabulary import (
+    Check,
+    ConstraintReport,
+    ObjectiveValue,
+    ScenarioResult,
+    SolverStats,
+    TuneResult,
+    Verification,
+)
+
+__all__ = ["robust_tune"]
+
+STEP = 1e-6  # central differences, relative to each gain's size
+PIECE_RTOL = 1e-4  # objectives this close to the largest are its pieces (they bind)
+ACTIVE_RTOL = 1e-5  # a constraint this close (relative to its scale) to its limit is active
+LIMIT_RTOL = 1e-6  # a limit may be missed by this much (relative to its scale)
+AGREE_RTOL = 1e-6  # two solves agree / a re-made evaluator agrees within this
+MAX_REMAKES = 3  # evaluators re-made at a solution at most this often
+SLSQP_ITERATIONS = 200
+ALONE_SHARE = 0.5  # of the budget, for tuning each system alone
+OUT_OF_REACH = 1e3  # a value that cannot be evaluated (an unstable loop), in scaled units
+
+
+class _OutOfTimeError(Exception):
+    pass
+
+
+@dataclass(frozen=True)
+class _Limit:
+    """One constraint of one system: value >= 0 where it holds, in units of ``scale``."""
+
+    system: int
+    name: str
+    limit: float  # with the family's margin held beyond it
+    upper: bool
+    scale: float
+
+
+def _limits(evaluation: Evaluation, system: int, rate: float) -> list[_Limit]:
+    out = []
+    for r in evaluation.constraints:
+        upper = r.sense == "<="
+        held = evaluation.held.get(r.name, 0.0)
+        limit = r.limit - held if upper else r.limit + held
+        out.append(_Limit(system, r.name, limit, upper, max(abs(r.limit), rate)))
+    return out
+
+
+def _slack(limit: _Limit, report: ConstraintReport) -> float:
+    """(limit - value)/scale for a maximum, (value - limit)/scale for a minimum."""
+    if report.value is None or not math.isfinite(report.value):
+        return -OUT_OF_REACH
+    gap = limit.limit - report.value if limit.upper else report.value - limit.limit
+    return gap / limit.scale
+
+
+class _Robust:
+    def __init__(self, family: Family, request: TuneRequest) -> None:
+        self.family = family
+        self.request = request
+        self.deadline = time.monotonic() + request.options.max_wall_time
+        systems = [request.system, *request.scenarios]
+        self.labels = ["system", *(f"scenarios[{i}]" for i in range(len(request.scenarios)))]
+        single = request.model_copy(update={"scenarios": []})
+        self.requests = [single.model_copy(update={"system": s}) for s in systems]
+        self.aggregate = request.objective.aggregate or "worst"
+        self.names = family.gains(request.system)
+        self.rate = 1.0 / family.time_unit(request.system)
+        self.scales = family.gain_scales(request.system)
+        self.iterations = 0
+
+    # --- the functions -------------------------------------------------------------------
+
+    def evaluators(self, near: dict[str, float]) -> list[Evaluator]:
+        return [self.family.evaluator(r, near) for r in self.requests]
+
+    def box(self, evaluators: Sequence[Evaluator]) -> tuple[np.ndarray, np.ndarray]:
+        """Every system's gain box at once: their intersection."""
+        lo = np.array([max(e.bounds[n][0] for e in evaluators) for n in self.names])
+        hi = np.array([min(e.bounds[n][1] for e in evaluators) for n in self.names])
+        return lo, hi
+
+    def gains(self, x: np.ndarray) -> dict[str, float]:
+        return {n: float(v) for n, v in zip(self.names, x, strict=True)}
+
+    def at(self, evaluators: Sequence[Evaluator]) -> Callable[[np.ndarray], list[Evaluation]]:
+        @functools.lru_cache(maxsize=4096)
+        def cached(key: tuple[float, ...]) -> list[Evaluation]:
+            if time.monotonic() >= self.deadline:
+                raise _OutOfTimeError
+            g = self.gains(np.array(key))
+            return [e.evaluate(g) for e in evaluators]
+
+        return lambda x: cached(tuple(float(v) for v in x))
+
+    def aggregated(self, evaluations: Sequence[Evaluation]) -> float:
+        values = [e.objective for e in evaluations]
+        if self.aggregate == "nominal":
+            return values[0]
+        return max(values) if self.aggregate == "worst" else float(np.mean(values))
+
+    # --- the solve -----------------------------------------------------------------------
+
+    def solve(self, start: np.ndarray, evaluators: Sequence[Evaluator]) -> tuple[np.ndarray, bool]:
+        """SLSQP from a start: (the end point, converged)."""
+        at = self.at(evaluators)
+        lo, hi = self.box(evaluators)
+        sizes = np.array([abs(v) or self.scales[n] for n, v in zip(self.names, start, strict=True)])
+        start = np.clip(start, lo, hi)
+        limits = [lim for i, e in enumerate(at(start)) for lim in _limits(e, i, self.rate)]
+        reference = abs(self.aggregated(at(start)))
+        if not math.isfinite(reference) or reference == 0:
+            reference = 1.0
+        worst = self.aggregate == "worst"
+        n = len(self.names)
+
+        def x_of(z: np.ndarray) -> np.ndarray:
+            return np.asarray(np.clip(z[:n] * sizes, lo, hi), dtype=float)
+
+        def scaled(value: float) -> float:
+            return value / reference if math.isfinite(value) else OUT_OF_REACH
+
+        def constraints(z: np.ndarray) -> np.ndarray:
+            evaluations = at(x_of(z))
+            rows = [
+                _slack(lim, evaluations[lim.system].constraints[k])
+                for k, lim in self._indexed(limits)
+            ]
+            if worst:
+                rows += [z[n] - scaled(e.objective) for e in evaluations]
+            return np.array(rows)
+
+        def objective(z: np.ndarray) -> float:
+            return float(z[n]) if worst else scaled(self.aggregated(at(x_of(z))))
+
+        def jacobian(f: Callable[[np.ndarray], Any]) -> Callable[[np.ndarray], np.ndarray]:
+            def d(z: np.ndarray) -> np.ndarray:
+                columns = []
+                for i in range(len(z)):
+                    step = np.zeros(len(z))
+                    step[i] = STEP * max(abs(z[i]), 1.0)
+                    up, down = np.asarray(f(z + step)), np.asarray(f(z - step))
+                    columns.append((up - down) / (2 * step[i]))
+                return np.array(columns).T
+
+            return d
+
+        z0 = start / sizes
+        bounds = list(zip(lo / sizes, hi / sizes, strict=True))
+        if worst:
+            z0 = np.append(z0, max(scaled(e.objective) for e in at(start)))
+            bounds.append((None, None))
+        out = minimize(
+            objective,
+            z0,
+            jac=jacobian(objective),
+            bounds=bounds,
+            constraints=[{"type": "ineq", "fun": constraints, "jac": jacobian(constraints)}],
+            method="SLSQP",
+            options={"maxiter": SLSQP_ITERATIONS, "ftol": 1e-12},
+        )
+        self.iterations += int(out.nit)
+        return x_of(out.x), bool(out.success)
+
+    @staticmethod
+    def _indexed(limits: list[_Limit]) -> list[tuple[int, _Limit]]:
+        """Each limit with its index among its system's constraint reports."""
+        counts: dict[int, int] = {}
+        out = []
+        for lim in limits:
+            k = counts.get(lim.system, 0)
+            counts[lim.system] = k + 1
+            out.append((k, lim))
+        return out
+
+    def admissible(self, evaluations: Sequence[Evaluation]) -> bool:
+        for i, e in enumerate(evaluations):
+            for lim, r in zip(_limits(e, i, self.rate), e.constraints, strict=True):
+                slack = _slack(lim, r)
+                if slack < -LIMIT_RTOL or (not lim.upper and not r.satisfied):
+                    return False
+        return all(math.isfinite(e.objective) for e in evaluations)
+
+    def refined(self, start: np.ndarray) -> tuple[np.ndarray, list[Evaluator], bool]:
+        """A solve from ``start`` whose evaluators, re-made at its end, agree with it."""
+        evaluators = self.evaluators(self.gains(start))
+        x, converged = self.solve(start, evaluators)
+        for _ in range(MAX_REMAKES):
+            remade = self.evaluators(self.gains(x))
+            before = self.aggregated(self.at(evaluators)(x))
+            after = self.aggregated(self.at(remade)(x))
+            evaluators = remade
+            if abs(after - before) <= AGREE_RTOL * abs(after):
+                break
+            x, converged = self.solve(x, evaluators)
+        return x, evaluators, converged
+
+    # --- the answer ----------------------------------------------------------------------
+
+    def run(self) -> TuneResult:
+        t0 = time.perf_counter()
+        alone = self.alone()
+        for label, result in zip(self.labels, alone, strict=True):
+            if result.status == "infeasible":
+                return self.without_gains(
+                    "infeasible", f"{label} alone: {result.message}", t0, len(alone)
+                )
+        starts = self.starts(alone)
+        best: tuple[float, np.ndarray, list[Evaluator], bool] | None = None
+        tried = agreed = 0
+        try:
+            for start in starts[: self.request.options.starts]:
+                tried += 1
+                x, evaluators, converged = self.refined(start)
+                evaluations = self.at(evaluators)(x)
+                if not self.admissible(evaluations):
+                    continue
+                value = self.aggregated(evaluations)
+                if best is not None and abs(value - best[0]) <= AGREE_RTOL * abs(best[0]):
+                    agreed += 1
+                if best is None or value < best[0] or (converged and not best[3]):
+                    best = (value, x, evaluators, converged)
+                if agreed:
+                    break  # two solves reached the same optimum
+        except _OutOfTimeError:
+            if best is None:
+                return self.without_gains(
+                    "timeout", "the time budget ran out before a robust solve ended", t0, tried
+                )
+        if best is None:
+            return self.without_gains(
+                "failed",
+                "no solve from the systems' own optima reached gains that meet every "
+                "constraint on every system (a local search: they may exist elsewhere)",
+                t0,
+                tried,
+            )
+        value, x, evaluators, converged = best
+        stats = dict(
+            starts=tried,
+            starts_converged=tried,
+            starts_agreed=agreed + 1,
+            exchange_rounds=0,
+            iterations=self.iterations,
+            solve_time=time.perf_counter() - t0,
+        )
+        return self.answer(x, evaluators, converged, stats)
+
+    def alone(self) -> list[TuneResult]:
+        """Each system tuned alone, unverified, in a share of the budget."""
+        share = ALONE_SHARE * self.request.options.max_wall_time / len(self.requests)
+        out = []
+        for r in self.requests:
+            options = r.options.model_copy(update={"verify": False, "max_wall_time": share})
+            out.append(self.family.tune(r.model_copy(update={"options": options})))
+        return out
+
+    def starts(self, alone: list[TuneResult]) -> list[np.ndarray]:
+        """The request's start, then the systems' own optima, the hardest first (the
+        nominal's first for a nominal objective)."""
+        found = [
+            (r.objective.value if r.objective and r.objective.value is not None else -math.inf, i)
+            for i, r in enumerate(alone)
+            if r.gains is not None
+        ]
+        if self.aggregate == "nominal":
+            found.sort(key=lambda vi: vi[1] != 0)
+        else:
+            found.sort(reverse=True)
+        points = [np.array([alone[i].gains[n] for n in self.names]) for _, i in found]  # type: ignore[index]
+        given = self.request.options.start
+        if given is not None:
+            points.insert(0, np.array([given[n] for n in self.names]))
+        return points
+
+    def answer(
+        self,
+        x: np.ndarray,
+        evaluators: list[Evaluator],
+        converged: bool,
+        stats: dict[str, Any],
+    ) -> TuneResult:
+        gains = self.gains(x)
+        evaluations = self.at(evaluators)(x)
+        value = self.aggregated(evaluations)
+        t1 = time.perf_counter()
+        per_system = self.per_system(x, evaluations, evaluators)
+        lo, hi = self.box(evaluators)
+        box = {n: (float(a), float(b)) for n, a, b in zip(self.names, lo, hi, strict=True)}
+        reports = self.tightest(evaluations) + bound_reports(gains, box, self.scales)
+        verification = None
+        status, message = "optimal", found_message("robust gains", reports)
+        if self.request.options.verify:
+            verification = self.verification(x, evaluators, per_system, box)
+            if not verification.passed:
+                failed = [c.name for c in verification.checks if not c.passed]
+                status = "failed"
+                message = f"the independent verification failed: {'; '.join(failed)}"
+        if not converged and status == "optimal":
+            status, message = "failed", "the robust solve did not converge"
+        name = evaluations[0].report.name if evaluations[0].report else "objective"
+        of = f"{len(evaluations)} systems"
+        return TuneResult(
+            success=status == "optimal",
+            status=status,
+            message=message,
+            system=self.request.system.type,
+            gains=gains,
+            objective=ObjectiveValue(name=f"{name}, {self.aggregate} of {of}", value=value),
+            constraints=reports,
+            paper=None,
+            verification=verification,
+            solver=SolverStats(**stats, verify_time=time.perf_counter() - t1),
+            scenarios=per_system,
+            binding=[s.scenario for s in per_system if s.binding],
+        )
+
+    def binds(self, evaluations: Sequence[Evaluation]) -> list[bool]:
+        largest = max(e.objective for e in evaluations)
+        out = []
+        for i, e in enumerate(evaluations):
+            piece = (self.aggregate == "worst" and e.objective >= largest * (1 - PIECE_RTOL)) or (
+                self.aggregate == "nominal" and i == 0
+            )
+            active = any(
+                abs(_slack(lim, r)) <= ACTIVE_RTOL
+                for lim, r in zip(_limits(e, i, self.rate), e.constraints, strict=True)
+            )
+            out.append(piece or active)
+        return out
+
+    def per_system(
+        self, x: np.ndarray, evaluations: list[Evaluation], evaluators: list[Evaluator]
+    ) -> list[ScenarioResult]:
+        """Each system's objective and constraints at the gains, and with ``verify`` its
+        family's analysis (the block-diagram verification)."""
+        out = []
+        for label, r, e, binding in zip(
+            self.labels, self.requests, evaluations, self.binds(evaluations), strict=True
+        ):
+            verification = None
+            if r.options.verify:
+                analysis = self.family.analyze(
+                    AnalyzeRequest(
+                        system=r.system,
+                        gains=self.gains(x),
+                        objective=r.objective,
+                        constraints=r.constraints,
+                        options=r.options.model_copy(update={"series": False}),
+                    )
+                )
+                verification = analysis.verification
+            out.append(
+                ScenarioResult(
+                    scenario=label,
+                    objective=e.report,
+                    constraints=e.constraints,
+                    verification=verification,
+                    binding=binding,
+                )
+            )
+        return out
+
+    def tightest(self, evaluations: list[Evaluation]) -> list[ConstraintReport]:
+        """Each constraint as it stands on the system where it is tightest."""
+        best: dict[str, tuple[float, ConstraintReport, str]] = {}
+        for i, e in enumerate(evaluations):
+            for lim, r in zip(_limits(e, i, self.rate), e.constraints, strict=True):
+                slack = _slack(lim, r)
+                if r.name not in best or slack < best[r.name][0]:
+                    best[r.name] = (slack, r, self.labels[i])
+        return [
+            r.model_copy(update={"description": f"{r.description} (tightest on {label})"})
+            for _, r, label in best.values()
+        ]
+
+    def verification(
+        self,
+        x: np.ndarray,
+        evaluators: list[Evaluator],
+        per_system: list[ScenarioResult],
+        box: dict[str, tuple[float, float]],
+    ) -> Verification:
+        """Each system's own verification, and the optimality check of the aggregate."""
+        checks = []
+        for s in per_system:
+            v = s.verification
+            passed = v is not None and v.passed
+            failed = [c.name for c in v.checks if not c.passed] if v else []
+            checks.append(
+                Check(
+                    name=f"{s.scenario}: verification",
+                    passed=passed,
+                    detail="its family's block-diagram verification at the gains"
+                    + (f"; failed: {', '.join(failed)}" if failed else ""),
+                )
+            )
+        names = [r.name for s in per_system for r in s.constraints]
+        check, optimality = check_optimality(
+            self.problem(x, evaluators, box), list(dict.fromkeys(names))
+        )
+        checks.append(check)
+        nominal = per_system[0].verification
+        assert nominal is not None
+        return nominal.model_copy(
+            update={
+                "passed": all(c.passed for c in checks),
+                "checks": checks,
+                "optimality": optimality,
+            }
+        )
+
+    def problem(
+        self, x: np.ndarray, evaluators: list[Evaluator], box: dict[str, tuple[float, float]]
+    ) -> Problem:
+        """The aggregated problem at the gains, in the families' formulas."""
+        at = self.at(evaluators)
+        evaluations = at(x)
+
+        def objective_of(i: int) -> Callable[[np.ndarray], float]:
+            return lambda y: at(y)[i].objective
+
+        def aggregate(y: np.ndarray) -> float:
+            return self.aggregated(at(y))
+
+        if self.aggregate == "worst":
+            largest = max(e.objective for e in evaluations)
+            pieces = tuple(
+                objective_of(i)
+                for i, e in enumerate(evaluations)
+                if e.objective >= largest * (1 - PIECE_RTOL)
+            )
+        else:
+            pieces = (aggregate,)
+        constraints = []
+        for i, e in enumerate(evaluations):
+            for k, lim in enumerate(_limits(e, i, self.rate)):
+
+                def value(y: np.ndarray, i: int = i, k: int = k) -> float:
+                    v = at(y)[i].constraints[k].value
+                    return math.nan if v is None else v
+
+                constraints.append(
+                    Piece(lim.name, value, lim.limit, lim.upper, lim.scale, ACTIVE_RTOL * lim.scale)
+                )
+
+        def admissible(y: np.ndarray) -> bool:
+            return self.admissible(at(y))
+
+        return Problem(
+            names=self.names,
+            x=x,
+            lower=np.array([box[n][0] for n in self.names]),
+            upper=np.array([box[n][1] for n in self.names]),
+            sizes=np.array([abs(v) or self.scales[n] for n, v in zip(self.names, x, strict=True)]),
+            objective=aggregate,
+            pieces=pieces,
+            constraints=tuple(constraints),
+            admissible=admissible,
+        )
+
+    def without_gains(self, status: Any, message: str, t0: float, starts: int) -> TuneResult:
+        return TuneResult(
+            success=False,
+            status=status,
+            message=message,
+            system=self.request.system.type,
+            gains=None,
+            objective=None,
+            constraints=[],
+            verification=None,
+            solver=SolverStats(
+                starts=starts,
+                starts_converged=0,
+                starts_agreed=0,
+                exchange_rounds=0,
+                iterations=self.iterations,
+                solve_time=time.perf_counter() - t0,
+                verify_time=0.0,
+            ),
+        )
+
+
+def robust_tune(family: Family, request: TuneRequest) -> TuneResult:
+    """The gains that minimise the aggregated objective over the request's system and
+    scenarios with every constraint on each, verified (see the module's docstring)."""
+    return _Robust(family, request).run()
