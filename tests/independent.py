@@ -119,3 +119,73 @@ def brute_force(
         ks = np.linspace(max(k_range[0], where[0] - dk), min(k_range[1], where[0] + dk), 41)
         k1s = np.linspace(max(k1_range[0], where[1] - dk1), min(k1_range[1], where[1] + dk1), 41)
     return best, where
+
+
+def _hurwitz_shifted_cubic(
+    a3: float, a2: float, a1: np.ndarray, a0: np.ndarray, eta: float
+) -> np.ndarray:
+    """Whether every root of a3 λ³ + a2 λ² + a1 λ + a0 has Re < -eta (elementwise): the
+    Hurwitz conditions of the polynomial in μ = λ + eta."""
+    q3 = a3
+    q2 = a2 - 3 * a3 * eta
+    q1 = a1 - 2 * a2 * eta + 3 * a3 * eta**2
+    q0 = a0 - a1 * eta + a2 * eta**2 - a3 * eta**3
+    return (q2 > 0) & (q1 > 0) & (q0 > 0) & (q2 * q1 > q3 * q0)
+
+
+def drive_scenarios_grid(
+    tau: float,
+    tau_ms: list[float],
+    omega: float,
+    M_d: float,
+    eta: float,
+    alphas: np.ndarray,
+    betas: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """K_E (eq. 15) of each drive (r/s = 1, tau_p = 0) at every (alpha, beta) of the grid,
+    shape (systems, len(alphas), len(betas)), and whether every drive meets eta (Hurwitz of
+    the shifted eq. 20) and M <= M_d (a dense grid of Phi = (alpha + (1+beta)λ)/P(λ))."""
+    A, B = np.meshgrid(alphas, betas, indexing="ij")
+    w = np.logspace(-2, 3, 1500) / tau
+    s = 1j * w
+    kes, ok = [], np.ones(A.shape, dtype=bool)
+    a1, a0 = 1 + B[..., None], A[..., None]
+    for tau_m in tau_ms:
+        ok &= _hurwitz_shifted_cubic(tau * tau_m, tau_m, 1 + B, A, eta)
+        P = tau * tau_m * s**3 + tau_m * s**2 + a1 * s + a0
+        ok &= np.max(np.abs((a0 + a1 * s) / P), axis=-1) <= M_d
+        jw = 1j * omega
+        P_w = tau * tau_m * jw**3 + tau_m * jw**2 + (1 + B) * jw + A
+        kes.append(np.abs(tau * tau_m * jw**3 + tau_m * jw**2 + jw) / np.abs(P_w))
+    return np.array(kes), ok
+
+
+def fotd_pi_load_iae(
+    K: float, T: float, L: float, kp: np.ndarray, ki: np.ndarray, h: float, horizon: float
+) -> np.ndarray:
+    """IAE of a unit load step at the input of K e^{-Ls}/(Ts + 1) under kp + ki/s, for many
+    (kp, ki) at once: the plant exact under a held input over steps h (L a multiple of h),
+    the integral of the error by the trapezoid rule."""
+    m = round(L / h)
+    a = math.exp(-h / T)
+    y = np.zeros(np.shape(kp))
+    z = np.zeros(np.shape(kp))
+    past = [np.zeros(np.shape(kp)) for _ in range(m)]  # u(t - L), oldest first
+    iae = np.zeros(np.shape(kp))
+    for _ in range(round(horizon / h)):
+        u = -kp * y + ki * z
+        past.append(u)
+        y_next = a * y + K * (1 - a) * (past.pop(0) + 1.0)
+        z = z - h * (y + y_next) / 2
+        iae += h * (abs(y) + abs(y_next)) / 2
+        y = y_next
+    return iae
+
+
+def fotd_pi_ms(K: float, T: float, L: float, kp: np.ndarray, ki: np.ndarray) -> np.ndarray:
+    """max |1/(1 + C P)| on a dense grid, for many (kp, ki) at once."""
+    w = np.logspace(-3, 2, 6000) / (T + L)
+    s = 1j * w
+    P = K * np.exp(-L * s) / (T * s + 1)
+    C = np.asarray(kp)[..., None] + np.asarray(ki)[..., None] / s
+    return np.max(np.abs(1 / (1 + C * P)), axis=-1)

@@ -117,6 +117,33 @@ def test_a_spent_time_budget_is_timeout(family: Family) -> None:
     body = family.example() | {"options": {"max_wall_time": 1e-9, "series": False}}
     result = tuner.tune(tuner.TuneRequest.model_validate(body))
     assert result.status == "timeout" and not result.success, result.message
+    robust = tuner.tune(tuner.TuneRequest.model_validate(body | {"scenarios": [body["system"]]}))
+    assert robust.status == "timeout" and not robust.success, robust.message
+
+
+@families
+def test_a_scenario_equal_to_the_system_changes_nothing(
+    family: Family, tuned: dict[str, tuner.TuneResult]
+) -> None:
+    """The robust solve on the family's evaluator: the example with its system twice is the
+    example's optimum, verified on both, its shadow prices the same (shared between the
+    copies)."""
+    body = family.example() | {"options": {"series": False, "max_wall_time": 60.0}}
+    robust = tuner.tune(tuner.TuneRequest.model_validate(body | {"scenarios": [body["system"]]}))
+    single = tuned[family.type]
+    assert robust.status == "optimal", robust.message
+    assert robust.verification is not None and robust.verification.passed
+    assert [s.verification.passed for s in robust.scenarios if s.verification] == [True, True]
+    assert robust.gains is not None and single.gains is not None
+    for name, value in single.gains.items():
+        assert math.isclose(robust.gains[name], value, rel_tol=1e-4, abs_tol=1e-9), name
+    assert robust.objective is not None and single.objective is not None
+    assert single.objective.value is not None
+    assert math.isclose(robust.objective.value or 0.0, single.objective.value, rel_tol=1e-6)
+    prices = {c.name: c.shadow_price for c in single.constraints}
+    for c in robust.constraints:
+        assert c.shadow_price is not None and prices[c.name] is not None, c.name
+        assert math.isclose(c.shadow_price, prices[c.name], rel_tol=1e-2, abs_tol=1e-12), c.name
 
 
 @families

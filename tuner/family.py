@@ -69,14 +69,23 @@ __all__ = ["Evaluation", "Evaluator", "Family", "Panel"]
 @dataclass(frozen=True)
 class Evaluation:
     """A design by the family's formulas: the objective (inf where it is not finite: an
-    unstable loop) and the report of every limited constraint (bounds apart); ``held``:
-    how far beyond its limit the family's optimiser holds a constraint (the stability
-    degree's stated margin), in the constraint's units."""
+    unstable loop) and the report of every limited constraint (bounds apart); ``pieces``,
+    where they differ from the reports, the smooth functions the solver holds instead (a
+    peak over frequency followed from where it stood at the evaluator's ``near``: the
+    largest of several peaks has a kink where they cross); ``held``: how far beyond its
+    limit the family's optimiser holds a constraint (the stability degree's stated
+    margin), in the constraint's units."""
 
     objective: float
     report: ObjectiveValue | None
     constraints: list[ConstraintReport]
     held: dict[str, float] = field(default_factory=dict)
+    pieces: list[ConstraintReport] | None = None
+
+    @property
+    def solved(self) -> list[ConstraintReport]:
+        """What the solver holds: the pieces, or the reports themselves."""
+        return self.constraints if self.pieces is None else self.pieces
 
 
 @dataclass(frozen=True)

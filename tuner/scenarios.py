@@ -70,9 +70,10 @@ class _Limit:
     scale: float
 
 
-def _limits(evaluation: Evaluation, system: int, rate: float) -> list[_Limit]:
+def _limits(evaluation: Evaluation, system: int, rate: float, solved: bool = False) -> list[_Limit]:
+    """The limits of the reports, or with ``solved`` of the pieces the solver holds."""
     out = []
-    for r in evaluation.constraints:
+    for r in evaluation.solved if solved else evaluation.constraints:
         upper = r.sense == "<="
         held = evaluation.held.get(r.name, 0.0)
         limit = r.limit - held if upper else r.limit + held
@@ -101,12 +102,17 @@ class _Robust:
         self.names = family.gains(request.system)
         self.rate = 1.0 / family.time_unit(request.system)
         self.scales = family.gain_scales(request.system)
+        # a system given twice is solved on once (its copies' rows would be degenerate)
+        self.distinct = sorted({systems.index(s) for s in systems})
+        self.first = [systems.index(s) for s in systems]
         self.iterations = 0
 
     # --- the functions -------------------------------------------------------------------
 
     def evaluators(self, near: dict[str, float]) -> list[Evaluator]:
-        return [self.family.evaluator(r, near) for r in self.requests]
+        """One per system, a copy's its original's."""
+        made = {i: self.family.evaluator(self.requests[i], near) for i in self.distinct}
+        return [made[i] for i in self.first]
 
     def box(self, evaluators: Sequence[Evaluator]) -> tuple[np.ndarray, np.ndarray]:
         """Every system's gain box at once: their intersection."""
@@ -123,7 +129,8 @@ class _Robust:
             if time.monotonic() >= self.deadline:
                 raise _OutOfTimeError
             g = self.gains(np.array(key))
-            return [e.evaluate(g) for e in evaluators]
+            made = {i: evaluators[i].evaluate(g) for i in self.distinct}
+            return [made[i] for i in self.first]
 
         return lambda x: cached(tuple(float(v) for v in x))
 
@@ -141,7 +148,9 @@ class _Robust:
         lo, hi = self.box(evaluators)
         sizes = np.array([abs(v) or self.scales[n] for n, v in zip(self.names, start, strict=True)])
         start = np.clip(start, lo, hi)
-        limits = [lim for i, e in enumerate(at(start)) for lim in _limits(e, i, self.rate)]
+        limits = [
+            lim for i in self.distinct for lim in _limits(at(start)[i], i, self.rate, solved=True)
+        ]
         reference = abs(self.aggregated(at(start)))
         if not math.isfinite(reference) or reference == 0:
             reference = 1.0
@@ -157,11 +166,10 @@ class _Robust:
         def constraints(z: np.ndarray) -> np.ndarray:
             evaluations = at(x_of(z))
             rows = [
-                _slack(lim, evaluations[lim.system].constraints[k])
-                for k, lim in self._indexed(limits)
+                _slack(lim, evaluations[lim.system].solved[k]) for k, lim in self._indexed(limits)
             ]
             if worst:
-                rows += [z[n] - scaled(e.objective) for e in evaluations]
+                rows += [z[n] - scaled(evaluations[i].objective) for i in self.distinct]
             return np.array(rows)
 
         def objective(z: np.ndarray) -> float:
@@ -216,15 +224,17 @@ class _Robust:
         return all(math.isfinite(e.objective) for e in evaluations)
 
     def refined(self, start: np.ndarray) -> tuple[np.ndarray, list[Evaluator], bool]:
-        """A solve from ``start`` whose evaluators, re-made at its end, agree with it."""
+        """A solve from ``start`` whose evaluators, re-made at its end (a discretisation
+        fixed there, the peaks there followed), agree with it and find it admissible."""
         evaluators = self.evaluators(self.gains(start))
         x, converged = self.solve(start, evaluators)
         for _ in range(MAX_REMAKES):
             remade = self.evaluators(self.gains(x))
             before = self.aggregated(self.at(evaluators)(x))
-            after = self.aggregated(self.at(remade)(x))
+            after = self.at(remade)(x)
             evaluators = remade
-            if abs(after - before) <= AGREE_RTOL * abs(after):
+            agree = abs(self.aggregated(after) - before) <= AGREE_RTOL * abs(before)
+            if agree and self.admissible(after):
                 break
             x, converged = self.solve(x, evaluators)
         return x, evaluators, converged
@@ -235,10 +245,8 @@ class _Robust:
         t0 = time.perf_counter()
         alone = self.alone()
         for label, result in zip(self.labels, alone, strict=True):
-            if result.status == "infeasible":
-                return self.without_gains(
-                    "infeasible", f"{label} alone: {result.message}", t0, len(alone)
-                )
+            if result.status == "infeasible":  # (its compromise gains and reports its own)
+                return result.model_copy(update={"message": f"{label} alone: {result.message}"})
         starts = self.starts(alone)
         best: tuple[float, np.ndarray, list[Evaluator], bool] | None = None
         tried = agreed = 0
@@ -261,11 +269,21 @@ class _Robust:
                 return self.without_gains(
                     "timeout", "the time budget ran out before a robust solve ended", t0, tried
                 )
+        if best is None and time.monotonic() >= self.deadline:
+            return self.without_gains(
+                "timeout", "the time budget ran out before a robust solve ended", t0, tried
+            )
         if best is None:
+            unsolved = [
+                f"{label} alone: {r.message}"
+                for label, r in zip(self.labels, alone, strict=True)
+                if r.gains is None
+            ]
             return self.without_gains(
                 "failed",
                 "no solve from the systems' own optima reached gains that meet every "
-                "constraint on every system (a local search: they may exist elsewhere)",
+                "constraint on every system (a local search: they may exist elsewhere)"
+                + "".join(f"; {u}" for u in unsolved),
                 t0,
                 tried,
             )
@@ -281,13 +299,16 @@ class _Robust:
         return self.answer(x, evaluators, converged, stats)
 
     def alone(self) -> list[TuneResult]:
-        """Each system tuned alone, unverified, in a share of the budget."""
-        share = ALONE_SHARE * self.request.options.max_wall_time / len(self.requests)
-        out = []
-        for r in self.requests:
+        """Each system tuned alone (a copy is its original), unverified, in a fair share of
+        ALONE_SHARE of the budget."""
+        done: dict[int, TuneResult] = {}
+        for k, i in enumerate(self.distinct):
+            left = max(self.deadline - time.monotonic(), 1e-9)
+            share = ALONE_SHARE * left / (len(self.distinct) - k)
+            r = self.requests[i]
             options = r.options.model_copy(update={"verify": False, "max_wall_time": share})
-            out.append(self.family.tune(r.model_copy(update={"options": options})))
-        return out
+            done[i] = self.family.tune(r.model_copy(update={"options": options}))
+        return [done[i] for i in self.first]
 
     def starts(self, alone: list[TuneResult]) -> list[np.ndarray]:
         """The request's start, then the systems' own optima, the hardest first (the
@@ -461,17 +482,17 @@ class _Robust:
             largest = max(e.objective for e in evaluations)
             pieces = tuple(
                 objective_of(i)
-                for i, e in enumerate(evaluations)
-                if e.objective >= largest * (1 - PIECE_RTOL)
+                for i in self.distinct
+                if evaluations[i].objective >= largest * (1 - PIECE_RTOL)
             )
         else:
             pieces = (aggregate,)
         constraints = []
-        for i, e in enumerate(evaluations):
-            for k, lim in enumerate(_limits(e, i, self.rate)):
+        for i in self.distinct:
+            for k, lim in enumerate(_limits(evaluations[i], i, self.rate, solved=True)):
 
                 def value(y: np.ndarray, i: int = i, k: int = k) -> float:
-                    v = at(y)[i].constraints[k].value
+                    v = at(y)[i].solved[k].value
                     return math.nan if v is None else v
 
                 constraints.append(

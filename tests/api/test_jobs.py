@@ -260,3 +260,26 @@ def test_an_orderly_stop_costs_no_attempt(tmp_path: Path) -> None:
         store.release(["w"], crashed=False)
     status = store.status(job_id)
     assert status is not None and status.counts["queued"] == 1
+
+
+def test_a_sweep_of_robust_requests_reports_every_system(service: tuple[str, Any]) -> None:
+    url, _ = service
+    base = {
+        "system": {"type": "loop", "plant": {"num": [1.0], "den": [1.0, 1.0], "delay": 1.0}},
+        "scenarios": [{"type": "loop", "plant": {"num": [0.8], "den": [1.0, 1.0], "delay": 1.2}}],
+        "objective": {"name": "iae", "input": "load"},
+        "constraints": {"Ms": 1.4},
+        "options": {"series": False},
+    }
+    for system in (base["system"], *base["scenarios"]):
+        system["controller"] = {"form": "pi"}
+    r = httpx.post(
+        f"{url}/v1/jobs", json={"sweep": {"base": base, "vary": {"constraints.Ms": [1.4, 1.6]}}}
+    )
+    assert r.status_code == 202, r.text
+    assert wait_done(url, r.json()["id"])["state"] == "done"
+    items = all_items(url, r.json()["id"])
+    assert [i["result"]["status"] for i in items] == ["optimal", "optimal"]
+    for item in items:
+        assert [s["scenario"] for s in item["result"]["scenarios"]] == ["system", "scenarios[0]"]
+    assert items[1]["result"]["objective"]["value"] < items[0]["result"]["objective"]["value"]

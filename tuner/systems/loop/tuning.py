@@ -19,11 +19,18 @@ from tuner.solver import exchange, stability_margins
 from tuner.systems.loop import frequency as fr
 from tuner.systems.loop import rules
 from tuner.systems.loop import simulation as sim
-from tuner.systems.loop.formulation import Limits, LoopFormulation, scaled
+from tuner.systems.loop.formulation import (
+    MAX_TRACKED,
+    TRACK_FRACTION,
+    Limits,
+    LoopFormulation,
+    scaled,
+)
 from tuner.systems.loop.models import LoopConstraints, LoopSystem
 from tuner.systems.loop.plant import Controller, Plant
 from tuner.systems.loop.roots import certified_roots, characteristic
 from tuner.systems.loop.verification import LoopClaims, verify_loop
+from tuner.verification import local_max
 from tuner.vocabulary import (
     AnalyzeResult,
     ConstraintReport,
@@ -205,8 +212,10 @@ def evaluate(
     gains: dict[str, float],
     objective: StepErrorObjective | None,
     grid: sim.Grid | None,
+    only: LoopConstraints | None = None,
 ) -> Design:
-    """The exact values of a design (the objective inf when the loop is unstable)."""
+    """The exact values of a design (the objective inf when the loop is unstable); with
+    ``only``, just the peaks and margins it limits."""
     plant = system.plant.plant()
     c = system.controller_of(gains)
     P, Q, L = characteristic(plant, c)
@@ -215,12 +224,16 @@ def evaluate(
     peaks: dict[str, tuple[float, float]] = {}
     margins = fr.Margins(math.nan, math.nan, math.nan, math.nan)
     value = math.inf
+    limits = None if only is None else _limits(only)
     if stable:
         for kind in ("S", "T", "CS"):
-            peaks[kind] = fr.peaks(plant, c, kind)[0]
-        dc = abs(complex(fr.closed_loop(plant, c, np.array([1e-9 / plant.time_unit]))["T"][0]))
-        peaks["Md"] = (peaks["T"][0] / dc, peaks["T"][1])
-        margins = fr.margins(plant, c)
+            if limits is None or limits[kind] is not None or (kind == "T" and limits["Md"]):
+                peaks[kind] = fr.peaks(plant, c, kind)[0]
+        if "T" in peaks:
+            at_0 = fr.closed_loop(plant, c, np.array([1e-9 / plant.time_unit]))["T"][0]
+            peaks["Md"] = (peaks["T"][0] / abs(complex(at_0)), peaks["T"][1])
+        if only is None or only.gain_margin_min is not None or only.phase_margin_min is not None:
+            margins = fr.margins(plant, c)
         if objective is not None:
             value = _objective_value(plant, c, objective, _input(objective), grid)
     return Design(dict(gains), value, tuple(complex(r) for r in roots), peaks, margins, abscissa)
@@ -809,22 +822,86 @@ def analyze(request: AnalyzeRequest) -> AnalyzeResult:
 
 def evaluator(request: TuneRequest, near: dict[str, float]) -> Evaluator:
     """The design's exact values as functions of the gains, the objective simulated on the
-    grid of ``near`` (one grid for all: a smooth function of the gains)."""
+    grid of ``near`` (one grid for all: a smooth function of the gains), each limited peak
+    also as pieces: the peaks at ``near`` (those above TRACK_FRACTION of the limit, the
+    largest always) followed in frequency."""
     tuning = _Tuning(request)
+    system, c = tuning.system, tuning.c
     try:
         grid = tuning.grid_for(near)
     except ValueError:  # unstable there: no objective until a stable point is given
         grid = None
     margin = tuning.margin_scaled / tuning.loop.unit
     unknown = grid is None and tuning.objective.name != "ie"
+    tracked = [] if unknown else _tracked_peaks(system, c, near)
 
     def evaluate_at(gains: dict[str, float]) -> Evaluation:
-        design = evaluate(tuning.system, gains, None if unknown else tuning.objective, grid)
+        objective = None if unknown else tuning.objective
+        design = evaluate(system, gains, objective, grid, only=c)
+        constraints = reports(system, design, c, {}, margin)
+        pieces = None
+        if tracked:
+            followed = _followed_peaks(system, gains, tracked) if design.stable else None
+            pieces = [r for r in constraints if r.name not in {t[0] for t in tracked}]
+            for (name, limit, where), value in zip(
+                tracked, followed or [math.inf] * len(tracked), strict=True
+            ):
+                pieces.append(
+                    ConstraintReport(
+                        name=name,
+                        value=value if math.isfinite(value) else None,
+                        limit=limit,
+                        satisfied=value <= limit * (1 + LIMIT_RTOL),
+                        active=value >= limit * (1 - 1e-5),
+                        description=f"the peak near ω = {where:.6g} rad/s, followed",
+                        sense="<=",
+                    )
+                )
         return Evaluation(
             design.objective,
             _objective_report(tuning.objective, design.objective),
-            reports(tuning.system, design, tuning.c, {}, margin),
+            constraints,
             {"stability degree": margin},
+            pieces,
         )
 
     return Evaluator(tuning.bounds, evaluate_at)
+
+
+def _tracked_peaks(
+    system: LoopSystem, c: LoopConstraints, gains: dict[str, float]
+) -> list[tuple[str, float, float]]:
+    """(name, limit, ω) of the peaks worth following from the gains."""
+    design = evaluate(system, gains, None, None, only=c)
+    if not design.stable:
+        return []
+    plant, controller = system.plant.plant(), system.controller_of(gains)
+    out = []
+    for kind, limit in _limits(c).items():
+        if limit is None:
+            continue
+        base = "T" if kind == "Md" else kind
+        scale = design.peaks["T"][0] / design.peaks["Md"][0] if kind == "Md" else 1.0
+        found = fr.peaks(plant, controller, base, ratio=1.0 / TRACK_FRACTION)
+        kept = [w for v, w in found if v / scale >= TRACK_FRACTION * limit][:MAX_TRACKED]
+        out += [(_NAMES[kind], limit, w) for w in kept or [found[0][1]]]
+    return out
+
+
+def _followed_peaks(
+    system: LoopSystem, gains: dict[str, float], tracked: list[tuple[str, float, float]]
+) -> list[float]:
+    plant, controller = system.plant.plant(), system.controller_of(gains)
+    dc = abs(complex(fr.closed_loop(plant, controller, np.array([1e-9 / plant.time_unit]))["T"][0]))
+    kinds = {v: k for k, v in _NAMES.items()}
+    out = []
+    for name, _, where in tracked:
+        kind = kinds[name]
+        base = "T" if kind == "Md" else kind
+
+        def magnitude(w: float, base: str = base) -> float:
+            return float(fr.closed_loop(plant, controller, np.array([w]))[base][0])
+
+        value = local_max(magnitude, where, 0.0, math.inf)
+        out.append(value / dc if kind == "Md" else value)
+    return out

@@ -1,0 +1,173 @@
+"""Robust tuning over scenarios: the issue's example returns a verified optimum with a report
+per system; a FOTD PI over three plants and the drive with τ_M varied are optimal against
+brute forces of the aggregate on independent formulas (every aggregate for the drive);
+shadow prices against re-solves; an infeasible scenario is named; bad scenarios are 422s.
+(A sweep of robust requests as a batch job: tests/api/test_jobs.py.)"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+import tuner
+from api.app import create_app
+from tests.independent import drive_scenarios_grid, fotd_pi_load_iae, fotd_pi_ms
+from tuner.systems import FAMILIES
+
+
+def _fotd(K: float, L: float) -> dict[str, Any]:
+    return {
+        "type": "loop",
+        "plant": {"num": [K], "den": [1.0, 1.0], "delay": L},
+        "controller": {"form": "pi"},
+    }
+
+
+ISSUE_EXAMPLE: dict[str, Any] = {
+    "system": _fotd(1.0, 1.0),
+    "scenarios": [_fotd(0.8, 1.2)],
+    "objective": {"name": "iae", "input": "load", "aggregate": "worst"},
+    "constraints": {"Ms": 1.4},
+    "bounds": {"kp": [0, 1], "ki": [0, 1]},
+}
+# the gain 25 % higher binds Ms; (K, L) of the system and the scenarios
+PLANTS = [(1.0, 1.0), (1.25, 1.0), (0.8, 1.2)]
+THREE_PLANTS: dict[str, Any] = {
+    "system": _fotd(*PLANTS[0]),
+    "scenarios": [_fotd(*p) for p in PLANTS[1:]],
+    "objective": {"name": "iae", "input": "load"},
+    "constraints": {"Ms": 1.4},
+    "options": {"series": False},
+}
+
+
+def _verified_robust(result: tuner.TuneResult, systems: int) -> None:
+    assert result.status == "optimal", result.message
+    assert result.verification is not None and result.verification.passed
+    assert result.verification.optimality is not None and result.verification.optimality.passed
+    assert [s.scenario for s in result.scenarios] == [
+        "system",
+        *(f"scenarios[{i}]" for i in range(systems - 1)),
+    ]
+    for s in result.scenarios:
+        assert s.verification is not None and s.verification.passed, s.scenario
+        assert all(c.satisfied for c in s.constraints), s.scenario
+    assert result.binding == [s.scenario for s in result.scenarios if s.binding]
+    assert result.binding
+
+
+def test_the_issue_example_is_a_verified_robust_optimum() -> None:
+    result = tuner.tune(ISSUE_EXAMPLE)
+    _verified_robust(result, 2)
+    values = [s.objective.value for s in result.scenarios if s.objective]
+    assert result.objective is not None and result.objective.value == pytest.approx(max(values))
+    assert "worst of 2 systems" in result.objective.name
+
+
+def test_worst_case_pi_over_three_plants_against_a_brute_force() -> None:
+    result = tuner.tune(THREE_PLANTS)
+    _verified_robust(result, 3)
+    assert result.binding == ["scenarios[0]"]  # Ms on the higher gain
+    assert result.gains is not None and result.objective and result.objective.value
+    kp0, ki0 = result.gains["kp"], result.gains["ki"]
+    # the optimum re-simulated independently
+    mine = max(float(fotd_pi_load_iae(K, 1.0, L, kp0, ki0, 0.01, 60.0)) for K, L in PLANTS)
+    assert mine == pytest.approx(result.objective.value, rel=1e-4)
+    assert max(float(fotd_pi_ms(K, 1.0, L, kp0, ki0)) for K, L in PLANTS) <= 1.4 * (1 + 1e-6)
+    # no admissible point of a grid around it does better
+    kp, ki = np.meshgrid(kp0 * np.linspace(0.9, 1.1, 31), ki0 * np.linspace(0.97, 1.03, 31))
+    worst = np.max([fotd_pi_load_iae(K, 1.0, L, kp, ki, 0.01, 60.0) for K, L in PLANTS], axis=0)
+    ms = np.max([fotd_pi_ms(K, 1.0, L, kp, ki) for K, L in PLANTS], axis=0)
+    best = float(np.min(worst[ms <= 1.4]))
+    assert best >= mine * (1 - 1e-4)
+    assert best <= mine * (1 + 5e-3)  # and the grid reaches near it
+
+
+DRIVE_TAU_M = [0.2, 0.16, 0.24]
+
+
+def _drive(aggregate: str) -> dict[str, Any]:
+    request = FAMILIES["drive"].example()
+    request["scenarios"] = [dict(request["system"], tau_m=t) for t in DRIVE_TAU_M[1:]]
+    request["objective"]["aggregate"] = aggregate
+    request["options"] = {"series": False}
+    return request
+
+
+@pytest.mark.parametrize("aggregate", ["worst", "mean", "nominal"])
+def test_the_drive_with_tau_m_varied_against_a_brute_force(aggregate: str) -> None:
+    request = _drive(aggregate)
+    result = tuner.tune(request)
+    _verified_robust(result, 3)
+    assert result.gains is not None and result.objective and result.objective.value
+    per_system = [s.objective.value for s in result.scenarios if s.objective]
+    expected = {"worst": max, "mean": np.mean, "nominal": lambda v: v[0]}[aggregate](per_system)
+    assert result.objective.value == pytest.approx(expected, rel=1e-12)
+    a0, b0 = result.gains["k"], result.gains["k1"]  # r/s = 1: alpha = k, beta = k1
+    system, c = request["system"], request["constraints"]
+    kes, ok = drive_scenarios_grid(
+        system["tau"],
+        DRIVE_TAU_M,
+        request["objective"]["omega"],
+        c["M_d"],
+        c["eta"],
+        a0 * np.linspace(0.8, 1.2, 161),
+        b0 * np.linspace(0.8, 1.2, 161),
+    )
+    aggregated = {"worst": kes.max(axis=0), "mean": kes.mean(axis=0), "nominal": kes[0]}
+    best = float(np.min(aggregated[aggregate][ok]))
+    assert best >= result.objective.value * (1 - 1e-6)
+    assert best <= result.objective.value * (1 + 1e-2)
+
+
+def test_the_robust_shadow_price_of_ms_is_the_slope_of_re_solves() -> None:
+    result = tuner.tune(THREE_PLANTS)
+    price = next(c.shadow_price for c in result.constraints if c.name == "Ms")
+    assert price is not None and price < 0
+    h = 0.01
+    moved = []
+    for Ms in (1.4 + h, 1.4 - h):
+        request = copy.deepcopy(THREE_PLANTS)
+        request["constraints"]["Ms"] = Ms
+        r = tuner.tune(request)
+        assert r.status == "optimal" and r.objective and r.objective.value
+        moved.append(r.objective.value)
+    assert price == pytest.approx((moved[0] - moved[1]) / (2 * h), rel=0.05)
+
+
+def test_a_scenario_that_is_infeasible_alone_makes_the_request_infeasible() -> None:
+    request = _drive("worst")
+    # the poles' mean is -1/(3τ): eta = 4 is out of reach for τ = 0.1, not for τ = 0.05
+    request["constraints"]["eta"] = 4.0
+    request["scenarios"] = [dict(request["system"], tau=0.1)]
+    result = tuner.tune(request)
+    assert result.status == "infeasible"
+    assert result.message.startswith("scenarios[0] alone: ")
+    assert tuner.tune(dict(request, scenarios=[])).status == "optimal"
+
+
+@pytest.mark.parametrize(
+    ("scenarios", "message"),
+    [
+        ([{"type": "drive", "tau": 0.05, "tau_m": 0.2, "r_over_s": 1.0}], "scenarios[0]: a drive"),
+        (
+            [dict(_fotd(1.0, 1.0), controller={"form": "pid", "Tf": 0.1})],
+            "scenarios[0]: its gains",
+        ),
+        ([_fotd(1.0, 1.0)] * 33, "at most 32"),
+        (
+            [dict(_fotd(1.0, 1.0), plant={"num": [1.0], "den": [1.0, 1.0], "delay": -1.0})],
+            "body.scenarios.0.plant.delay",
+        ),
+    ],
+)
+def test_bad_scenarios_are_422s_naming_them(scenarios: list[Any], message: str) -> None:
+    client = TestClient(create_app())
+    body = dict(ISSUE_EXAMPLE, scenarios=scenarios)
+    response = client.post("/v1/tune", json=body)
+    assert response.status_code == 422
+    assert message in response.text
