@@ -148,6 +148,7 @@ def _check_objective(family: Family, objective: Any) -> None:
 
 
 MAX_SCENARIOS = 32
+ROBUST_MAX_WALL_TIME = 60.0  # the largest default budget of a robust request, s
 
 
 class _Constraints(BaseConstraints):
@@ -179,6 +180,19 @@ class _TuneRequest(Request):
         f"{power_of_ten(MAX_GAIN_RATIO)} times the gain's natural size ({NATURAL_SIZES})",
     )
     options: Options = Options()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _robust_budget(cls, data: Any) -> Any:
+        """A robust request's default budget: the default for each of its systems."""
+        if not isinstance(data, dict) or not isinstance(data.get("scenarios"), list):
+            return data
+        options = data.get("options") or {}
+        if not isinstance(options, dict) or "max_wall_time" in options:
+            return data
+        per_system = Options.model_fields["max_wall_time"].default
+        budget = min(per_system * (1 + len(data["scenarios"])), ROBUST_MAX_WALL_TIME)
+        return {**data, "options": {**options, "max_wall_time": budget}}
 
     @model_validator(mode="after")
     def _fits(self) -> _TuneRequest:

@@ -52,6 +52,7 @@ AGREE_RTOL = 1e-6  # two solves agree / a re-made evaluator agrees within this
 MAX_REMAKES = 3  # evaluators re-made at a solution at most this often
 SLSQP_ITERATIONS = 200
 ALONE_SHARE = 0.5  # of the budget, for tuning each system alone
+AGREEMENT_RTOL = 1e-4  # the solve's objective against the family's analysis (its own grid)
 OUT_OF_REACH = 1e3  # a value that cannot be evaluated (an unstable loop), in scaled units
 
 
@@ -87,6 +88,19 @@ def _slack(limit: _Limit, report: ConstraintReport) -> float:
         return -OUT_OF_REACH
     gap = limit.limit - report.value if limit.upper else report.value - limit.limit
     return gap / limit.scale
+
+
+def _agreement(solved: float, analysed: float | None) -> Check:
+    """The objective the robust solve held against the family's analysis of the gains."""
+    ok = analysed is not None and abs(solved - analysed) <= AGREEMENT_RTOL * abs(analysed)
+    return Check(
+        name="objective agrees with the analysis",
+        passed=ok,
+        claimed=solved,
+        measured=analysed,
+        tolerance=AGREEMENT_RTOL,
+        detail="the family's formulas the robust solve held against its analysis of the gains",
+    )
 
 
 class _Robust:
@@ -288,6 +302,7 @@ class _Robust:
                 tried,
             )
         value, x, evaluators, converged = best
+        self.deadline = math.inf  # the budget is the solve's: the answer's few evaluations
         stats = dict(
             starts=tried,
             starts_converged=tried,
@@ -390,8 +405,8 @@ class _Robust:
         """Each system's objective and constraints at the gains, and with ``verify`` its
         family's analysis (the block-diagram verification)."""
         out = []
-        for label, r, e, binding in zip(
-            self.labels, self.requests, evaluations, self.binds(evaluations), strict=True
+        for i, (label, r, e, binding) in enumerate(
+            zip(self.labels, self.requests, evaluations, self.binds(evaluations), strict=True)
         ):
             verification = None
             if r.options.verify:
@@ -401,10 +416,21 @@ class _Robust:
                         gains=self.gains(x),
                         objective=r.objective,
                         constraints=r.constraints,
-                        options=r.options.model_copy(update={"series": False}),
+                        # the system's responses for the plots
+                        options=r.options.model_copy(
+                            update={"series": r.options.series and i == 0}
+                        ),
                     )
                 )
                 verification = analysis.verification
+                if verification is not None and analysis.objective is not None:
+                    agrees = _agreement(e.objective, analysis.objective.value)
+                    verification = verification.model_copy(
+                        update={
+                            "checks": [*verification.checks, agrees],
+                            "passed": verification.passed and agrees.passed,
+                        }
+                    )
             out.append(
                 ScenarioResult(
                     scenario=label,
@@ -453,6 +479,12 @@ class _Robust:
         names = [r.name for s in per_system for r in s.constraints]
         check, optimality = check_optimality(
             self.problem(x, evaluators, box), list(dict.fromkeys(names))
+        )
+        check = check.model_copy(
+            update={
+                "detail": "first-order conditions and a local probe of the aggregate on every "
+                f"system's formulas: {optimality.detail}"
+            }
         )
         checks.append(check)
         nominal = per_system[0].verification

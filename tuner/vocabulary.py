@@ -276,7 +276,10 @@ class Options(Request):
 
     starts: int = Field(6, ge=1, le=16, description="multi-start points (deterministic)")
     max_wall_time: Positive = Field(
-        10.0, le=60.0, description="wall-time budget of the whole solve, s"
+        10.0,
+        le=60.0,
+        description="wall-time budget of the whole solve, s (unless given, a robust request "
+        "gets this for each of its systems, at most 60)",
     )
     verify: bool = Field(True, description="run the independent verification")
     settling_band: float = Field(

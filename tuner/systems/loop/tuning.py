@@ -30,7 +30,6 @@ from tuner.systems.loop.models import LoopConstraints, LoopSystem
 from tuner.systems.loop.plant import Controller, Plant
 from tuner.systems.loop.roots import certified_roots, characteristic
 from tuner.systems.loop.verification import LoopClaims, verify_loop
-from tuner.verification import local_max
 from tuner.vocabulary import (
     AnalyzeResult,
     ConstraintReport,
@@ -868,6 +867,9 @@ def evaluator(request: TuneRequest, near: dict[str, float]) -> Evaluator:
     return Evaluator(tuning.bounds, evaluate_at)
 
 
+FOLLOWED_RATIO = 4.0  # a followed peak is among the local maxima within this of the largest
+
+
 def _tracked_peaks(
     system: LoopSystem, c: LoopConstraints, gains: dict[str, float]
 ) -> list[tuple[str, float, float]]:
@@ -891,17 +893,21 @@ def _tracked_peaks(
 def _followed_peaks(
     system: LoopSystem, gains: dict[str, float], tracked: list[tuple[str, float, float]]
 ) -> list[float]:
+    """Each tracked peak at the gains: the local maximum of its kind nearest (in log ω) to
+    where it was tracked from (a peak moves as the gains do; a bracket about its old
+    frequency would lose it)."""
     plant, controller = system.plant.plant(), system.controller_of(gains)
-    dc = abs(complex(fr.closed_loop(plant, controller, np.array([1e-9 / plant.time_unit]))["T"][0]))
     kinds = {v: k for k, v in _NAMES.items()}
+    found: dict[str, list[tuple[float, float]]] = {}
     out = []
     for name, _, where in tracked:
         kind = kinds[name]
         base = "T" if kind == "Md" else kind
-
-        def magnitude(w: float, base: str = base) -> float:
-            return float(fr.closed_loop(plant, controller, np.array([w]))[base][0])
-
-        value = local_max(magnitude, where, 0.0, math.inf)
-        out.append(value / dc if kind == "Md" else value)
+        if base not in found:
+            found[base] = fr.peaks(plant, controller, base, ratio=FOLLOWED_RATIO)
+        value, _ = min(found[base], key=lambda vw: abs(math.log(vw[1] / where)))
+        if kind == "Md":
+            at_0 = fr.closed_loop(plant, controller, np.array([1e-9 / plant.time_unit]))["T"][0]
+            value /= abs(complex(at_0))
+        out.append(value)
     return out
