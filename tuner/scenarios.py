@@ -283,21 +283,23 @@ class _Robust:
                 return self.without_gains(
                     "timeout", "the time budget ran out before a robust solve ended", t0, tried
                 )
-        if best is None and time.monotonic() >= self.deadline:
-            return self.without_gains(
-                "timeout", "the time budget ran out before a robust solve ended", t0, tried
-            )
         if best is None:
-            unsolved = [
-                f"{label} alone: {r.message}"
+            unsolved = "".join(
+                f"; {label} alone: {r.message}"
                 for label, r in zip(self.labels, alone, strict=True)
                 if r.gains is None
-            ]
+            )
+            if time.monotonic() >= self.deadline or any(r.status == "timeout" for r in alone):
+                return self.without_gains(
+                    "timeout",
+                    f"the time budget ran out before a robust solve ended{unsolved}",
+                    t0,
+                    tried,
+                )
             return self.without_gains(
                 "failed",
                 "no solve from the systems' own optima reached gains that meet every "
-                "constraint on every system (a local search: they may exist elsewhere)"
-                + "".join(f"; {u}" for u in unsolved),
+                f"constraint on every system (a local search: they may exist elsewhere){unsolved}",
                 t0,
                 tried,
             )
