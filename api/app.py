@@ -13,6 +13,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 import tuner
 from api.auth import owner
+from api.compute import Compute
 from api.problems import install_handlers, problem_response
 from api.routes import analyze, health, jobs, region, tradeoff, tune
 from api.settings import Settings
@@ -87,9 +88,13 @@ def create_app(
         app.state.supervisor = runner
         if address or count:
             runner.start()
+        processes = settings.sync_workers
+        app.state.compute = Compute((os.cpu_count() or 1) if processes is None else processes)
+        app.state.compute.start()
         try:
             yield
         finally:
+            app.state.compute.stop()
             runner.stop()
 
     app = FastAPI(

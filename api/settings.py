@@ -18,11 +18,13 @@ class Settings:
     max_body_bytes: int = 1_000_000  # a larger request body is a 413
     max_job_items: int = MAX_JOB_ITEMS  # items of one job (a list or a sweep's product)
     sync_deadline: float = 30.0  # s: the longest search of a synchronous POST /v1/tune
+    sync_workers: int | None = None  # processes of the synchronous requests (None: a core each)
     api_keys: frozenset[str] = frozenset()  # empty: open, for loopback use
 
     @classmethod
     def from_env(cls, environ: Mapping[str, str] = os.environ) -> Settings:
-        """TUNER_MAX_BODY_BYTES, TUNER_MAX_JOB_ITEMS, TUNER_SYNC_DEADLINE; the keys from
+        """TUNER_MAX_BODY_BYTES, TUNER_MAX_JOB_ITEMS, TUNER_SYNC_DEADLINE, TUNER_SYNC_WORKERS
+        (0: threads of the server's process); the keys from
         TUNER_API_KEYS (comma-separated) and TUNER_API_KEYS_FILE (one a line, # comments).
         A malformed value stops the start with a ValueError naming it."""
         default = cls()
@@ -51,5 +53,15 @@ class Settings:
             max_body_bytes=int(number("TUNER_MAX_BODY_BYTES", default.max_body_bytes, 1e9)),
             max_job_items=int(number("TUNER_MAX_JOB_ITEMS", default.max_job_items, MAX_JOB_ITEMS)),
             sync_deadline=number("TUNER_SYNC_DEADLINE", default.sync_deadline, 3600.0),
+            sync_workers=_count(environ, "TUNER_SYNC_WORKERS"),
             api_keys=frozenset(k for k in keys if k),
         )
+
+
+def _count(environ: Mapping[str, str], name: str) -> int | None:
+    raw = environ.get(name, "").strip()
+    if not raw:
+        return None
+    if not raw.isdigit() or int(raw) > 256:
+        raise ValueError(f"{name}={raw!r} must be a whole number from 0 to 256")
+    return int(raw)

@@ -12,6 +12,8 @@
 - the drive's band objective on fixed grids of 10 ... 1000 frequencies against the exchange;
 - POST /v1/tune over loopback HTTP (uvicorn), one client and four at once, /v1/health
   while the workers are saturated, and 16 concurrent clients on tune, analyze and jobs;
+- POST /v1/tune throughput of two clients against one, the synchronous requests in threads
+  (the baseline) and in worker processes, with /v1/health meanwhile;
 - batch throughput with the local workers and with a Dask LocalCluster (small problems: one
   start, no verification), and with the default options;
 - the tracking system's tune time for l = 10 ... 300.
@@ -27,6 +29,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -447,6 +450,59 @@ def http(bodies: list[dict[str, Any]], workers: int) -> dict[str, Any]:
     return out
 
 
+def _health_probe(url: str, done: threading.Event, times: list[float]) -> None:
+    with httpx.Client(base_url=url, timeout=10) as c:
+        while not done.is_set():
+            t = time.perf_counter()
+            c.get("/v1/health")
+            times.append(time.perf_counter() - t)
+            time.sleep(0.02)
+
+
+def concurrency(bodies: list[dict[str, Any]]) -> dict[str, Any]:
+    """POST /v1/tune throughput of one client and of two at once, each sending the same
+    problems in turn, with the synchronous requests in the server's threads (the baseline:
+    the design before issue 17) and in its worker processes (one per core), and /v1/health
+    meanwhile."""
+    from api.app import create_app
+    from api.settings import Settings
+    from tests.api.servers import serving
+
+    out: dict[str, Any] = {}
+    for name, processes in (("threads", 0), ("processes", None)):
+        settings = Settings(sync_workers=processes)
+        with (
+            tempfile.TemporaryDirectory() as d,
+            serving(create_app(Path(d), workers=0, settings=settings)) as url,
+        ):
+
+            def client(_: int) -> None:
+                with httpx.Client(base_url=url, timeout=120) as c:
+                    for body in bodies:
+                        assert c.post("/v1/tune", json=body).status_code == 200
+
+            with ThreadPoolExecutor(2) as pool:  # warm: every process has built its NLPs
+                list(pool.map(client, range(2)))
+            for clients in (1, 2):
+                health: list[float] = []
+                done = threading.Event()
+                with ThreadPoolExecutor(clients + 1) as pool:
+                    prober = pool.submit(_health_probe, url, done, health)
+                    t0 = time.perf_counter()
+                    list(pool.map(client, range(clients)))
+                    elapsed = time.perf_counter() - t0
+                    done.set()
+                    prober.result()
+                out[f"{name}_{clients}_clients"] = {
+                    "tunes_per_s": clients * len(bodies) / elapsed,
+                    "health_p99_s": percentile(health, 99),
+                }
+        out[f"{name}_ratio_2_to_1"] = (
+            out[f"{name}_2_clients"]["tunes_per_s"] / out[f"{name}_1_clients"]["tunes_per_s"]
+        )
+    return out
+
+
 def throughput(bodies: list[dict[str, Any]], dask: bool) -> dict[str, float]:
     from api.app import create_app
     from tests.api.servers import serving
@@ -508,6 +564,7 @@ def main() -> None:
         str(l): latency([tracking(l)] * 3)["median_s"] for l in (10, 30, 100, 300)
     }
     results["http"] = http(drives[: max(8, n // 2)], workers=2)
+    results["concurrency"] = concurrency(drives[: max(8, n // 2)])
     results["throughput"] = throughput(small * (5 if args.quick else 10), dask=True)
     results["throughput_default_options"] = throughput(drives * 2, dask=False)
     OUT.write_text(json.dumps(results, indent=2) + "\n")
