@@ -40,11 +40,13 @@ class Compute:
         self._lock = threading.Lock()
 
     def start(self) -> None:
-        """Start the processes now (each imports the library), not at the first request."""
+        """Start the processes and wait until each has imported the library: the service
+        is ready when they are (a first request would otherwise pay for it, seconds that
+        count against its deadline)."""
         if self.processes:
             pool = self._executor()
-            for _ in range(self.processes):
-                pool.submit(_warm)
+            for warming in [pool.submit(_warm) for _ in range(self.processes)]:
+                warming.result()
 
     def _executor(self) -> ProcessPoolExecutor:
         with self._lock:
