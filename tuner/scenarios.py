@@ -42,7 +42,7 @@ from tuner.vocabulary import (
     Verification,
 )
 
-__all__ = ["robust_tune"]
+__all__ = ["rescued", "robust_tune"]
 
 STEP = 1e-6  # central differences, relative to each gain's size
 PIECE_RTOL = 1e-4  # objectives this close to the largest are its pieces (they bind)
@@ -255,9 +255,10 @@ class _Robust:
 
     # --- the answer ----------------------------------------------------------------------
 
-    def run(self) -> TuneResult:
+    def run(self, alone: list[TuneResult] | None = None) -> TuneResult:
+        """The robust optimum; ``alone``: the systems' own results when already known."""
         t0 = time.perf_counter()
-        alone = self.alone()
+        alone = alone or self.alone()
         for label, result in zip(self.labels, alone, strict=True):
             if result.status == "infeasible":  # (its compromise gains and reports its own)
                 return result.model_copy(update={"message": f"{label} alone: {result.message}"})
@@ -361,7 +362,10 @@ class _Robust:
         box = {n: (float(a), float(b)) for n, a, b in zip(self.names, lo, hi, strict=True)}
         reports = self.tightest(evaluations) + bound_reports(gains, box, self.scales)
         verification = None
-        status, message = "optimal", found_message("robust gains", reports)
+        status, message = (
+            "optimal",
+            found_message("robust gains" if self.request.scenarios else "gains", reports),
+        )
         if self.request.options.verify:
             verification = self.verification(x, evaluators, per_system, box)
             if not verification.passed:
@@ -370,21 +374,25 @@ class _Robust:
                 message = f"the independent verification failed: {'; '.join(failed)}"
         if not converged and status == "optimal":
             status, message = "failed", "the robust solve did not converge"
-        name = evaluations[0].report.name if evaluations[0].report else "objective"
-        of = f"{len(evaluations)} systems"
+        objective = evaluations[0].report
+        robust = bool(self.request.scenarios)
+        if robust or objective is None:
+            name = objective.name if objective else "objective"
+            of = f"{len(evaluations)} systems"
+            objective = ObjectiveValue(name=f"{name}, {self.aggregate} of {of}", value=value)
         return TuneResult(
             success=status == "optimal",
             status=status,
             message=message,
             system=self.request.system.type,
             gains=gains,
-            objective=ObjectiveValue(name=f"{name}, {self.aggregate} of {of}", value=value),
+            objective=objective,
             constraints=reports,
             paper=None,
             verification=verification,
             solver=SolverStats(**stats, verify_time=time.perf_counter() - t1),
-            scenarios=per_system,
-            binding=[s.scenario for s in per_system if s.binding],
+            scenarios=per_system if robust else [],
+            binding=[s.scenario for s in per_system if s.binding] if robust else [],
         )
 
     def binds(self, evaluations: Sequence[Evaluation]) -> list[bool]:
@@ -574,3 +582,25 @@ def robust_tune(family: Family, request: TuneRequest) -> TuneResult:
     """The gains that minimise the aggregated objective over the request's system and
     scenarios with every constraint on each, verified (see the module's docstring)."""
     return _Robust(family, request).run()
+
+
+def rescued(family: Family, request: TuneRequest, result: TuneResult, left: float) -> TuneResult:
+    """A family's result that stopped short of a verified optimum ("failed", or "timeout"
+    with time left) with gains that meet its constraints, solved again from them by the
+    robust solve on the family's formulas within ``left`` seconds and verified the same way:
+    the verified optimum, with the family's article design and baselines beside it, or the
+    family's result as it was."""
+    if result.status not in ("failed", "timeout") or not result.gains or left <= 0:
+        return result
+    options = request.options.model_copy(update={"max_wall_time": left})
+    solve = _Robust(family, request.model_copy(update={"options": options}))
+    polished = solve.run(alone=[result])
+    if polished.status != "optimal":
+        return result
+    message = (
+        f"{polished.message} (the family's solver stopped short: {result.message}; solved "
+        "again from its gains on the family's formulas)"
+    )
+    return polished.model_copy(
+        update={"message": message, "paper": result.paper, "baselines": result.baselines}
+    )

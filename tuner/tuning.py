@@ -3,6 +3,7 @@ the registry to the request's family."""
 
 from __future__ import annotations
 
+import time
 from collections.abc import Mapping
 from typing import Any
 
@@ -17,7 +18,7 @@ from tuner.models import (
     as_request,
 )
 from tuner.reports import priced
-from tuner.scenarios import robust_tune
+from tuner.scenarios import rescued, robust_tune
 from tuner.systems import family_of
 from tuner.vocabulary import Result, TuneResult
 
@@ -43,7 +44,14 @@ def tune(request: TuneRequest | Mapping[str, Any] | None = None, /, **fields: An
     """
     checked = as_request(TuneRequest, request, **fields)
     family = family_of(checked.system)
-    result = priced(robust_tune(family, checked) if checked.scenarios else family.tune(checked))
+    t0 = time.monotonic()
+    if checked.scenarios:
+        result = robust_tune(family, checked)
+    else:
+        result = family.tune(checked)
+        left = checked.options.max_wall_time - (time.monotonic() - t0)
+        result = rescued(family, checked, result, left)
+    result = priced(result)
     result._made_by = (family, checked.system)
     return result
 
