@@ -147,6 +147,10 @@ def _check_objective(family: Family, objective: Any) -> None:
         raise ValueError(f"objective: a {family.type} system takes {family.objective_names}")
 
 
+MAX_SCENARIOS = 32
+ROBUST_MAX_WALL_TIME = 60.0  # the largest default budget of a robust request, s
+
+
 class _Constraints(BaseConstraints):
     pass
 
@@ -161,6 +165,13 @@ else:
 
 class _TuneRequest(Request):
     system: System
+    scenarios: list[System] = Field(
+        default_factory=list,
+        max_length=MAX_SCENARIOS,
+        description="robust tuning: other systems of the same type and gains (a gain ±20 %, "
+        "a longer delay, another operating point); the constraints hold on the system and "
+        "on each, the objective is aggregated over all (objective.aggregate)",
+    )
     objective: Objective
     constraints: Constraints = Constraints()
     bounds: Bounds = Field(
@@ -169,6 +180,19 @@ class _TuneRequest(Request):
         f"{power_of_ten(MAX_GAIN_RATIO)} times the gain's natural size ({NATURAL_SIZES})",
     )
     options: Options = Options()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _robust_budget(cls, data: Any) -> Any:
+        """A robust request's default budget: the default for each of its systems."""
+        if not isinstance(data, dict) or not isinstance(data.get("scenarios"), list):
+            return data
+        options = data.get("options") or {}
+        if not isinstance(options, dict) or "max_wall_time" in options:
+            return data
+        per_system = Options.model_fields["max_wall_time"].default
+        budget = min(per_system * (1 + len(data["scenarios"])), ROBUST_MAX_WALL_TIME)
+        return {**data, "options": {**options, "max_wall_time": budget}}
 
     @model_validator(mode="after")
     def _fits(self) -> _TuneRequest:
@@ -194,6 +218,17 @@ class _TuneRequest(Request):
                 {g: (v,) for g, v in start.items()},
             )
         family.check_tune(self)
+        for i, scenario in enumerate(self.scenarios):
+            where = f"scenarios[{i}]"
+            if family_of(scenario) is not family:
+                raise ValueError(f"{where}: a {scenario.type} system; give {family.type} systems")
+            if family.gains(scenario) != names:
+                raise ValueError(
+                    f"{where}: its gains {list(family.gains(scenario))} are not the system's "
+                    f"{list(names)} (the same controller for every system)"
+                )
+            check_eta(f"{where}: constraints.eta", self.constraints.eta, family.time_unit(scenario))
+            family.check_tune(self.model_copy(update={"system": scenario, "scenarios": []}))
         return self
 
 

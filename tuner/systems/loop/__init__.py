@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any, cast
 
 import control as ct
 
-from tuner.family import Family, Panel
+from tuner.family import Evaluator, Family, Panel
 from tuner.systems.loop import digital, plots, tuning
 from tuner.systems.loop.models import LoopConstraints, LoopSystem
 from tuner.vocabulary import AnalyzeResult, StepErrorObjective, TuneResult
@@ -62,6 +62,11 @@ class Loop(Family):
         if cast(LoopSystem, request.system).controller.T is not None:
             return digital.analyze(request)
         return tuning.analyze(request)
+
+    def evaluator(self, request: TuneRequest, near: dict[str, float]) -> Evaluator:
+        if cast(LoopSystem, request.system).controller.T is not None:
+            return digital.evaluator(request, near)
+        return tuning.evaluator(request, near)
 
     def panels(self, result: TuneResult | AnalyzeResult) -> list[Panel]:
         return plots.panels(result)

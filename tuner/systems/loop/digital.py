@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, cast
 import numpy as np
 from scipy.optimize import minimize
 
+from tuner.family import Evaluation, Evaluator
 from tuner.reports import after_verification, bound_reports, found_message, no_gains
 from tuner.solver import stability_margins
 from tuner.systems.loop import rules
@@ -44,7 +45,15 @@ from tuner.vocabulary import (
 if TYPE_CHECKING:
     from tuner.models import AnalyzeRequest, TuneRequest
 
-__all__ = ["DigitalDesign", "analyze", "controller_of", "evaluate", "loop_of", "tune"]
+__all__ = [
+    "DigitalDesign",
+    "analyze",
+    "controller_of",
+    "evaluate",
+    "evaluator",
+    "loop_of",
+    "tune",
+]
 
 LIMIT_RTOL = continuous.LIMIT_RTOL
 AGREE_RTOL = 1e-5
@@ -652,6 +661,65 @@ def _short_of(reached: list[DigitalDesign], c: LoopConstraints) -> str:
         "no start reached a point that meets every constraint; the nearest point reached has "
         f"{said} (a local search: the limits may still be met elsewhere)"
     )
+
+
+FOLLOWED_FRACTION = 0.9  # the evaluator follows the peaks at least this fraction of the limit
+FOLLOWED_WINDOW = 1.05  # ... each as the local maximum within this ratio of where it was
+
+
+def evaluator(request: TuneRequest, near: dict[str, float]) -> Evaluator:
+    """The design's exact values as functions of the gains (for the core's robust solve and
+    rescue): the objective on the horizon of ``near`` (fixed: a smooth function), the
+    reports, and each limited peak also as pieces, the peaks at ``near`` near their limits
+    (the largest always) followed in frequency."""
+    t = _Tuning(request)
+    system, c, objective = t.system, t.c, t.objective
+    kinds = tuple(k for k, v in _limits(c).items() if v is not None)
+    start = loop_of(system, near)
+    stable = start.degree > 0
+    horizon = start.horizon(objective.horizon) if stable else None
+    tracked: list[tuple[str, float, float]] = []
+    if stable:
+        for kind in kinds:
+            limit = _limits(c)[kind]
+            assert limit is not None
+            found = start.peaks(kind, ratio=1.0 / FOLLOWED_FRACTION)
+            kept = [w for v, w in found if v >= FOLLOWED_FRACTION * limit] or [found[0][1]]
+            tracked += [(kind, limit, w) for w in kept]
+
+    def evaluate_at(gains: dict[str, float]) -> Evaluation:
+        design = evaluate(system, gains, objective if stable else None, horizon, kinds)
+        if not stable:
+            design = replace(design, objective=math.inf)
+        constraints = reports(system, design, c, {}, t.margin)
+        pieces = None
+        if tracked:
+            loop = loop_of(system, gains)
+            pieces = [r for r in constraints if r.name not in {NAMES[k] for k, _, _ in tracked}]
+            for kind, limit, where in tracked:
+                value = (
+                    loop.local_peak(kind, where, FOLLOWED_WINDOW)[0] if design.stable else math.inf
+                )
+                pieces.append(
+                    ConstraintReport(
+                        name=NAMES[kind],
+                        value=value if math.isfinite(value) else None,
+                        limit=limit,
+                        satisfied=value <= limit * (1 + LIMIT_RTOL),
+                        active=value >= limit * (1 - 1e-5),
+                        description=f"the peak near ω = {where:.6g} rad/s, followed",
+                        sense="<=",
+                    )
+                )
+        return Evaluation(
+            design.objective,
+            _objective_report(objective, design.objective),
+            constraints,
+            {"stability degree": t.margin},
+            pieces,
+        )
+
+    return Evaluator(t.bounds, evaluate_at)
 
 
 def tune(request: TuneRequest) -> TuneResult:
