@@ -298,3 +298,29 @@ def test_a_biproper_plant_under_a_digital_controller_gets_a_422() -> None:
     response = TestClient(app).post("/v1/tune", json=_request(plant, {"form": "pi", "T": 0.1}))
     assert response.status_code == 422, response.text
     assert "strictly proper" in response.text
+
+
+def test_a_robust_digital_request_is_solved_on_the_digital_formulas() -> None:
+    """The core's robust solve takes the family's evaluator: the digital one (the gain 25 %
+    higher binds, so the optimum is the nominal one's gains over 1.25, the same loop)."""
+
+    def fotd(K: float) -> dict[str, Any]:
+        return {
+            "type": "loop",
+            "plant": {"num": [K], "den": [1.0, 1.0], "delay": 1.0},
+            "controller": {"form": "pi", "T": 0.1},
+        }
+
+    nominal = _tune(_request(FOTD, {"form": "pi", "T": 0.1}, verify=False))
+    robust = tuner.tune(
+        system=fotd(1.0),
+        scenarios=[fotd(1.25)],
+        objective={"name": "iae", "input": "load", "aggregate": "worst"},
+        constraints={"Ms": MS},
+        options={"series": False},
+    )
+    assert robust.status == "optimal", robust.message
+    assert robust.verification is not None and robust.verification.passed
+    assert robust.gains is not None and nominal.gains is not None
+    for name in ("kp", "ki"):
+        assert robust.gains[name] * 1.25 == pytest.approx(nominal.gains[name], rel=1e-4)
