@@ -228,7 +228,8 @@ def grid(b: DigitalBlocks) -> np.ndarray:
     turns = b.shift + 2 + b.plant.nstates + 2
     even = np.linspace(0.0, nyquist, GRID_PER_TURN * turns + 1)[1:]
     lo = min(1e-4 / b.time_unit, 1e-4 * nyquist)
-    return np.unique(np.r_[np.logspace(math.log10(lo), math.log10(nyquist), 600), even])
+    log = np.logspace(math.log10(lo), math.log10(nyquist), 600)
+    return np.unique(np.r_[1e-9 / b.time_unit, log, even])  # and ω -> 0
 
 
 def magnitude(b: DigitalBlocks, kind: str) -> Callable[[np.ndarray], np.ndarray]:

@@ -348,14 +348,16 @@ class SampledLoop:
         return {"L": L, "S": S, "T": L * S, "CS": C * S}
 
     def grid(self) -> np.ndarray:
-        """Frequencies in (0, π/T]: log-spaced from 1e-3/τ, and evenly spaced with
-        GRID_PER_TURN points per turn of the phase (a delay of l periods winds it l times)."""
+        """Frequencies in (0, π/T]: log-spaced from 1e-3/τ, evenly spaced with GRID_PER_TURN
+        points per turn of the phase (a delay of l periods winds it l times), and 1e-9/τ."""
         T, p = self.plant.T, self.plant
         nyquist = math.pi / T
         lo = min(1e-3 / p.time_unit, 1e-3 * nyquist)
         turns = p.l + 1 + self.n + self.q
         even = np.linspace(0.0, nyquist, GRID_PER_TURN * turns + 1)[1:]
-        return np.unique(np.r_[np.logspace(math.log10(lo), math.log10(nyquist), LOG_POINTS), even])
+        # and ω -> 0 (as 1e-9/τ): a magnitude that falls from its value there peaks there
+        log = np.logspace(math.log10(lo), math.log10(nyquist), LOG_POINTS)
+        return np.unique(np.r_[self._dc(), log, even])
 
     def magnitude(self, kind: str) -> tuple[float, Callable[[np.ndarray], np.ndarray]]:
         """|kind| as a function of ω (Md: |T|/|T(1)|), with that scale."""
