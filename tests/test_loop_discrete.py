@@ -106,7 +106,7 @@ def test_ms_on_the_unit_circle_against_python_control_on_a_dense_grid() -> None:
     z = np.exp(1j * w * T)
     dense = np.abs(np.polyval(num, z) / np.polyval(den, z))
     assert ms >= dense.max() * (1 - 1e-12)  # refined: never below the dense grid
-    assert ms == pytest.approx(dense.max(), rel=1e-7)  # measured: 3e-10
+    assert ms == pytest.approx(dense.max(), rel=1e-7)  # measured: 1.0e-9 (the grid's step)
     assert w_peak == pytest.approx(w[np.argmax(dense)], rel=1e-3)
 
 
@@ -176,7 +176,7 @@ def test_the_pi_optimum_agrees_with_a_brute_force_on_an_independent_simulation()
     value = result.objective.value
     print(f"tuner {value:.9g} at {result.gains}, brute force {brute:.9g} at kp {best.x:.6g}")
     assert value is not None
-    # measured: the tuner 2.817865, the brute force 2.817866 (its golden-section tolerance)
+    # measured: the tuner 2.81786468, the brute force 2.81786469 (kp 0.331691 against 0.331711)
     assert value <= brute * (1 + 1e-6)
     assert value == pytest.approx(brute, rel=1e-5)
     assert result.gains["kp"] == pytest.approx(float(best.x), rel=2e-3)
