@@ -1,8 +1,9 @@
 """The general loop: any proper linear plant with an input dead time (stable, integrating or
-unstable) under a P, PI, PD or PID controller in parallel form, tuned for the IAE, ISE, ITAE
-or IE of a load or set-point step under the robustness limits engineers use (Ms, Mt, Mks,
-the oscillation index, gain and phase margins, a stability degree), beside the AMIGO and
-SIMC rules."""
+unstable) under a P, PI, PD or PID controller in parallel form (a 2-DOF PID with set-point
+weights), a lead-lag or a fixed-order controller, tuned for the IAE, ISE, ITAE or IE of a
+load or set-point step under the robustness limits engineers use (Ms, Mt, Mks, the
+oscillation index, gain and phase margins, a stability degree), beside the AMIGO and SIMC
+rules."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from typing import TYPE_CHECKING, Any, cast
 import control as ct
 
 from tuner.family import Family, Panel
-from tuner.systems.loop import plots, tuning
+from tuner.systems.loop import blocks, plots, tuning
 from tuner.systems.loop.models import LoopConstraints, LoopSystem
 from tuner.vocabulary import AnalyzeResult, StepErrorObjective, TuneResult
 
@@ -28,12 +29,17 @@ class Loop(Family):
     objective_names = '"iae", "ise", "itae" (of a load or set-point step) or "ie" (load)'
     natural_sizes = (
         "the loop: kp 1/|P(j/τ)| (τ the plant's time unit: its delay plus the time constants "
-        "of its poles and zeros), ki that over τ, kd that times τ, Tf τ"
+        "of its poles and zeros), ki that over τ, kd that times τ, Tf τ; set-point weights 1; "
+        "a lead-lag's k as kp, T τ, alpha 1; a fixed-order controller's coefficient of s^j "
+        "τ^(j - deg Dc), its numerator's times 1/|P(j/τ)|"
     )
     bounds_doc = (
-        "the loop: kp, ki, kd within 100 times their natural sizes (or the AMIGO/SIMC gains "
-        "where larger) on the sign of those designs (0 included), a tuned Tf within "
-        "[1e-2, 1]·τ"
+        "the loop: kp, ki, kd (a lead-lag's k, ki) within 100 times their natural sizes (or "
+        "the AMIGO/SIMC gains where larger) on the sign of those designs (0 included), a "
+        "tuned Tf within [1e-2, 1]·τ, tuned set-point weights within [0, 1], a lead-lag's T "
+        "within [1e-2, 1e2]·τ and alpha within [0.05, 20], a fixed-order controller's "
+        "numerator within ±100 times its natural sizes and its denominator within [0, 100] "
+        "times them"
     )
     constraints = LoopConstraints
 
@@ -47,11 +53,11 @@ class Loop(Family):
         return cast(LoopSystem, system).plant.plant().time_unit
 
     def check_tune(self, request: TuneRequest) -> None:
-        _check_objective(cast(LoopSystem, request.system), request.objective)
+        _check_objective(cast(LoopSystem, request.system), request.objective, tuned=True)
 
     def check_analyze(self, request: AnalyzeRequest) -> None:
         if request.objective is not None:
-            _check_objective(cast(LoopSystem, request.system), request.objective)
+            _check_objective(cast(LoopSystem, request.system), request.objective, tuned=False)
 
     def tune(self, request: TuneRequest) -> TuneResult:
         return tuning.tune(request)
@@ -63,13 +69,16 @@ class Loop(Family):
         return plots.panels(result)
 
     def controller(self, system: Any, gains: dict[str, float]) -> Any:
+        """The feedback C(s) (a 2-DOF PID's from the output; set-point weights aside)."""
         c = cast(LoopSystem, system).controller_of(gains)
         return ct.tf(list(c.num), list(c.den))
 
     def closed_loop(self, system: Any, gains: dict[str, float], pade_order: int | None) -> Any:
-        """T = C·P/(1 + C·P) from the set point to the output; with a dead time only on
-        request, through a Padé approximation of ``pade_order``."""
-        plant = cast(LoopSystem, system).plant.plant()
+        """T = C·P/(1 + C·P) from the set point to the output (a 2-DOF PID's
+        C_r·P/(1 + C·P)); with a dead time only on request, through a Padé approximation of
+        ``pade_order``."""
+        loop = cast(LoopSystem, system)
+        plant = loop.plant.plant()
         P = ct.tf(list(plant.num), list(plant.den))
         if plant.delay:
             if pade_order is None:
@@ -78,7 +87,11 @@ class Loop(Family):
                     "pade_order for a Padé approximation of it"
                 )
             P = P * ct.tf(*ct.pade(plant.delay, pade_order))
-        return ct.feedback(self.controller(system, gains) * P, 1)
+        C = self.controller(system, gains)
+        setpoint = blocks.blocks(plant, loop.controller_of(gains)).setpoint
+        if setpoint is None:
+            return ct.feedback(C * P, 1)
+        return ct.feedback(P, C) * (C + setpoint)
 
     def example(self) -> dict[str, Any]:
         return {
@@ -93,22 +106,32 @@ class Loop(Family):
         }
 
 
-def _check_objective(system: LoopSystem, objective: Any) -> None:
+def _check_objective(system: LoopSystem, objective: Any, tuned: bool) -> None:
     """An integral of an error that vanishes: the IE of a load step needs integral action;
-    without it the error of a step must still settle at 0."""
+    without it the error of a step must still settle at 0. Tuned set-point weights need a
+    set-point objective (nothing else depends on them)."""
     o = cast(StepErrorObjective, objective)
-    form = system.controller.form
+    model = system.controller
+    form = model.form
     plant = system.plant.plant()
     step = o.input or "load"
+    weights = [n for n in model.weights if getattr(model, n) == "tuned"]
+    if tuned and weights and step != "setpoint":
+        raise ValueError(
+            f"controller.{weights[0]}: a tuned set-point weight changes only the set-point "
+            f'response; tune it for a set-point objective (objective.input "setpoint") or fix it'
+        )
     if o.name == "ie":
         if step != "load":
             raise ValueError('objective: "ie" is of the load step (input "load")')
-        if "i" not in form:
+        if not model.integral_action:
             raise ValueError(
-                f'objective: "ie" is 1/ki of the load step; a {form} controller has no ki'
+                f'objective: "ie" is 1/ki of the load step; a {form} controller without '
+                "integral action has no ki"
+                + ("" if model.pid else " (give controller.integral: true)")
             )
         return
-    if "i" in form:
+    if model.integral_action:
         return
     # e(∞) = -P(0)/(1 + C(0)·P(0)) of a load step, 1/(1 + C(0)·P(0)) of a set-point step
     differentiating = plant.num[-1] == 0.0
@@ -116,8 +139,12 @@ def _check_objective(system: LoopSystem, objective: Any) -> None:
     if not settles:
         raise ValueError(
             f"objective: without integral action the error of a {step} step settles at a "
-            f"nonzero offset, so its {o.name.upper()} grows without bound; choose a pi or pid "
-            "controller"
+            f"nonzero offset, so its {o.name.upper()} grows without bound; "
+            + (
+                "choose a pi or pid controller"
+                if model.pid
+                else "give controller.integral: true (integral action)"
+            )
         )
 
 

@@ -2,6 +2,9 @@
 the plant's rational part and the controller as transfer functions, never the optimiser's
 formulas.
 
+- A 2-DOF PID's set point enters through its own block, u = C_r·r - C·y: as
+  u = C·e + F·r with F = C_r - C (python-control's algebra of the weighted terms), F's
+  states driven by the step of r beside the loop's.
 - Time responses: a fixed step h with the delay an exact number m of steps, both blocks
   sampled by python-control's exact zero-order hold, the delay a buffer of samples; h halved
   until the IAE moves by less than 0.1 %. A short delay (up to BUFFERED steps) keeps its
@@ -30,7 +33,7 @@ import numpy as np
 from scipy.linalg import toeplitz
 
 from tuner.systems.loop.frequency import Margins, margins_of
-from tuner.systems.loop.plant import Controller, Plant
+from tuner.systems.loop.plant import AnyController, Controller, Plant
 from tuner.verification import matrices, powers_applied, refined_peaks
 
 __all__ = [
@@ -68,7 +71,8 @@ CONTOUR_POINTS = 64
 @dataclass(frozen=True, eq=False)
 class Blocks:
     """The plant's rational part and the controller as python-control transfer functions
-    (with their polynomials N, D, Nc, Dc), and the plant's dead time."""
+    (with their polynomials N, D, Nc, Dc), the plant's dead time, and a 2-DOF controller's
+    set-point block F = C_r - C (None: the set point enters through the error alone)."""
 
     plant: ct.TransferFunction
     controller: ct.TransferFunction
@@ -78,18 +82,28 @@ class Blocks:
     D: np.ndarray
     Nc: np.ndarray
     Dc: np.ndarray
+    setpoint: ct.TransferFunction | None = None
 
     def polynomials(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         return self.N, self.D, self.Nc, self.Dc
 
 
-def blocks(plant: Plant, controller: Controller) -> Blocks:
-    """The two blocks of the loop, from their transfer functions."""
+def blocks(plant: Plant, controller: AnyController) -> Blocks:
+    """The blocks of the loop, from their transfer functions."""
     P = ct.tf(list(plant.num), list(plant.den))
     C = ct.tf(list(controller.num), list(controller.den))
     coefficients = (np.asarray(g, dtype=float) for g in (P.num, P.den, C.num, C.den))
     N, D, Nc, Dc = (g.reshape(-1) for g in coefficients)
-    return Blocks(P, C, plant.delay, plant.time_unit, N, D, Nc, Dc)
+    F = None
+    if isinstance(controller, Controller) and controller.weighted:
+        c = controller
+        s = ct.tf("s")
+        integral = c.ki / s if c.ki else 0
+        derivative = c.kd * s / (c.Tf * s + 1) if c.kd else 0
+        C_r = c.kp * c.b + integral + c.c * derivative
+        C_y = c.kp + integral + derivative
+        F = ct.minreal(ct.tf(C_r - C_y), verbose=False)  # the integral terms cancel
+    return Blocks(P, C, plant.delay, plant.time_unit, N, D, Nc, Dc, F)
 
 
 # --- time responses ----------------------------------------------------------------------
@@ -148,6 +162,9 @@ class _Sampled:
         return _Sampled(A, B[:, 0], C[0], float(D[0, 0]))
 
 
+_NONE = _Sampled(np.zeros((0, 0)), np.zeros(0), np.zeros(0), 0.0)
+
+
 @dataclass(frozen=True)
 class _Stepper:
     """``length`` steps of a sampled block at once, its inputs known in advance."""
@@ -190,51 +207,56 @@ def _simulated_at(b: Blocks, load: bool, horizon: float, h: float) -> Response:
     n = math.ceil(horizon / h) + 1
     plant, controller = _Sampled.of(b.plant, h), _Sampled.of(b.controller, h)
     r, d = (0.0, 1.0) if load else (1.0, 0.0)
+    # the set-point block, driven by r = 1 from t = 0 (none: a block without states or output)
+    ff = _Sampled.of(b.setpoint, h) if b.setpoint is not None and r else _NONE
     t = h * np.arange(n)
     if m == 0:
-        e, u = _undelayed(plant, controller, r, d, n)
+        e, u = _undelayed(plant, controller, ff, r, d, n)
         return Response(t, e, u, r - e, h)
     if m <= BUFFERED:
-        e, u = _buffered(plant, controller, r, d, m, n)
+        e, u = _buffered(plant, controller, ff, r, d, m, n)
         return Response(t, e, u, r - e, h)
+    nf = len(ff.A)
+    # the set-point block's output: its state and the constant input 1 as one free motion
+    drive = np.block([[ff.A, ff.B[:, None]], [np.zeros((1, nf)), np.ones((1, 1))]])
+    start = np.r_[np.zeros(nf), 1.0]
+    f = np.r_[ff.C, ff.D] @ powers_applied(drive, start, n) if nf else np.full(n, ff.D)
     length = min(m, BLOCK_MAX)
     p_steps, c_steps = _Stepper.of(plant, length), _Stepper.of(controller, length)
     v = np.zeros(m + n)  # the plant's input: v[k] at step k, v[m + k] = u_k + d
     e, u = np.empty(n), np.empty(n)
     xp, xc = np.zeros(len(plant.A)), np.zeros(len(controller.A))
-    for start in range(0, n, length):
-        stop = min(start + length, n)
-        w = v[start:stop]
-        e[start:stop] = r - p_steps.outputs(xp, w)
-        u[start:stop] = c_steps.outputs(xc, e[start:stop])
-        v[m + start : m + stop] = u[start:stop] + d
+    for first in range(0, n, length):
+        stop = min(first + length, n)
+        w = v[first:stop]
+        e[first:stop] = r - p_steps.outputs(xp, w)
+        u[first:stop] = c_steps.outputs(xc, e[first:stop]) + f[first:stop]
+        v[m + first : m + stop] = u[first:stop] + d
         if stop < n:
-            xp, xc = p_steps.advance(xp, w), c_steps.advance(xc, e[start:stop])
+            xp, xc = p_steps.advance(xp, w), c_steps.advance(xc, e[first:stop])
     return Response(t, e, u, r - e, h)
 
 
 def _undelayed(
-    plant: _Sampled, controller: _Sampled, r: float, d: float, n: int
+    plant: _Sampled, controller: _Sampled, ff: _Sampled, r: float, d: float, n: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """(e, u) of the loop without a delay: its sampled closed loop z' = F z + g from rest,
-    z_k = z∞ - F^k z∞; a feedthrough in both blocks is an algebraic loop, solved."""
-    npl = len(plant.A)
+    z_k = z∞ - F^k z∞, z = (x_plant, x_controller, x_setpoint block); a feedthrough in both
+    blocks is an algebraic loop, solved."""
+    npl, nc, nf = len(plant.A), len(controller.A), len(ff.A)
     denominator = 1.0 + plant.D * controller.D
-    # e_k = (r - Cp xp - Dp (Cc xc + d)) / (1 + Dp Dc) = a·z + a0
-    a = np.r_[-plant.C, -plant.D * controller.C] / denominator
-    a0 = (r - plant.D * d) / denominator
-    # u_k = Cc xc + Dc e_k = c·z + c0
-    c = np.r_[np.zeros(npl), controller.C] + controller.D * a
-    c0 = controller.D * a0
-    F = np.block(
-        [
-            [plant.A, np.zeros((npl, len(controller.A)))],
-            [np.zeros((len(controller.A), npl)), controller.A],
-        ]
-    )
-    F = F + np.outer(np.r_[plant.B, np.zeros(len(controller.A))], c)
-    F = F + np.outer(np.r_[np.zeros(npl), controller.B], a)
-    g = np.r_[plant.B * (c0 + d), controller.B * a0]
+    # e_k = (r - Cp xp - Dp (Cc xc + Cf xf + Df r + d)) / (1 + Dp Dc) = a·z + a0
+    a = np.r_[-plant.C, -plant.D * controller.C, -plant.D * ff.C] / denominator
+    a0 = (r - plant.D * (ff.D * r + d)) / denominator
+    # u_k = Cc xc + Dc e_k + Cf xf + Df r = c·z + c0
+    c = np.r_[np.zeros(npl), controller.C, ff.C] + controller.D * a
+    c0 = controller.D * a0 + ff.D * r
+    F = np.zeros((npl + nc + nf, npl + nc + nf))
+    F[:npl, :npl], F[npl : npl + nc, npl : npl + nc] = plant.A, controller.A
+    F[npl + nc :, npl + nc :] = ff.A
+    F = F + np.outer(np.r_[plant.B, np.zeros(nc + nf)], c)
+    F = F + np.outer(np.r_[np.zeros(npl), controller.B, np.zeros(nf)], a)
+    g = np.r_[plant.B * (c0 + d), controller.B * a0, ff.B * r]
     if not len(F):
         return np.full(n, a0), np.full(n, c0)
     z_inf = np.linalg.solve(np.eye(len(F)) - F, g)
@@ -243,23 +265,27 @@ def _undelayed(
 
 
 def _buffered(
-    plant: _Sampled, controller: _Sampled, r: float, d: float, m: int, n: int
+    plant: _Sampled, controller: _Sampled, ff: _Sampled, r: float, d: float, m: int, n: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """(e, u) of the loop with a short delay (m steps): the last m plant inputs as states,
-    z = (x_plant, x_controller, v_(k-1), ..., v_(k-m), 1), z_(k+1) = F z_k, the plant
-    driven by v_(k-m)."""
-    npl, nc = len(plant.A), len(controller.A)
-    buffer = npl + nc
+    z = (x_plant, x_controller, x_setpoint block, v_(k-1), ..., v_(k-m), 1),
+    z_(k+1) = F z_k, the plant driven by v_(k-m)."""
+    npl, nc, nf = len(plant.A), len(controller.A), len(ff.A)
+    buffer = npl + nc + nf
     dim = buffer + m + 1
     w = buffer + m - 1  # the slot of v_(k-m)
     a = np.zeros(dim)  # e_k = a·z
     a[:npl], a[w], a[-1] = -plant.C, -plant.D, r
     c = controller.D * a  # u_k = c·z
-    c[npl:buffer] += controller.C
+    c[npl : npl + nc] += controller.C
+    c[npl + nc : buffer] += ff.C
+    c[-1] += ff.D * r
     F = np.zeros((dim, dim))
     F[:npl, :npl], F[:npl, w] = plant.A, plant.B
-    F[npl:buffer, npl:buffer] = controller.A
-    F[npl:buffer] += np.outer(controller.B, a)
+    F[npl : npl + nc, npl : npl + nc] = controller.A
+    F[npl : npl + nc] += np.outer(controller.B, a)
+    F[npl + nc : buffer, npl + nc : buffer] = ff.A
+    F[npl + nc : buffer, -1] = ff.B * r
     F[buffer] = c
     F[buffer, -1] += d  # v_k = u_k + d
     for j in range(1, m):

@@ -1,7 +1,9 @@
 """The loop family's NLP for the exchange method, in the plant's own time unit.
 
 Variables: the gains in their natural sizes (kp, ki·τ, kd/τ over 1/|P(j/τ)|; log(Tf/τ) when
-Tf is tuned), then variables the problem follows itself, re-picked each round:
+Tf is tuned; a lead-lag's k, log(T/τ), log(alpha), ki·τ; a fixed-order controller's
+coefficients in units of τ, the numerator's over 1/|P(j/τ)|; set-point weights as they are),
+then variables the problem follows itself, re-picked each round:
 
 - the rightmost roots of the characteristic quasi-polynomial χ(s) = D·Dc + N·Nc·e^{-sL}
   near the line Re s = -η - margin: (σ, ω >= 0) with χ(σ + jω) = 0 and σ <= -η - margin
@@ -28,14 +30,15 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from tuner.criteria import poly_add, poly_mul
+from tuner.criteria import poly_mul
 from tuner.solver import NlpSpec, peak_rows
 from tuner.systems.loop import frequency as fr
 from tuner.systems.loop import simulation as sim
-from tuner.systems.loop.plant import Controller, Plant
+from tuner.systems.loop.models import ControllerModel
+from tuner.systems.loop.plant import AnyController, Plant
 from tuner.systems.loop.roots import certified_roots, characteristic
 
-__all__ = ["KINDS", "Limits", "LoopFormulation", "Scaled", "scaled"]
+__all__ = ["KINDS", "Limits", "LoopFormulation", "Scaled", "scaled", "simulation_gains", "variable"]
 
 KINDS = ("S", "T", "CS", "Md")  # the peak constraints, in the order of the fixed sets
 EXCHANGE_TOL = 1e-7  # relative
@@ -52,21 +55,20 @@ INITIAL_PER_DECADE = 12  # ... this many a decade: a second peak rising as the g
 
 @dataclass(frozen=True)
 class Scaled:
-    """The loop in the plant's time unit τ: s̃ = s·τ, the gains kp, ki·τ, kd/τ, Tf/τ."""
+    """The loop in the plant's time unit τ: s̃ = s·τ, the gains kp, ki·τ, kd/τ, Tf/τ (each
+    gain times τ to its structure's power, ``ControllerModel.time_power``)."""
 
     plant: Plant  # in units of τ
     unit: float  # τ, s
     gain: float  # 1/|P(j/τ)|: the natural size of kp (and of ki·τ, kd/τ)
 
-    def gains_of(self, physical: dict[str, float]) -> dict[str, float]:
+    def gains_of(self, physical: dict[str, float], model: ControllerModel) -> dict[str, float]:
         """Physical gains -> scaled ones."""
-        factor = {"kp": 1.0, "ki": self.unit, "kd": 1.0 / self.unit, "Tf": 1.0 / self.unit}
-        return {n: v * factor[n] for n, v in physical.items()}
+        return {n: v * self.unit ** model.time_power(n) for n, v in physical.items()}
 
-    def physical(self, gains: dict[str, float]) -> dict[str, float]:
+    def physical(self, gains: dict[str, float], model: ControllerModel) -> dict[str, float]:
         """Scaled gains -> physical ones."""
-        factor = {"kp": 1.0, "ki": 1.0 / self.unit, "kd": self.unit, "Tf": self.unit}
-        return {n: v * factor[n] for n, v in gains.items()}
+        return {n: v * self.unit ** -model.time_power(n) for n, v in gains.items()}
 
 
 def scaled(plant: Plant) -> Scaled:
@@ -105,17 +107,24 @@ def _complex_polyval(p: list[Any], re: Any, im: Any) -> tuple[Any, Any]:
     return a, b
 
 
-def controller_polynomials(form: str, g: dict[str, Any]) -> tuple[list[Any], list[Any]]:
-    """(Nc, Dc) of kp + ki/s + kd·s/(Tf·s + 1) (generic), as Controller.num/.den."""
-    lag: list[Any] = [g["Tf"], 1.0] if "d" in form else [1.0]
-    num: list[Any] = poly_mul([g["kp"]], lag)
-    den: list[Any] = list(lag)
-    if "i" in form:
-        num = poly_add(poly_mul(num, [1.0, 0.0]), poly_mul([g["ki"]], lag))
-        den = poly_mul(den, [1.0, 0.0])
-    if "d" in form:
-        num = poly_add(num, [g["kd"], 0.0, 0.0] if "i" in form else [g["kd"], 0.0])
-    return num, den
+def variable(model: ControllerModel, loop: Scaled, name: str, value: float) -> float:
+    """The optimiser's variable of a scaled gain: its log, its ratio to the natural gain, or
+    itself (``ControllerModel.kind``)."""
+    kind = model.kind(name)
+    if kind == "log":
+        return math.log(max(value, 1e-300))
+    return value / loop.gain if kind == "gain" else value
+
+
+def simulation_gains(model: ControllerModel, g: dict[str, Any]) -> tuple[str, list[Any]]:
+    """The simulation's form and ``gains`` input for the structure at the gains ``g`` (with
+    the fixed values; generic): a PID's gains (and weights), or a rational controller's Nc
+    (padded) and Dc."""
+    if model.pid:
+        form = model.form + ("w" if model.weights else "")
+        return form, [g[n] for n in sim.GAINS[form]]
+    num, den = model.polynomials(g)
+    return f"tf{len(den) - 1}", [*([0.0] * (len(den) - len(num))), *num, *den]
 
 
 @dataclass
@@ -124,9 +133,9 @@ class LoopFormulation:
     tuner.solver.exchange."""
 
     loop: Scaled
-    form: str
+    model: ControllerModel  # the controller's structure
     tuned: tuple[str, ...]  # the gains of x, in order (Tf included when tuned)
-    fixed_Tf: float | None  # scaled
+    fixed: dict[str, float]  # the structure's fixed values (Tf scaled, weights)
     objective: str  # "iae", "ise", "itae" or "ie"
     input: str
     limits: Limits
@@ -155,24 +164,32 @@ class LoopFormulation:
             + len(self.gain_crossings)
         )
 
-    def gains_of_x(self, x: Any, gain: Any = None, Tf: Any = None) -> dict[str, Any]:
-        """The scaled gains (generic) of the first variables; in the NLP the natural gain
-        and a fixed Tf are its parameters (one NLP serves every plant of a structure)."""
+    def gains_of_x(
+        self, x: Any, gain: Any = None, fixed: dict[str, Any] | None = None
+    ) -> dict[str, Any]:
+        """The scaled gains (generic) of the first variables, with the fixed values; in the
+        NLP the natural gain and the fixed values are its parameters (one NLP serves every
+        plant of a structure)."""
         gain = self.loop.gain if gain is None else gain
-        g: dict[str, Any] = {}
+        g: dict[str, Any] = dict(self.fixed if fixed is None else fixed)
         for i, name in enumerate(self.tuned):
-            g[name] = gain * x[i] if name != "Tf" else _exp(x[i])
-        if "d" in self.form and "Tf" not in g:
-            g["Tf"] = self.fixed_Tf if Tf is None else Tf
+            kind = self.model.kind(name)
+            g[name] = _exp(x[i]) if kind == "log" else gain * x[i] if kind == "gain" else x[i]
         return g
 
     def x_of_gains(self, gains: dict[str, float]) -> np.ndarray:
-        out = [gains[n] / self.loop.gain if n != "Tf" else math.log(gains[n]) for n in self.tuned]
+        out = [variable(self.model, self.loop, n, gains[n]) for n in self.tuned]
         return np.asarray(np.clip(np.array(out), self.lo, self.hi))
 
-    def controller(self, x: np.ndarray) -> Controller:
+    def controller(self, x: np.ndarray) -> AnyController:
         g = {n: float(v) for n, v in self.gains_of_x(x).items()}
-        return Controller(g.get("kp", 0.0), g.get("ki", 0.0), g.get("kd", 0.0), g.get("Tf", 0.0))
+        return self.model.controller(g)
+
+    def _controller_at(self, g: dict[str, Any], w: Any) -> tuple[Any, Any]:
+        """Re and Im of C(jω) (generic)."""
+        if self.model.pid:
+            return fr.sx_controller(g, w)
+        return fr.sx_rational(*self.model.polynomials(g), w)
 
     # --- the exchange ------------------------------------------------------------------
 
@@ -182,7 +199,10 @@ class LoopFormulation:
             len(p.num),
             len(p.den),
             p.delay > 0,
-            self.form,
+            self.model.form,
+            self.model.weights,
+            self.model.integral_action,
+            self.model.degrees,
             self.tuned,
             self.objective,
             self.input,
@@ -201,22 +221,23 @@ class LoopFormulation:
         # one symbol per variable: a followed peak's conditions differentiate by its own
         xs = [ca.MX.sym(f"x{i}") for i in range(self.n_base)]
         x = ca.vertcat(*xs)
-        # delay, degree, log limits (6), J0, the natural gain, a fixed Tf
-        head = ca.MX.sym("head", 11)
+        # delay, degree, log limits (6), J0, the natural gain, a fixed Tf, b and c
+        head = ca.MX.sym("head", 13)
         delay, degree = head[0], head[1]
         num = ca.MX.sym("num", len(p.num))
         den = ca.MX.sym("den", len(p.den))
         sets = [ca.MX.sym(f"w_{k}", sizes[i]) for i, k in enumerate(KINDS)]
         step = ca.MX.sym("step")
         n_list, d_list = [num[i] for i in range(len(p.num))], [den[i] for i in range(len(p.den))]
-        g = self.gains_of_x(xs, head[9], head[10])
+        fixed = {n: head[10 + ["Tf", "b", "c"].index(n)] for n in self.fixed}
+        g = self.gains_of_x(xs, head[9], fixed)
         rows: list[tuple[Any, float, float]] = []
 
         def L_at(w: Any) -> tuple[Any, Any]:
-            return fr.sx_open_loop(n_list, d_list, delay, g, w)
+            return fr.sx_open_loop(n_list, d_list, delay, self._controller_at(g, w), w)
 
         # the rightmost roots: chi = 0 there, and left of the line
-        Nc, Dc = controller_polynomials(self.form, g)
+        Nc, Dc = self.model.polynomials(g)
         P_, Q_ = poly_mul(d_list, Dc), poly_mul(n_list, Nc)
         i = self.n_gains
         for _ in self.roots:
@@ -255,20 +276,21 @@ class LoopFormulation:
             rows.append((ca.log((1 + re) ** 2 + im**2) - head[7], 0.0, ca.inf))
 
         if self.objective == "ie":  # |∫e| of a load step is 1/ki exactly
-            f = -ca.log(g["ki"])
+            f = -ca.log(ca.fabs(self.model.integral_gain(g)))
         else:
             assert self.grid is not None
+            form, vector = simulation_gains(self.model, g)
             function = sim.objective_function(
                 sim.Structure(
                     len(p.den) - 1,
-                    self.form,  # type: ignore[arg-type]
+                    form,
                     self.input,  # type: ignore[arg-type]
                     self.objective,  # type: ignore[arg-type]
                     self.grid.steps,
                     self.grid.delay_steps,
                 )
             )
-            gains = ca.vertcat(*[g[n] for n in sim.GAINS[self.form]])
+            gains = ca.vertcat(*vector)
             padded_num = ca.vertcat(ca.MX.zeros(len(p.den) - len(p.num)), num)
             value = function(gains, padded_num, den, step)[0]
             f = ca.log(value / head[8])
@@ -300,12 +322,13 @@ class LoopFormulation:
             if kind == "S":
                 return -one_plus
             if kind == "CS":
-                c_re, c_im = fr.sx_controller(g, w)
+                c_re, c_im = self._controller_at(g, w)
                 return ca.log(c_re**2 + c_im**2) - one_plus
             out = ca.log(re**2 + im**2) - one_plus
-            if kind == "Md" and "i" not in self.form and self.loop.plant.integrators == 0:
-                # T(0) = L(0)/(1 + L(0)), L(0) = kp·N(0)/D(0) without integral action
-                L0 = g["kp"] * num[-1] / den[-1]
+            if kind == "Md" and not self.model.integral_action and not self.loop.plant.integrators:
+                # T(0) = L(0)/(1 + L(0)), L(0) = C(0)·N(0)/D(0) without integral action
+                Nc, Dc = self.model.polynomials(g)
+                L0 = Nc[-1] / Dc[-1] * num[-1] / den[-1]
                 out = out - 2 * ca.log(ca.fabs(L0 / (1 + L0)))
             return out
 
@@ -327,7 +350,7 @@ class LoopFormulation:
             else 0.0,  # |1 + L|² >= 4 sin²(φ_min/2)
             self.J0,
             self.loop.gain,
-            self.fixed_Tf or 0.0,
+            *(self.fixed.get(n, 0.0) for n in ("Tf", "b", "c")),
         ]
         fixed = [w for s in sets[: len(KINDS)] for w in s]
         step = self.grid.step if self.grid is not None else 1.0
@@ -348,8 +371,8 @@ class LoopFormulation:
         p = self.loop.plant
         times = [1.0 / abs(r) for r in (*p.poles, *p.zeros) if abs(r) > 0]
         times += [p.delay] if p.delay else []
-        Tf = self.gains_of_x(x0).get("Tf")
-        times += [float(Tf)] if Tf else []
+        poles = np.roots(self.controller(x0).den)  # a filter's or a lead-lag's
+        times += [1.0 / abs(r) for r in poles if abs(r) > 0]
         lo, hi = INITIAL_DECADES
         hi = max(hi, math.log10(INITIAL_BEYOND / min(times, default=1.0)))
         w = np.logspace(lo, hi, round((hi - lo) * INITIAL_PER_DECADE) + 1)
@@ -388,7 +411,7 @@ class LoopFormulation:
             [gains, root_values, followed, self.phase_crossings, self.gain_crossings]
         )
 
-    def _near_roots(self, c: Controller) -> list[complex]:
+    def _near_roots(self, c: AnyController) -> list[complex]:
         """The rightmost roots (Im >= 0) near the stability-degree line: those the NLP
         follows. Farther ones are left to the exact check after each solve."""
         P, Q, L = characteristic(self.loop.plant, c)
@@ -397,7 +420,7 @@ class LoopFormulation:
         return [complex(r) for r in near[:ROOTS_FOLLOWED]]
 
     def _peaks(
-        self, kind: str, c: Controller, ratio: float = 1.0 / TRACK_FRACTION
+        self, kind: str, c: AnyController, ratio: float = 1.0 / TRACK_FRACTION
     ) -> list[tuple[float, float]]:
         p = self.loop.plant
         if kind != "Md":
@@ -431,7 +454,7 @@ class LoopFormulation:
         out.append(True if stale else None)
         return tuple(out)
 
-    def _followed_violated(self, c: Controller) -> bool:
+    def _followed_violated(self, c: AnyController) -> bool:
         """A root right of its line, or a margin short of its limit, at the true values."""
         P, Q, L = characteristic(self.loop.plant, c)
         abscissa = certified_roots(P, Q, L, 1, time_unit=1.0)[1]
@@ -458,6 +481,6 @@ def _limit_values(lim: Limits) -> tuple[float | None, ...]:
     return (lim.Ms, lim.Mt, lim.Mks, lim.M_d, lim.gain_margin, lim.phase_margin)
 
 
-def _crossings(p: Plant, c: Controller) -> tuple[list[float], list[float]]:
+def _crossings(p: Plant, c: AnyController) -> tuple[list[float], list[float]]:
     """(phase crossovers with Re L < 0, gain crossovers), each sorted worst first."""
     return fr.crossovers(lambda w: fr.open_loop(p, c, w), fr.grid(1.0))

@@ -18,7 +18,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from tuner.criteria import eval_jw
-from tuner.systems.loop.plant import Controller, Plant
+from tuner.systems.loop.plant import AnyController, Plant
 from tuner.verification import refined_peaks
 
 __all__ = [
@@ -33,6 +33,7 @@ __all__ = [
     "peaks",
     "sx_controller",
     "sx_open_loop",
+    "sx_rational",
 ]
 
 GRID_DECADES = (-4.0, 3.0)  # around 1/unit: where the loop's features can lie
@@ -50,13 +51,13 @@ def grid(unit: float, points_per_decade: int = POINTS_PER_DECADE) -> np.ndarray:
     return np.asarray(np.r_[dense, tail] / unit)
 
 
-def open_loop(plant: Plant, controller: Controller, w: np.ndarray) -> np.ndarray:
+def open_loop(plant: Plant, controller: AnyController, w: np.ndarray) -> np.ndarray:
     """L(jω) = C(jω)·P(jω)."""
     s = 1j * np.asarray(w, dtype=float)
     return np.asarray(controller.response(s) * plant.response(s))
 
 
-def closed_loop(plant: Plant, controller: Controller, w: np.ndarray) -> dict[str, np.ndarray]:
+def closed_loop(plant: Plant, controller: AnyController, w: np.ndarray) -> dict[str, np.ndarray]:
     """|S|, |T| and |C·S| at jω."""
     s = 1j * np.asarray(w, dtype=float)
     C = controller.response(s)
@@ -66,7 +67,7 @@ def closed_loop(plant: Plant, controller: Controller, w: np.ndarray) -> dict[str
 
 
 def peaks(
-    plant: Plant, controller: Controller, name: str, ratio: float = 1.0
+    plant: Plant, controller: AnyController, name: str, ratio: float = 1.0
 ) -> list[tuple[float, float]]:
     """The local maxima (value, ω) of |S|, |T| or |C·S| within ``ratio`` of the largest, each
     refined locally; the largest first."""
@@ -136,7 +137,7 @@ def margins_of(L: Callable[[np.ndarray], np.ndarray], w: np.ndarray) -> Margins:
     return out
 
 
-def margins(plant: Plant, controller: Controller) -> Margins:
+def margins(plant: Plant, controller: AnyController) -> Margins:
     """The gain and phase margins of the loop."""
     return margins_of(lambda w: open_loop(plant, controller, w), grid(plant.time_unit))
 
@@ -158,16 +159,21 @@ def sx_controller(gains: dict[str, Any], w: Any) -> tuple[Any, Any]:
     return re, im
 
 
-def sx_open_loop(
-    num: list[Any], den: list[Any], delay: Any, gains: dict[str, Any], w: Any
-) -> tuple[Any, Any]:
-    """Re and Im of L(jω) = C(jω)·N(jω)/D(jω)·e^{-jω·delay} (generic)."""
+def sx_rational(num: list[Any], den: list[Any], w: Any) -> tuple[Any, Any]:
+    """Re and Im of num(jω)/den(jω) (generic)."""
     n_re, n_im = eval_jw(num, w)
     d_re, d_im = eval_jw(den, w)
     d2 = d_re**2 + d_im**2
-    p_re = (n_re * d_re + n_im * d_im) / d2
-    p_im = (n_im * d_re - n_re * d_im) / d2
+    return (n_re * d_re + n_im * d_im) / d2, (n_im * d_re - n_re * d_im) / d2
+
+
+def sx_open_loop(
+    num: list[Any], den: list[Any], delay: Any, controller: tuple[Any, Any], w: Any
+) -> tuple[Any, Any]:
+    """Re and Im of L(jω) = C(jω)·N(jω)/D(jω)·e^{-jω·delay} (generic), C(jω) given by its
+    Re and Im."""
+    p_re, p_im = sx_rational(num, den, w)
     cos, sin = ca.cos(w * delay), ca.sin(w * delay)
     p_re, p_im = p_re * cos + p_im * sin, p_im * cos - p_re * sin
-    c_re, c_im = sx_controller(gains, w)
+    c_re, c_im = controller
     return c_re * p_re - c_im * p_im, c_re * p_im + c_im * p_re

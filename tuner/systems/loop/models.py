@@ -10,7 +10,8 @@ import control as ct
 import numpy as np
 from pydantic import Field, model_validator
 
-from tuner.systems.loop.plant import Controller, Plant
+from tuner.criteria import poly_add, poly_mul
+from tuner.systems.loop.plant import AnyController, Controller, Plant, Rational
 from tuner.vocabulary import (
     SPREAD,
     BaseConstraints,
@@ -24,9 +25,19 @@ from tuner.vocabulary import (
     tagged,
 )
 
-__all__ = ["MAX_ORDER", "ControllerModel", "LoopConstraints", "LoopSystem", "PlantModel"]
+__all__ = [
+    "MAX_CONTROLLER_ORDER",
+    "MAX_ORDER",
+    "ControllerModel",
+    "LoopConstraints",
+    "LoopSystem",
+    "PlantModel",
+]
 
 MAX_ORDER = 8  # of the plant's denominator
+MAX_CONTROLLER_ORDER = 4  # of a fixed-order controller's denominator
+Degree = Annotated[int, Field(ge=0, le=MAX_CONTROLLER_ORDER)]
+Weight = Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)]
 Coefficients = Annotated[list[Signed], Field(min_length=1, max_length=MAX_ORDER + 1)]
 Root = Annotated[list[Signed], Field(min_length=1, max_length=2)]  # [re] or [re, im]
 Roots = Annotated[list[Signed | Root], Field(max_length=MAX_ORDER)]
@@ -149,22 +160,232 @@ def _expand(roots: list[float | list[float]]) -> list[complex]:
 
 
 class ControllerModel(Request):
-    """C(s) = kp + ki/s + kd·s/(Tf·s + 1) in parallel form: p, pi, pd or pid. ``Tf`` fixed when
-    given; otherwise tuned with the other gains (then give a noise limit Mks or bounds on Tf,
-    or take the default bounds [1e-2, 1]·the plant's time unit)."""
+    """The controller's structure, acting on the error e = r - y unless weighted:
 
-    form: Literal["p", "pi", "pd", "pid"] = Field("pid", description="which terms")
+    - ``p``, ``pi``, ``pd``, ``pid``: kp + ki/s + kd·s/(Tf·s + 1) in parallel form. ``Tf``
+      fixed when given; otherwise tuned with the other gains (then give a noise limit Mks or
+      bounds on Tf, or take the default bounds [1e-2, 1]·the plant's time unit). Set-point
+      weights ``b`` (proportional; pi, pid) and ``c`` (derivative; pid) make it a 2-DOF PID,
+      u = kp·(b·r - y) + ki/s·(r - y) + kd·s/(Tf·s + 1)·(c·r - y): each fixed (a number) or
+      ``"tuned"`` (a gain, default bounds [0, 1]); absent, 1. They change only the response
+      to the set point, never the feedback loop (its roots, Ms, Mt, margins, load response).
+    - ``leadlag``: k·(T·s + 1)/(alpha·T·s + 1) (alpha < 1 a lead, > 1 a lag), with
+      ``integral`` an integral term ki/s added in parallel (as in the PID: a load step's IE
+      is 1/ki). Gains k, T, alpha (and ki).
+    - ``fixed``: Nc(s)/Dc(s) of the given ``degrees`` [deg Nc, deg Dc] (proper: deg Nc <=
+      deg Dc), Dc monic; its coefficients the gains: n0 ... n_m (Nc's, of s^0 ... s^m) and
+      d0 ... d_(n-1) (Dc's below its leading 1). With ``integral``, Dc = s·(...): d0 = 0.
+    """
+
+    form: Literal["p", "pi", "pd", "pid", "leadlag", "fixed"] = Field(
+        "pid", description="the structure: p, pi, pd, pid (parallel form), leadlag or fixed"
+    )
     Tf: Magnitude | None = Field(
         None,
         description="the derivative filter's time constant, s (pd and pid): fixed when given, "
         "tuned when not",
     )
+    b: Weight | Literal["tuned"] | None = Field(
+        None,
+        description="set-point weight of the proportional term (pi, pid): a number "
+        '(fixed) or "tuned"; absent, 1 (the error)',
+    )
+    c: Weight | Literal["tuned"] | None = Field(
+        None,
+        description="set-point weight of the derivative term (pid): a number (fixed) or "
+        '"tuned"; absent, 1 (the error)',
+    )
+    integral: bool | None = Field(
+        None, description="leadlag and fixed: with integral action (a pole at s = 0); default false"
+    )
+    degrees: tuple[Degree, Degree] | None = Field(
+        None,
+        description="fixed: [deg Nc, deg Dc], deg Nc <= deg Dc, 1 <= deg Dc <= "
+        f"{MAX_CONTROLLER_ORDER}",
+    )
 
     @model_validator(mode="after")
-    def _filter_fits(self) -> ControllerModel:
-        if self.Tf is not None and self.form in ("p", "pi"):
-            raise ValueError(f"controller.Tf: a {self.form} controller has no derivative filter")
+    def _fields_fit(self) -> ControllerModel:
+        form = self.form
+        if self.Tf is not None and form not in ("pd", "pid"):
+            raise ValueError(f"controller.Tf: a {form} controller has no derivative filter")
+        if self.b is not None and form not in ("pi", "pid"):
+            raise ValueError(
+                "controller.b: set-point weights are for pi and pid controllers (without "
+                f"integral action a weight b != 1 leaves a set-point offset); not for {form}"
+            )
+        if self.c is not None and form != "pid":
+            raise ValueError(
+                f"controller.c: weights the derivative term; a {form} controller has none"
+            )
+        if self.integral is not None and self.pid:
+            raise ValueError(
+                f'controller.integral: of "leadlag" and "fixed"; a {form} controller has '
+                "integral action by its form (pi, pid)"
+            )
+        if (self.degrees is not None) != (form == "fixed"):
+            raise ValueError(
+                'controller.degrees: give [deg Nc, deg Dc] with form "fixed" (and only then)'
+            )
+        if self.degrees is not None:
+            m, n = self.degrees
+            if not 1 <= n <= MAX_CONTROLLER_ORDER:
+                raise ValueError(
+                    f"controller.degrees: deg Dc = {n} is not within 1 ... {MAX_CONTROLLER_ORDER}"
+                )
+            if m > n:
+                raise ValueError(
+                    f"controller.degrees: deg Nc = {m} > deg Dc = {n} is improper (no "
+                    "controller can realise it)"
+                )
         return self
+
+    # --- the structure's gains ---------------------------------------------------------
+
+    @property
+    def pid(self) -> bool:
+        """Of the PID family (p, pi, pd, pid, weighted or not)."""
+        return self.form in ("p", "pi", "pd", "pid")
+
+    @property
+    def integral_action(self) -> bool:
+        """Whether C(s) has a pole at s = 0."""
+        return "i" in self.form if self.pid else bool(self.integral)
+
+    @property
+    def weights(self) -> tuple[str, ...]:
+        """The set-point weights of a 2-DOF PID (fixed or tuned)."""
+        return tuple(n for n in ("b", "c") if getattr(self, n) is not None)
+
+    def gains(self) -> tuple[str, ...]:
+        """The tuned gains, in order."""
+        form = self.form
+        if form == "leadlag":
+            return ("k", "T", "alpha", *(("ki",) if self.integral else ()))
+        if form == "fixed":
+            m, n = self.degrees or (0, 0)
+            first = 1 if self.integral else 0
+            return (*(f"n{j}" for j in range(m + 1)), *(f"d{j}" for j in range(first, n)))
+        names = ["kp"] + (["ki"] if "i" in form else []) + (["kd"] if "d" in form else [])
+        if "d" in form and self.Tf is None:
+            names.append("Tf")
+        return (*names, *(n for n in self.weights if getattr(self, n) == "tuned"))
+
+    def time_power(self, name: str) -> int:
+        """p of a gain's value in the plant's time unit τ: its scaled value is physical·τ^p
+        (a coefficient of s^j of a fixed-order controller of deg Dc = n: n - j)."""
+        if name[0] in "nd" and name[1:].isdigit():
+            return (self.degrees or (0, 0))[1] - int(name[1:])
+        return {"ki": 1, "kd": -1, "Tf": -1, "T": -1}.get(name, 0)
+
+    def kind(self, name: str) -> Literal["gain", "log", "plain"]:
+        """How the optimiser holds a gain: over the loop's natural gain ("gain": kp, ki, kd,
+        k, a numerator's coefficients), by its logarithm ("log": the time constants and
+        alpha, positive) or as it is ("plain": weights, a denominator's coefficients)."""
+        if name in ("Tf", "T", "alpha"):
+            return "log"
+        if name in ("b", "c") or (name[0] == "d" and name[1:].isdigit()):
+            return "plain"
+        return "gain"
+
+    def fixed_values(self, unit: float = 1.0) -> dict[str, float]:
+        """The values the structure fixes that are not gains (a fixed Tf in units of
+        ``unit``, fixed weights, and 1 for absent ones)."""
+        out: dict[str, float] = {}
+        if self.pid:
+            for n in ("b", "c"):
+                w = getattr(self, n)
+                if w != "tuned":
+                    out[n] = 1.0 if w is None else float(w)
+            if self.Tf is not None:
+                out["Tf"] = self.Tf / unit
+        return out
+
+    def polynomials(self, g: dict[str, Any]) -> tuple[list[Any], list[Any]]:
+        """(Nc, Dc) of the feedback C(s) in the gains ``g`` (with the fixed values; generic:
+        floats or CasADi expressions), descending powers."""
+        if self.form == "leadlag":
+            lead_T = g["alpha"] * g["T"]
+            num: list[Any] = [g["k"] * g["T"], g["k"]]
+            den: list[Any] = [lead_T, 1.0]
+            if self.integral:
+                num = poly_add(poly_mul(num, [1.0, 0.0]), poly_mul([g["ki"]], den))
+                den = poly_mul(den, [1.0, 0.0])
+            return num, den
+        if self.form == "fixed":
+            m, n = self.degrees or (0, 0)
+            num = [g[f"n{j}"] for j in range(m, -1, -1)]
+            den = [1.0, *(g.get(f"d{j}", 0.0) for j in range(n - 1, -1, -1))]
+            return num, den
+        form = self.form
+        lag: list[Any] = [g["Tf"], 1.0] if "d" in form else [1.0]
+        num = poly_mul([g["kp"]], lag)
+        den = list(lag)
+        if "i" in form:
+            num = poly_add(poly_mul(num, [1.0, 0.0]), poly_mul([g["ki"]], lag))
+            den = poly_mul(den, [1.0, 0.0])
+        if "d" in form:
+            num = poly_add(num, [g["kd"], 0.0, 0.0] if "i" in form else [g["kd"], 0.0])
+        return num, den
+
+    def integral_gain(self, g: dict[str, Any]) -> Any:
+        """lim s·C(s) as s -> 0 (with integral action): a load step's IE is its inverse."""
+        if "ki" in g:
+            return g["ki"]
+        num, den = self.polynomials(g)
+        return num[-1] / den[-2]
+
+    def controller(self, g: dict[str, float]) -> AnyController:
+        """The controller at the gains ``g`` (with the fixed values)."""
+        if self.pid:
+            return Controller(
+                kp=g.get("kp", 0.0),
+                ki=g.get("ki", 0.0),
+                kd=g.get("kd", 0.0),
+                Tf=g.get("Tf", 0.0),
+                b=g.get("b", 1.0),
+                c=g.get("c", 1.0),
+            )
+        num, den = self.polynomials(g)
+        return Rational(tuple(float(v) for v in num), tuple(float(v) for v in den))
+
+    @property
+    def base_form(self) -> str:
+        """The PID-family form whose rule-based designs and stabilising search seed this
+        structure: its own; a lead-lag's P or PI; a fixed-order controller's richest PID
+        form that fits its degrees."""
+        if self.pid:
+            return self.form
+        if self.form == "leadlag":
+            return "pi" if self.integral else "p"
+        m, n = self.degrees or (0, 0)
+        if self.integral:
+            return "pid" if m >= 2 and n >= 2 else "pi"
+        return "pd" if m >= 1 else "p"
+
+    def from_pid(self, c: Controller, unit: float) -> tuple[dict[str, float], bool] | None:
+        """A PID-family design of ``base_form`` in this structure's gains, and whether it is
+        the same controller (a lead-lag with alpha = 1 is k, plus ki/s; a fixed-order
+        controller whose degrees exceed the design's takes extra poles at -20/τ, τ =
+        ``unit``); None where the degrees cannot hold it."""
+        if self.pid:
+            values = {"kp": c.kp, "ki": c.ki, "kd": c.kd, "Tf": c.Tf, "b": 1.0, "c": 1.0}
+            return {n: values[n] for n in self.gains()}, True
+        if self.form == "leadlag":
+            g = {"k": c.kp, "T": unit, "alpha": 1.0, "ki": c.ki}
+            return {n: g[n] for n in self.gains()}, True
+        m, n = self.degrees or (0, 0)
+        num, den = np.array(c.num, dtype=float), np.array(c.den, dtype=float)
+        if len(num) - 1 > m or len(den) - 1 > n:
+            return None
+        exact = len(den) - 1 == n
+        while len(den) - 1 < n:  # fast extra poles: nearly the same loop
+            den = np.polymul(den, [0.05 * unit, 1.0])
+        num, den = num / den[0], den / den[0]
+        g = {f"n{j}": float(v) for j, v in enumerate(num[::-1])}
+        g |= {f"n{j}": 0.0 for j in range(len(num), m + 1)}
+        g |= {f"d{j}": float(v) for j, v in enumerate(den[::-1][:-1])}
+        return {k: g[k] for k in self.gains()}, exact
 
 
 class LoopSystem(Request):
@@ -189,19 +410,12 @@ class LoopSystem(Request):
         return self
 
     def gains(self) -> tuple[str, ...]:
-        """The tuned gains of its form."""
-        form = self.controller.form
-        names = ["kp"] + (["ki"] if "i" in form else []) + (["kd"] if "d" in form else [])
-        if "d" in form and self.controller.Tf is None:
-            names.append("Tf")
-        return tuple(names)
+        """The tuned gains of its controller's structure."""
+        return self.controller.gains()
 
-    def controller_of(self, gains: dict[str, float]) -> Controller:
-        """The controller with these gains (a fixed Tf the system's own)."""
-        Tf = self.controller.Tf if self.controller.Tf is not None else gains.get("Tf", 0.0)
-        return Controller(
-            kp=gains.get("kp", 0.0), ki=gains.get("ki", 0.0), kd=gains.get("kd", 0.0), Tf=Tf
-        )
+    def controller_of(self, gains: dict[str, float]) -> AnyController:
+        """The controller with these gains (a fixed Tf and fixed weights the system's own)."""
+        return self.controller.controller(self.controller.fixed_values() | gains)
 
 
 class LoopConstraints(BaseConstraints):

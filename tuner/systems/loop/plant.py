@@ -1,6 +1,8 @@
 """The loop family's plant and controller: any proper rational plant with an input dead time,
 P(s) = N(s)/D(s)·e^{-sL}, under a PID-family controller in parallel form,
-C(s) = kp + ki/s + kd·s/(Tf·s + 1), closed by unity feedback.
+C(s) = kp + ki/s + kd·s/(Tf·s + 1) (with set-point weights b and c on its proportional and
+derivative terms: a 2-DOF PID), or under any proper rational controller Nc(s)/Dc(s) (a lead-lag,
+a fixed-order controller), closed by unity feedback from the output.
 
 Polynomials are coefficient tuples in descending powers of s (as numpy and python-control).
 The load enters at the plant input (y = P·(u + d), so it is delayed with u), the set point
@@ -14,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Controller", "Plant"]
+__all__ = ["AnyController", "Controller", "Plant", "Rational"]
 
 
 def _trim(p: tuple[float, ...]) -> tuple[float, ...]:
@@ -81,12 +83,21 @@ class Plant:
 
 @dataclass(frozen=True)
 class Controller:
-    """kp + ki/s + kd·s/(Tf·s + 1): a P, PI, PD or PID in parallel form (absent terms 0)."""
+    """kp + ki/s + kd·s/(Tf·s + 1): a P, PI, PD or PID in parallel form (absent terms 0),
+    acting on the error; with set-point weights b and c (1: none) the set point reaches it as
+    u = kp·(b·r - y) + ki/s·(r - y) + kd·s/(Tf·s + 1)·(c·r - y). The weights leave the
+    feedback C(s) (``num``, ``den``, ``response``) alone."""
 
     kp: float = 0.0
     ki: float = 0.0
     kd: float = 0.0
     Tf: float = 0.0
+    b: float = 1.0
+    c: float = 1.0
+
+    @property
+    def weighted(self) -> bool:
+        return self.b != 1.0 or (self.c != 1.0 and bool(self.kd))
 
     @property
     def num(self) -> tuple[float, ...]:
@@ -117,3 +128,22 @@ class Controller:
         if self.kd:
             out = out + self.kd * s / (self.Tf * s + 1.0)
         return np.asarray(out)
+
+
+@dataclass(frozen=True)
+class Rational:
+    """Nc(s)/Dc(s), proper (deg Nc <= deg Dc), acting on the error: a lead-lag or a
+    fixed-order controller."""
+
+    num: tuple[float, ...]
+    den: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "num", _trim(self.num))
+        object.__setattr__(self, "den", _trim(self.den))
+
+    def response(self, s: np.ndarray | complex) -> np.ndarray:
+        return np.asarray(np.polyval(self.num, s) / np.polyval(self.den, s))
+
+
+AnyController = Controller | Rational

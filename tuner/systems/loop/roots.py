@@ -16,7 +16,7 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
-from tuner.systems.loop.plant import Controller, Plant
+from tuner.systems.loop.plant import AnyController, Plant
 
 __all__ = [
     "certified_roots",
@@ -45,14 +45,14 @@ _DEPTH = 60  # bisections of a frequency interval before the criterion gives up
 _SAMPLES_MAX = 2_000_000  # evaluations of 1 + L on one piece of the path, at most
 
 
-def characteristic(plant: Plant, controller: Controller) -> tuple[np.ndarray, np.ndarray, float]:
+def characteristic(plant: Plant, controller: AnyController) -> tuple[np.ndarray, np.ndarray, float]:
     """The closed loop's characteristic function as χ(s) = P(s) + Q(s)·e^{-sL}.
 
     Parameters
     ----------
     plant : Plant
         N(s)/D(s)·e^{-sL}.
-    controller : Controller
+    controller : Controller or Rational
         The PID-family controller Nc(s)/Dc(s), in unity feedback.
 
     Returns
@@ -524,7 +524,7 @@ def _indentation(
     )
 
 
-def unstable_count(plant: Plant, controller: Controller, sigma: float = 0.0) -> int:
+def unstable_count(plant: Plant, controller: AnyController, sigma: float = 0.0) -> int:
     """The number of roots of χ(s) = D·Dc + N·Nc·e^{-sL} with Re s > sigma (the Nyquist
     criterion), independent of ``rightmost_roots``.
 
@@ -542,7 +542,7 @@ def unstable_count(plant: Plant, controller: Controller, sigma: float = 0.0) -> 
     Parameters
     ----------
     plant : Plant
-    controller : Controller
+    controller : Controller or Rational
     sigma : float
         The line Re s = sigma, in the plant's time units (sigma = -η for a stability
         degree η).

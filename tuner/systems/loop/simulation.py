@@ -1,8 +1,9 @@
 """Step responses of the loop and their integral criteria: a numeric simulation with an exact
 dead time, and the same computation as a CasADi function of the gains for the optimiser.
 
-The loop is the plant P(s) = N(s)/D(s)·e^{-sL} under C(s) = kp + ki/s + kd·s/(Tf·s + 1) with
-unity feedback, from rest; the input is a unit step of the load d at the plant input
+The loop is the plant P(s) = N(s)/D(s)·e^{-sL} under C(s) = kp + ki/s + kd·s/(Tf·s + 1) (its
+set point weighted by b and c in a 2-DOF PID) or under a proper rational C(s) = Nc(s)/Dc(s),
+with unity feedback, from rest; the input is a unit step of the load d at the plant input
 (y = P·(u + d), r = 0, e = -y) or of the set point r (e = r - y).
 
 Method
@@ -62,7 +63,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
-from typing import Any, Literal, NamedTuple, cast
+from typing import Any, Literal, NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -70,17 +71,19 @@ from scipy.linalg import expm
 from scipy.signal import fftconvolve
 
 from tuner.criteria import companion
-from tuner.systems.loop.plant import Controller, Plant
+from tuner.systems.loop.plant import AnyController, Controller, Plant, Rational
 from tuner.verification import powers_applied
 
 __all__ = [
     "GAINS",
     "OBJECTIVES",
+    "Form",
     "Grid",
     "Response",
     "Structure",
     "arguments",
     "form_of",
+    "gain_vector",
     "grid",
     "objective_function",
     "objectives",
@@ -88,15 +91,20 @@ __all__ = [
 ]
 
 Input = Literal["load", "setpoint"]
-Form = Literal["p", "pi", "pd", "pid"]
+# "p", "pi", "pd", "pid"; with set-point weights "piw", "pidw"; a rational
+# controller of deg Dc = n "tf<n>"
+Form = str
 ObjectiveName = Literal["iae", "ise", "itae", "ie"]
 
 # the gains of each form, in the order of the CasADi function's ``gains`` input
+# (a rational controller's: Nc padded to deg Dc + 1 coefficients, then Dc, descending)
 GAINS: dict[str, tuple[str, ...]] = {
     "p": ("kp",),
     "pi": ("kp", "ki"),
     "pd": ("kp", "kd", "Tf"),
     "pid": ("kp", "ki", "kd", "Tf"),
+    "piw": ("kp", "ki", "b"),
+    "pidw": ("kp", "ki", "kd", "Tf", "b", "c"),
 }
 OBJECTIVES: tuple[ObjectiveName, ...] = ("iae", "ise", "itae", "ie")
 
@@ -170,27 +178,49 @@ class Structure:
         return cls(len(plant.den) - 1, form, input, objective, on.steps, on.delay_steps)
 
 
-def form_of(controller: Controller) -> Form:
-    """The controller's form from its nonzero gains: "p", "pi", "pd" or "pid"."""
-    return cast(Form, "p" + ("i" if controller.ki else "") + ("d" if controller.kd else ""))
+def form_of(controller: AnyController) -> Form:
+    """The controller's form: from a PID's nonzero gains "p", "pi", "pd" or "pid" (with "w"
+    when its set point is weighted), "tf<deg Dc>" for a rational controller."""
+    if isinstance(controller, Rational):
+        return f"tf{len(controller.den) - 1}"
+    form = "p" + ("i" if controller.ki else "") + ("d" if controller.kd else "")
+    return form + "w" if controller.weighted else form
 
 
-def _check(plant: Plant, controller: Controller) -> None:
+def _gain_count(form: Form) -> int:
+    return 2 * int(form[2:]) + 2 if form.startswith("tf") else len(GAINS[form])
+
+
+def gain_vector(controller: AnyController, form: Form) -> list[float]:
+    """The ``gains`` input of :func:`objective_function`'s function for a controller."""
+    if isinstance(controller, Rational):
+        order = int(form[2:])
+        return [0.0] * (order + 1 - len(controller.num)) + [*controller.num, *controller.den]
+    return [float(getattr(controller, g)) for g in GAINS[form]]
+
+
+def _check(plant: Plant, controller: AnyController) -> None:
     if len(plant.den) < 2:
         raise ValueError("plant: the rational part needs at least one pole (deg D >= 1)")
     if len(plant.num) > len(plant.den):
         raise ValueError("plant: improper (deg N > deg D)")
     if plant.delay < 0:
         raise ValueError(f"plant: delay {plant.delay} < 0")
-    if controller.kd and not controller.Tf > 0:
+    if isinstance(controller, Controller) and controller.kd and not controller.Tf > 0:
         raise ValueError(
             f"controller: Tf = {controller.Tf}: kd·s/(Tf·s + 1) with Tf <= 0 is improper "
             "(or unstable); a derivative term needs a filter Tf > 0"
         )
+    if isinstance(controller, Rational) and len(controller.num) > len(controller.den):
+        raise ValueError("controller: improper (deg Nc > deg Dc)")
     if plant.delay == 0 and len(plant.num) == len(plant.den):
-        feedthrough = (
-            controller.kp + (controller.kd / controller.Tf if controller.kd else 0.0)
-        ) * (plant.num[0] / plant.den[0])
+        if isinstance(controller, Rational):
+            at_infinity = (
+                controller.num[0] / controller.den[0] * (len(controller.num) == len(controller.den))
+            )
+        else:
+            at_infinity = controller.kp + (controller.kd / controller.Tf if controller.kd else 0.0)
+        feedthrough = at_infinity * (plant.num[0] / plant.den[0])
         if abs(1.0 + feedthrough) < 1e-12:
             raise ValueError(
                 "the algebraic loop is ill-posed: 1 + C(∞)·P(∞) = 0 (a direct feedthrough "
@@ -223,10 +253,12 @@ def _step_matrices(
 ) -> tuple[ca.SX, ca.SX, ca.SX]:
     """The generator G of one step and the output rows Oe and Ou, in units of the step.
 
-    The loop's states x are the plant's, then the integrator's and the filter's. With a
-    delay, ξ = (x, v, 1) adds the generator v of the plant input's cubic: ξ(h) = e^G·ξ(0), and
-    Oe maps (x, w, h·w', 1) to (e, h·e'). Without a delay, ξ = (x, 1) and Oe maps it. Ou maps
-    (e, h·e', x) to (u, h·u'), the controller's own equations.
+    The loop's states x are the plant's, then the integrator's and the filter's (or a
+    rational controller's, in its controllable canonical form). With a delay, ξ = (x, v, 1)
+    adds the generator v of the plant input's cubic: ξ(h) = e^G·ξ(0), and Oe maps
+    (x, w, h·w', 1) to (e, h·e'). Without a delay, ξ = (x, 1) and Oe maps it. Ou maps
+    (e, h·e', x, 1) to (u, h·u'), the controller's own equations; its last column is what
+    set-point weights take from u after the step of r.
     """
     n = den.numel() - 1
     lead = den[0]
@@ -235,32 +267,56 @@ def _step_matrices(
     b = [num[i] * h**i / lead for i in range(n + 1)]
     Dd = b[0]
     A, C = companion([b[i] - Dd * a[i - 1] for i in range(1, n + 1)], [1.0, *a])
-    nx = n + ("i" in form) + ("d" in form)
+    rational = form.startswith("tf")
+    nc = int(form[2:]) if rational else ("i" in form) + ("d" in form)
+    nx = n + nc
     M = ca.SX(nx, nx)
     bw = ca.SX(nx, 1)
     br = ca.SX(nx, 1)
     ce = ca.SX(1, nx)  # e = ce·x - Dd·w + r
-    q = ca.SX(1, nx)  # u = q·x + Ke·e
-    q_slope = ca.SX(1, nx + 2)  # q·x' = q_slope·(e, h·e', x)
+    q = ca.SX(1, nx)  # u = q·x + Ke·e + u_r·r
+    q_slope = ca.SX(1, nx + 2)  # q·x' = q_slope·(e, h·e', x) + slope_r·r
     M[:n, :n] = _sx(A)
     bw[n - 1] = 1.0
     ce[:n] = -_sx([C])
-    Ke, i = gains[0], n
-    if "i" in form:  # z' = e
-        M[i, :] = ce
-        bw[i], br[i], q[i] = -Dd, 1.0, gains[1] * h
-        q_slope[0] = q[i]
-        i += 1
-    if "d" in form:  # the filter x_f' = (e - x_f)/Tf; the D term is (kd/Tf)·(e - x_f)
-        g, tf = gains[-2] / gains[-1], gains[-1] / h
-        M[i, :] = ce / tf
-        M[i, i] = -1.0 / tf
-        bw[i], br[i], q[i] = -Dd / tf, 1.0 / tf, -g
-        q_slope[0] += -g / tf
-        q_slope[2 + i] = g / tf
-        Ke += g
-    Ou = ca.vertcat(ca.horzcat(Ke, 0.0, q), q_slope + ca.horzcat(0.0, Ke, ca.SX(1, nx)))
     r = 1.0 if input == "setpoint" else 0.0
+    u_r: Any = 0.0
+    slope_r: Any = 0.0
+    if rational:  # x_c' = A_c·x_c + B_c·e, u = C_c·x_c + D_c·e, time in steps
+        Nc, Dc = gains[: nc + 1], gains[nc + 1 :]
+        ac = [Dc[j] * h**j / Dc[0] for j in range(1, nc + 1)]
+        bc = [Nc[j] * h**j / Dc[0] for j in range(nc + 1)]
+        Ke = bc[0]
+        Ac, Cc = companion([bc[j] - Ke * ac[j - 1] for j in range(1, nc + 1)], [1.0, *ac])
+        M[n:, n:] = _sx(Ac)
+        M[nx - 1, :] += ce
+        bw[nx - 1], br[nx - 1] = -Dd, 1.0
+        q[n:] = _sx([Cc])
+        q_slope[0] = Cc[-1]
+        q_slope[2 + n :] = _sx([Cc]) @ _sx(Ac)
+    else:
+        k = {name: gains[j] for j, name in enumerate(GAINS[form])}
+        Ke, i = k["kp"], n
+        u_r = -k["kp"] * (1.0 - k["b"]) * r if "b" in k else 0.0  # kp·(b·r - y) = kp·e - ...
+        if "i" in form:  # z' = e
+            M[i, :] = ce
+            bw[i], br[i], q[i] = -Dd, 1.0, k["ki"] * h
+            q_slope[0] = q[i]
+            i += 1
+        if "d" in form:  # the filter x_f' = (c·r - y - x_f)/Tf; the D term (kd/Tf)·(c·r - y - x_f)
+            g, tf = k["kd"] / k["Tf"], k["Tf"] / h
+            lost = (1.0 - k["c"]) * r if "c" in k else 0.0  # c·r - y = e - (1 - c)·r
+            M[i, :] = ce / tf
+            M[i, i] = -1.0 / tf
+            bw[i], br[i], q[i] = -Dd / tf, k.get("c", 1.0) / tf, -g
+            q_slope[0] += -g / tf
+            q_slope[2 + i] = g / tf
+            Ke += g
+            u_r, slope_r = u_r - g * lost, g * lost / tf
+    Ou = ca.vertcat(
+        ca.horzcat(Ke, 0.0, q, u_r),
+        ca.horzcat(q_slope + ca.horzcat(0.0, Ke, ca.SX(1, nx)), slope_r),
+    )
     if delayed:
         G = ca.SX(nx + 5, nx + 5)
         G[:nx, :nx] = M
@@ -271,10 +327,10 @@ def _step_matrices(
         # e = ce·x - Dd·w + r, and its slope ce·x' - Dd·w'
         Oe = _sx([[ce, -Dd, 0.0, r], [ce @ M, ce @ bw, -Dd, r * (ce @ br)]])
         return G, Oe, Ou
-    # the loop closed, w = u + d, solved for w: w = s·(qe·x + Ke·r + d)
+    # the loop closed, w = u + d, solved for w: w = s·(qe·x + Ke·r + u_r + d)
     d = 1.0 - r
     s = 1.0 / (1.0 + Ke * Dd)
-    wx, w0 = s * (q + Ke * ce), s * (Ke * r + d)
+    wx, w0 = s * (q + Ke * ce), s * (Ke * r + u_r + d)
     Acl, bcl = M + bw @ wx, bw * w0 + br * r
     G = _sx([[Acl, bcl], [ca.SX(1, nx), 0.0]])
     c, c0 = ce - Dd * wx, r - Dd * w0
@@ -285,7 +341,7 @@ def _step_matrices(
 @functools.cache
 def _matrices(form: str, input: str, delayed: bool, order: int) -> ca.Function:
     """(gains, num, den, step) -> (G, Oe, Ou) of :func:`_step_matrices`."""
-    gains = ca.SX.sym("gains", len(GAINS[form]))
+    gains = ca.SX.sym("gains", _gain_count(form))
     num, den = ca.SX.sym("num", order + 1), ca.SX.sym("den", order + 1)
     h = ca.SX.sym("step")
     return ca.Function(
@@ -383,14 +439,14 @@ def objectives(t: np.ndarray, e: np.ndarray, de: np.ndarray | None = None) -> di
 
 
 def _run(
-    plant: Plant, controller: Controller, input: Input, step: float, steps: int
+    plant: Plant, controller: AnyController, input: Input, step: float, steps: int
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """(e, h·e', u, h·u') at the start and at the end of every step, and the delay's steps."""
     _check(plant, controller)
     form = form_of(controller)
     m = _delay_steps(plant.delay, step)
     num, den = _padded(plant)
-    gains = [getattr(controller, g) for g in GAINS[form]]
+    gains = gain_vector(controller, form)
     G, Oe, Ou = (
         np.array(v) for v in _matrices(form, input, m > 0, len(den) - 1)(gains, num, den, step)
     )
@@ -401,7 +457,7 @@ def _run(
         """Rows (e, h·e', u, h·u') of states x (rows) and plant inputs w (w, h·w')."""
         ones = np.ones((len(x), 1))
         e = np.hstack([x, w, ones] if w is not None else [x, ones]) @ Oe.T
-        return np.hstack([e, np.hstack([e, x]) @ Ou.T])
+        return np.hstack([e, np.hstack([e, x, ones]) @ Ou.T])
 
     if not m:  # x_k = x∞ + Φ^k (x_0 - x∞), x_0 = 0
         Phi, offset = E[:nx, :nx], E[:nx, nx]
@@ -459,8 +515,8 @@ def _augmented(
     nx = len(Phi)
     # the outputs (e, h·e', u, h·u') = Mx·x + Mw·(w, h·w') + Mc
     Oe_x, Oe_w, Oe_c = Oe[:, :nx], Oe[:, nx : nx + 2], Oe[:, nx + 2]
-    Ou_e, Ou_x = Ou[:, :2], Ou[:, 2:]
-    Mx, Mw, Mc = Ou_e @ Oe_x + Ou_x, Ou_e @ Oe_w, Ou_e @ Oe_c  # their u rows
+    Ou_e, Ou_x, Ou_c = Ou[:, :2], Ou[:, 2:-1], Ou[:, -1]
+    Mx, Mw, Mc = Ou_e @ Oe_x + Ou_x, Ou_e @ Oe_w, Ou_e @ Oe_c + Ou_c  # their u rows
     zero = np.zeros((2, 2))
     Ax = np.vstack([Mx, Mx @ Phi])
     Aw = np.vstack([np.hstack([Mw, zero]), Mx @ Gam + np.hstack([zero, Mw])])
@@ -498,7 +554,7 @@ def _powers(Phi: np.ndarray, n: int) -> np.ndarray:
 
 
 def response(
-    plant: Plant, controller: Controller, input: Input, horizon: float, step: float | None = None
+    plant: Plant, controller: AnyController, input: Input, horizon: float, step: float | None = None
 ) -> Response:
     """The step response of the loop, simulated with the delay exact.
 
@@ -531,7 +587,7 @@ def response(
     return Response(t, values[:, 0], values[:, 2], values[:, 1] / step)
 
 
-def _final_error(plant: Plant, controller: Controller, input: Input) -> float:
+def _final_error(plant: Plant, controller: AnyController, input: Input) -> float:
     """e(∞) by the final value theorem (nan if the loop has a pole at 0, so is not stable)."""
     characteristic = np.polyadd(
         np.polymul(plant.den, controller.den), np.polymul(plant.num, controller.num)
@@ -556,7 +612,7 @@ def _nice(x: float) -> int:
 
 def grid(
     plant: Plant,
-    controller: Controller,
+    controller: AnyController,
     input: Input,
     horizon: float | None = None,
     rtol: float = 1e-4,
@@ -610,7 +666,7 @@ def grid(
         scales.append(L)
     else:
         form = form_of(controller)
-        gains = [getattr(controller, g) for g in GAINS[form]]
+        gains = gain_vector(controller, form)
         G = _matrices(form, input, False, len(plant.den) - 1)(gains, *_padded(plant), 1.0)[0]
         poles = np.linalg.eigvals(np.array(G)[:-1, :-1])
         if np.any(poles.real >= 0):
@@ -659,13 +715,13 @@ def grid(
     raise ValueError(f"the objectives did not converge to rtol = {rtol} by step {g.step:g}")
 
 
-def arguments(plant: Plant, controller: Controller, form: Form, on: Grid) -> dict[str, Any]:
+def arguments(plant: Plant, controller: AnyController, form: Form, on: Grid) -> dict[str, Any]:
     """The numeric inputs of :func:`objective_function`'s function for this loop and grid
     (the optimiser puts its own symbols in place of ``gains``)."""
     if _delay_steps(plant.delay, on.step) != on.delay_steps:
         raise ValueError(f"the grid's delay is {on.delay_steps} steps, not the plant's")
     num, den = _padded(plant)
-    gains = np.array([getattr(controller, g) for g in GAINS[form]])
+    gains = np.array(gain_vector(controller, form))
     return {"gains": gains, "num": num, "den": den, "step": on.step}
 
 
@@ -707,7 +763,8 @@ def objective_function(structure: Structure) -> ca.Function:
     Returns
     -------
     casadi.Function
-        Inputs ``gains`` (in the order of ``GAINS[form]``), ``num`` and ``den`` (N and D,
+        Inputs ``gains`` (in the order of ``GAINS[form]``, or a rational controller's Nc
+        and Dc: :func:`gain_vector`), ``num`` and ``den`` (N and D,
         descending, of length order + 1: N padded with leading zeros) and ``step`` (the
         delay is ``delay_steps`` of them; the horizon ``steps``). Outputs ``value`` (the
         objective over the horizon, as :func:`objectives` gives it from :func:`response`),
@@ -718,11 +775,11 @@ def objective_function(structure: Structure) -> ca.Function:
     n, m, N = s.order, s.delay_steps, s.steps
     if m and N % m:
         raise ValueError(f"{N} steps are not a whole number of delays of {m} steps")
-    gains = ca.SX.sym("gains", len(GAINS[s.form]))
+    gains = ca.SX.sym("gains", _gain_count(s.form))
     num, den, h = ca.SX.sym("num", n + 1), ca.SX.sym("den", n + 1), ca.SX.sym("step")
     G, Oe, Ou = _step_matrices(s.form, s.input, m > 0, gains, num, den, h)
     E = _sx_expm(G)
-    nx = Ou.shape[1] - 2
+    nx = Ou.shape[1] - 3
     if m:
         data = [E[:nx, :nx], E[:nx, nx : nx + 4] @ ca.DM(HERMITE), E[:nx, nx + 4], Oe, Ou, h]
     else:
@@ -739,7 +796,7 @@ def objective_function(structure: Structure) -> ca.Function:
     def ends(x: ca.SX, w: ca.SX) -> list[ca.SX]:
         """(e, h·e') and (u, h·u') from the states and the plant input (w, h·w')."""
         e = Oe_ @ (ca.vertcat(x, w, 1.0) if m else ca.vertcat(x, 1.0))
-        return [e, Ou_ @ ca.vertcat(e, x)]
+        return [e, Ou_ @ ca.vertcat(e, x, 1.0)]
 
     start = ca.Function("start", [x, w, *params], ends(x, w[:2]))
     x1 = Phi @ x + Gam @ w + off

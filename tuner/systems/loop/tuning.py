@@ -18,8 +18,8 @@ from tuner.solver import exchange, stability_margins
 from tuner.systems.loop import frequency as fr
 from tuner.systems.loop import rules
 from tuner.systems.loop import simulation as sim
-from tuner.systems.loop.formulation import Limits, LoopFormulation, scaled
-from tuner.systems.loop.models import LoopConstraints, LoopSystem
+from tuner.systems.loop.formulation import Limits, LoopFormulation, scaled, variable
+from tuner.systems.loop.models import ControllerModel, LoopConstraints, LoopSystem
 from tuner.systems.loop.plant import Controller, Plant
 from tuner.systems.loop.roots import certified_roots, characteristic
 from tuner.systems.loop.verification import LoopClaims, verify_loop
@@ -42,6 +42,9 @@ __all__ = ["Design", "analyze", "default_bounds", "evaluate", "natural_sizes", "
 LIMIT_RTOL = 1e-6  # a design meets a limit within this (relative)
 BOX = 1e2  # default bounds: this many times each gain's natural size
 TF_BOX = (1e-2, 1.0)  # a tuned Tf's default bounds, in units of the plant's time unit
+LEAD_LAG_T = (1e-2, 1e2)  # a lead-lag's T, in units of the plant's time unit
+ALPHA_BOX = (0.05, 20.0)  # its alpha: a lead's high-frequency gain at most 20 times k (65°)
+WEIGHT_BOX = (0.0, 1.0)  # tuned set-point weights
 AGREE_RTOL = 1e-5
 MAX_GRIDS = 3  # the objective's grid refined (and the NLP solved again) at most this often
 GRID_RTOL = 1e-5  # a solve's grid is kept where the end point's own agrees this well
@@ -57,9 +60,30 @@ STABILISED = -0.05  # ... it stops at this rightmost real part (in units of 1/τ
 
 
 def natural_sizes(system: LoopSystem) -> dict[str, float]:
-    """The natural size of each gain: kp 1/|P(j/τ)|, ki that over τ, kd that times τ, Tf τ."""
+    """The natural size of each gain: kp 1/|P(j/τ)|, ki that over τ, kd that times τ, Tf τ
+    (a PID's, whatever its form); set-point weights 1; a lead-lag's k as kp, T τ, alpha 1;
+    a fixed-order controller's coefficient of s^j τ^(j - deg Dc), its numerator's times
+    1/|P(j/τ)|."""
     s = scaled(system.plant.plant())
-    return {"kp": s.gain, "ki": s.gain / s.unit, "kd": s.gain * s.unit, "Tf": s.unit}
+    model = system.controller
+    names = ("kp", "ki", "kd", "Tf", *model.weights) if model.pid else model.gains()
+    return {
+        n: (s.gain if model.kind(n) == "gain" else 1.0) * s.unit ** -model.time_power(n)
+        for n in names
+    }
+
+
+def _base(system: LoopSystem) -> LoopSystem:
+    """The system under the PID-family form that seeds its structure (its own, without
+    set-point weights: they leave the loop alone)."""
+    model = system.controller
+    Tf = model.Tf if model.pid else None
+    return LoopSystem(plant=system.plant, controller=ControllerModel(form=model.base_form, Tf=Tf))
+
+
+def _mapped(system: LoopSystem, c: Controller) -> tuple[dict[str, float], bool] | None:
+    """A PID-family design in the system's gains, and whether it is the same controller."""
+    return system.controller.from_pid(c, system.plant.plant().time_unit)
 
 
 def side(system: LoopSystem) -> tuple[float, dict[str, float] | None]:
@@ -68,13 +92,13 @@ def side(system: LoopSystem) -> tuple[float, dict[str, float] | None]:
     gain, or of its velocity gain when integrating, tried first) on which a search finds
     gains that stabilise the loop."""
     plant = system.plant.plant()
-    for b in rules.baselines(plant, system.controller.form):
+    for b in rules.baselines(plant, system.controller.base_form):
         if b.controller is not None and b.controller.kp:
             return math.copysign(1.0, b.controller.kp), None
     small = complex(plant.rational(1e-6 / plant.time_unit)).real
     first = math.copysign(1.0, small) if small else 1.0
     for sign in (first, -first):
-        found = _stabilised(system, sign)
+        found = _stabilised(_base(system), sign)
         if found is not None:
             return sign, found
     return first, None
@@ -130,20 +154,30 @@ def default_bounds(
 ) -> dict[str, tuple[float, float]]:
     """Each gain within BOX times its natural size, or times the rule-based designs' gain
     where that is larger (a lag-dominant plant's best gains lie far above its natural
-    sizes), on the side of ``sign`` (0 included); a tuned Tf within TF_BOX times the
-    plant's time unit."""
+    sizes), on the side of ``sign`` (0 included); a fixed-order controller's numerator
+    within that on either side, its denominator's coefficients non-negative (the necessary
+    condition for stable poles). A tuned Tf within TF_BOX times the plant's time unit, a
+    lead-lag's T within LEAD_LAG_T of it and its alpha within ALPHA_BOX, set-point weights
+    within WEIGHT_BOX."""
+    model = system.controller
     sizes = dict(natural_sizes(system))
-    for b in rules.baselines(system.plant.plant(), system.controller.form):
-        if b.controller is not None:
-            for name, value in _gains_of(system, b.controller).items():
-                if name != "Tf":
-                    sizes[name] = max(sizes[name], abs(value))
+    for b in rules.baselines(system.plant.plant(), model.base_form):
+        mapped = _mapped(system, b.controller) if b.controller is not None else None
+        for name, value in (mapped[0] if mapped else {}).items():
+            if model.kind(name) == "gain":
+                sizes[name] = max(sizes[name], abs(value))
+    boxes = {"Tf": TF_BOX, "T": LEAD_LAG_T, "alpha": ALPHA_BOX}
     out = {}
     for name in system.gains():
         if name in given:
             out[name] = given[name]
-        elif name == "Tf":
-            out[name] = (TF_BOX[0] * sizes["Tf"], TF_BOX[1] * sizes["Tf"])
+        elif name in boxes:
+            out[name] = (boxes[name][0] * sizes[name], boxes[name][1] * sizes[name])
+        elif name in ("b", "c"):
+            out[name] = WEIGHT_BOX
+        elif model.form == "fixed":
+            low = 0.0 if name.startswith("d") else -BOX * sizes[name]
+            out[name] = (low, BOX * sizes[name])
         else:
             end = sign * BOX * sizes[name]
             out[name] = (min(0.0, end), max(0.0, end))
@@ -180,14 +214,24 @@ class Design:
 
 
 def _objective_value(
-    plant: Plant, c: Controller, objective: StepErrorObjective, input: str, grid: sim.Grid | None
+    system: LoopSystem,
+    gains: dict[str, float],
+    objective: StepErrorObjective,
+    grid: sim.Grid | None,
 ) -> float:
-    """The objective of the loop: its simulation on the grid, or 1/ki for the IE of a load
-    step."""
+    """The objective of the loop: its simulation on the grid, or 1/ki (lim s·C(s)) for the
+    IE of a load step."""
+    model = system.controller
     if objective.name == "ie":
-        return 1.0 / abs(c.ki)
+        return 1.0 / abs(float(model.integral_gain(model.fixed_values() | gains)))
     assert grid is not None
-    r = sim.response(plant, c, input, grid.horizon, grid.step)  # type: ignore[arg-type]
+    r = sim.response(
+        system.plant.plant(),
+        system.controller_of(gains),
+        _input(objective),  # type: ignore[arg-type]
+        grid.horizon,
+        grid.step,
+    )
     return sim.objectives(r.t, r.e, r.de)[objective.name]
 
 
@@ -213,7 +257,7 @@ def evaluate(
         peaks["Md"] = (peaks["T"][0] / dc, peaks["T"][1])
         margins = fr.margins(plant, c)
         if objective is not None:
-            value = _objective_value(plant, c, objective, _input(objective), grid)
+            value = _objective_value(system, gains, objective, grid)
     return Design(dict(gains), value, tuple(complex(r) for r in roots), peaks, margins, abscissa)
 
 
@@ -306,15 +350,31 @@ def reports(
     return out + bound_reports(design.gains, bounds, natural_sizes(system))
 
 
-def standard_form(gains: dict[str, float], fixed_Tf: float | None) -> dict[str, float]:
-    """K, Ti, Td and Tf of K·(1 + 1/(Ti·s) + Td·s/(Tf·s + 1)) (Ti inf without integral
-    action), Tf the tuned or the request's fixed one."""
-    K = gains.get("kp", 0.0)
-    out = {"K": K, "Ti": K / gains["ki"] if gains.get("ki") else math.inf}
-    if "kd" in gains:
-        out["Td"] = gains["kd"] / K if K else math.inf
-        out["Tf"] = gains.get("Tf", fixed_Tf or 0.0)
-    return out
+def forms(model: ControllerModel, gains: dict[str, float]) -> dict[str, dict[str, float]]:
+    """Other forms of the design: a PID's standard form K, Ti, Td and Tf of
+    K·(1 + 1/(Ti·s) + Td·s/(Tf·s + 1)) (Ti inf without integral action; Tf the tuned or the
+    request's fixed one; its set-point weights b and c); a lead-lag's zero and pole and its
+    largest phase lead (negative: lag), degrees, at ω = 1/(T·sqrt(alpha))."""
+    g = model.fixed_values() | gains
+    if model.form == "leadlag":
+        T, alpha = g["T"], g["alpha"]
+        return {
+            "lead_lag": {
+                "zero": -1.0 / T,
+                "pole": -1.0 / (alpha * T),
+                "phase": math.degrees(math.asin((1.0 - alpha) / (1.0 + alpha))),
+                "at": 1.0 / (T * math.sqrt(alpha)),
+            }
+        }
+    if not model.pid:
+        return {}
+    K = g.get("kp", 0.0)
+    out = {"K": K, "Ti": K / g["ki"] if g.get("ki") else math.inf}
+    if "d" in model.form:
+        out["Td"] = g["kd"] / K if K else math.inf
+        out["Tf"] = g["Tf"]
+    out |= {n: g[n] for n in model.weights}
+    return {"standard": out}
 
 
 def _objective_report(objective: StepErrorObjective, value: float) -> ObjectiveValue:
@@ -331,30 +391,31 @@ def _starts(
 ) -> dict[str, dict[str, float]]:
     """The request's own start, the rule-based designs that cover the plant (or the search's
     stabilising point), then points of a coarse scan, clipped into the box; those that
-    stabilise the loop."""
+    stabilise the loop. The designs are of the structure's PID-family form (``base_form``),
+    in its gains (``ControllerModel.from_pid``)."""
     plant = system.plant.plant()
+    base = _base(system)
     out: dict[str, dict[str, float]] = {}
     if start is not None:
         out["the given start (options.start)"] = _clip(dict(start), bounds)
-    for b in rules.baselines(plant, system.controller.form):
+    designs: dict[str, Controller] = {}
+    for b in rules.baselines(plant, base.controller.form):
         if b.controller is not None:
-            out[b.name] = _clip(_gains_of(system, b.controller), bounds)
+            designs[b.name] = b.controller
     if stabilised is not None:
-        out["the stabilising search's point"] = _clip(stabilised, bounds)
-    sizes = natural_sizes(system)
+        designs["the stabilising search's point"] = cast(Controller, base.controller_of(stabilised))
+    sizes = natural_sizes(base)
     for factor in (0.3, 1.0):
         for ti in (3.0, 10.0):
             g = {"kp": sign * factor * sizes["kp"], "ki": sign * factor * sizes["ki"] / ti}
             g |= {"kd": sign * factor * sizes["kd"] * 0.2, "Tf": STABILISE_TF * sizes["Tf"]}
-            out[f"a point of the scan (kp {factor:g}·natural, Ti {ti:g}·τ)"] = _clip(
-                {n: g[n] for n in system.gains()}, bounds
-            )
+            name = f"a point of the scan (kp {factor:g}·natural, Ti {ti:g}·τ)"
+            designs[name] = cast(Controller, base.controller_of({n: g[n] for n in base.gains()}))
+    for name, c in designs.items():
+        mapped = _mapped(system, c)
+        if mapped is not None:
+            out[name] = _clip(mapped[0], bounds)
     return {name: g for name, g in out.items() if _abscissa(system, g) < 0}
-
-
-def _gains_of(system: LoopSystem, c: Controller) -> dict[str, float]:
-    values = {"kp": c.kp, "ki": c.ki, "kd": c.kd, "Tf": c.Tf}
-    return {n: values[n] for n in system.gains()}
 
 
 def _clip(g: dict[str, float], bounds: dict[str, tuple[float, float]]) -> dict[str, float]:
@@ -365,7 +426,7 @@ def _infeasibility(system: LoopSystem, c: LoopConstraints) -> str:
     """An exact reason no gains can meet the limits, when there is one."""
     plant = system.plant.plant()
     strictly_proper = len(plant.num) < len(plant.den)
-    integral = "i" in system.controller.form
+    integral = system.controller.integral_action
     if c.Ms is not None and c.Ms < 1 and strictly_proper:
         return "Ms < 1 can never hold: |S(jω)| -> 1 as ω -> ∞ for a strictly proper loop"
     if c.Mt is not None and c.Mt < 1 and (integral or plant.integrators):
@@ -485,15 +546,14 @@ class _Tuning:
             gain_margin=self.c.gain_margin_min,
             phase_margin=self.c.phase_margin_min,
         )
-        Tf = sys.controller.Tf
         scaled_grid = (
             None if grid is None else sim.Grid(grid.step / s.unit, grid.steps, grid.delay_steps)
         )
         form = LoopFormulation(
             s,
-            sys.controller.form,
+            sys.controller,
             tuned,
-            None if Tf is None else Tf / s.unit,
+            sys.controller.fixed_values(s.unit),
             self.objective.name,
             _input(self.objective),
             limits,
@@ -502,9 +562,7 @@ class _Tuning:
             scaled_grid,
         )
         if grid is not None:
-            value = _objective_value(
-                self.plant, sys.controller_of(start), self.objective, _input(self.objective), grid
-            )
+            value = _objective_value(sys, start, self.objective, grid)
             form.J0 = value / self._objective_unit()
         return form
 
@@ -515,13 +573,12 @@ class _Tuning:
         return tau**2 if self.objective.name == "itae" else tau
 
     def _x(self, name: str, value: float) -> float:
-        if name == "Tf":
-            return math.log(max(value, 1e-300) / self.loop.unit)
-        return self.loop.gains_of({name: value})[name] / self.loop.gain
+        model = self.system.controller
+        return variable(model, self.loop, name, self.loop.gains_of({name: value}, model)[name])
 
     def gains_of(self, form: LoopFormulation, x: np.ndarray) -> dict[str, float]:
         g = {n: float(v) for n, v in form.gains_of_x(x).items() if n in self.system.gains()}
-        return self.loop.physical(g)
+        return self.loop.physical(g, self.system.controller)
 
     def grid_for(self, gains: dict[str, float]) -> sim.Grid | None:
         if self.objective.name == "ie":
@@ -536,13 +593,7 @@ class _Tuning:
         )
 
     def objective_on(self, gains: dict[str, float], grid: sim.Grid | None) -> float:
-        return _objective_value(
-            self.plant,
-            self.system.controller_of(gains),
-            self.objective,
-            _input(self.objective),
-            grid,
-        )
+        return _objective_value(self.system, gains, self.objective, grid)
 
     def solve_from(self, name: str, start: dict[str, float]) -> Design | None:
         """One exchange run from a start, on the grid of the previous end point (the first:
@@ -560,7 +611,8 @@ class _Tuning:
             form = self.formulation(start, grid)
             if not math.isfinite(form.J0):
                 return design
-            out = exchange(form, form.x_of_gains(self.loop.gains_of(start)), self.deadline)
+            x0 = form.x_of_gains(self.loop.gains_of(start, self.system.controller))
+            out = exchange(form, x0, self.deadline)
             self.rounds += out.rounds
             self.iterations += out.iterations
             gains = self.gains_of(form, out.x)
@@ -663,7 +715,7 @@ class _Tuning:
             verification=verification,
             solver=SolverStats(**stats, verify_time=time.perf_counter() - t1),
             baselines=baselines,
-            forms={"standard": standard_form(best.gains, self.system.controller.Tf)},
+            forms=forms(self.system.controller, best.gains),
         )
 
     @staticmethod
@@ -690,13 +742,23 @@ class _Tuning:
 
     def baselines(self) -> tuple[list[PaperResult], list[Design]]:
         """AMIGO and SIMC, each evaluated, reported and verified like the optimum (or why the
-        rule does not cover the plant), and the designs of those whose objective settles."""
+        rule does not cover the plant), and the designs of those whose objective settles. A
+        structure outside the PID family takes the rule's design of its ``base_form`` where
+        it is the same controller (a lead-lag with alpha = 1; a fixed-order controller of
+        the design's degrees)."""
         out = []
         designs = []
-        for b in rules.baselines(self.plant, self.system.controller.form):
+        model = self.system.controller
+        for b in rules.baselines(self.plant, model.base_form):
             notes = [*b.notes, *([b.model.description] if b.model else [])]
-            if b.controller is None:
-                notes.append(f"not covered: {b.reason}")
+            mapped = _mapped(self.system, b.controller) if b.controller is not None else None
+            if mapped is None or not mapped[1]:
+                reason = (
+                    b.reason
+                    if b.controller is None
+                    else f"the rule's {model.base_form} is not of this structure's degrees"
+                )
+                notes.append(f"not covered: {reason}")
                 out.append(
                     PaperResult(
                         name=b.name,
@@ -708,7 +770,14 @@ class _Tuning:
                     )
                 )
                 continue
-            gains = _gains_of(self.system, b.controller)
+            gains = mapped[0]
+            if not model.pid:
+                notes.append(f"the rule's {model.base_form} as this structure's gains")
+            notes += [
+                f"with the request's fixed weight {n} = {getattr(model, n):g}"
+                for n in model.weights
+                if getattr(model, n) != "tuned"
+            ]
             if self.system.controller.Tf is not None and "kd" in gains:
                 notes.append(f"with the request's fixed Tf = {self.system.controller.Tf:g}")
             try:

@@ -27,7 +27,7 @@ from tuner.optimality import Piece, Problem, check_optimality
 from tuner.systems.loop import blocks as bl
 from tuner.systems.loop.frequency import Margins, crossovers
 from tuner.systems.loop.models import LoopConstraints, LoopSystem
-from tuner.systems.loop.plant import Controller, Plant
+from tuner.systems.loop.plant import AnyController, Plant
 from tuner.systems.loop.roots import unstable_count
 from tuner.verification import (
     PIECE_RTOL,
@@ -88,7 +88,7 @@ def _same(measured: float, claimed: float, rtol: float) -> bool:
 
 
 def _stability_checks(
-    plant: Plant, c: Controller, claims: LoopClaims, eta: float
+    plant: Plant, c: AnyController, claims: LoopClaims, eta: float
 ) -> tuple[list[Check], float | None]:
     """The Nyquist count right of the imaginary axis, and the stability degree bracketed
     by the counts on two lines either side of the claimed one: (checks, measured degree)."""
@@ -312,7 +312,7 @@ def loop_optimality(
     h = bl.simulate(bl.blocks(plant, system.controller_of(gains)), load, horizon)[0].step
     rate = 1.0 / plant.time_unit
 
-    def controller(x: np.ndarray) -> Controller:
+    def controller(x: np.ndarray) -> AnyController:
         return system.controller_of(dict(zip(names, (float(v) for v in x), strict=True)))
 
     @functools.lru_cache(maxsize=256)

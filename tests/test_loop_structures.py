@@ -1,0 +1,213 @@
+"""The loop family's other controller structures, each against an independent computation:
+a fixed-order controller of degrees (1, 1) with integral action is the PI, one of (2, 2) the
+PID with a tuned filter (the same controller in other coordinates); a lead-lag against a
+brute force over (T, alpha) with k on the Ms boundary (the exact ISE of the delay-free loop
+from a Lyapunov equation); bad requests refused with 422."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import control as ct
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+from numpy.testing import assert_allclose
+from scipy.linalg import solve_continuous_lyapunov
+from scipy.optimize import brentq, minimize, minimize_scalar
+
+import tuner
+from api.app import app
+
+FOPDT = {"num": [1.0], "den": [1.0, 1.0], "delay": 1.0}
+LAG3 = [1.0, 3.0, 3.0, 1.0]  # (s + 1)^3
+IE = {"objective": {"name": "ie"}}
+
+
+def _tune(request: dict[str, Any], verify: bool = True) -> tuner.TuneResult:
+    """A tune (the wall-time budget only guards: a shared machine is not to time out a
+    test), verified optimal; ``verify`` False for a PID-family reference (tests/test_loop.py
+    verifies those)."""
+    options = {"max_wall_time": 60.0, "series": False, "verify": verify}
+    result = tuner.tune(tuner.TuneRequest.model_validate(request | {"options": options}))
+    assert result.status == "optimal", result.message
+    if not verify:
+        return result
+    assert result.verification is not None and result.verification.passed
+    assert result.verification.optimality is not None and result.verification.optimality.passed
+    assert result.objective is not None and result.objective.value is not None
+    return result
+
+
+def _load_iae(controller: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "system": {"type": "loop", "plant": FOPDT, "controller": controller},
+        "objective": {"name": "iae", "input": "load"},
+        "constraints": {"Ms": 1.4},
+    }
+
+
+def _value(result: tuner.TuneResult) -> float:
+    assert result.objective is not None and result.objective.value is not None
+    return result.objective.value
+
+
+# --- fixed order: the PID family in other coordinates ------------------------------------
+
+
+def test_fixed_order_1_1_with_integral_action_is_the_pi_optimum() -> None:
+    # (n1·s + n0)/s = kp + ki/s: the same problem, so the same optimum
+    fixed = _tune(_load_iae({"form": "fixed", "degrees": [1, 1], "integral": True}))
+    pi = _tune(_load_iae({"form": "pi"}), verify=False)
+    assert_allclose(_value(fixed), _value(pi), rtol=1e-6)
+    assert_allclose([fixed.gains["n1"], fixed.gains["n0"]], [pi.gains["kp"], pi.gains["ki"]], 1e-4)
+
+
+def test_fixed_order_2_2_with_integral_action_is_at_least_the_pid() -> None:
+    # (n2·s² + n1·s + n0)/(s·(s + d1)) holds every PID with a filter (d1 = 1/Tf), and its
+    # default box holds the PID's (d1 <= 100/τ where Tf >= τ/100): as good, here the same.
+    # The IE of the load step (1/lim s·C(s) = d1/n0, exactly 1/ki) keeps it fast
+    fixed = _tune(_load_iae({"form": "fixed", "degrees": [2, 2], "integral": True}) | IE)
+    pid = _tune(_load_iae({"form": "pid"}) | IE, verify=False)
+    assert _value(fixed) <= _value(pid) * (1 + 1e-6)
+    g = pid.gains
+    d1 = 1 / g["Tf"]
+    as_fixed = [g["kp"] + g["kd"] * d1, g["kp"] * d1 + g["ki"], g["ki"] * d1, d1]
+    measured = [fixed.gains[n] for n in ("n2", "n1", "n0", "d1")]
+    assert_allclose(measured, as_fixed, rtol=1e-3)
+    assert_allclose(_value(fixed), _value(pid), rtol=1e-5)
+
+
+# --- independent exact objectives of delay-free loops ------------------------------------
+
+
+def _ise(num: np.ndarray, den: np.ndarray) -> float:
+    """∫y² of the impulse response of num/den (strictly proper, stable): C·P·C' with
+    A·P + P·A' + B·B' = 0 of a state-space realisation."""
+    sys = ct.ss(ct.tf(list(num), list(den)))
+    P = solve_continuous_lyapunov(sys.A, -sys.B @ sys.B.T)
+    return float((sys.C @ P @ sys.C.T)[0, 0])
+
+
+def _largest_sensitivity(N: np.ndarray, D: np.ndarray, Nc: np.ndarray, Dc: np.ndarray) -> float:
+    """max |1/(1 + C·P)| on a dense grid, refined by a bounded scalar search."""
+
+    def s_of(w: float | np.ndarray) -> Any:
+        s = 1j * np.asarray(w)
+        return np.abs(
+            1 / (1 + np.polyval(Nc, s) * np.polyval(N, s) / (np.polyval(Dc, s) * np.polyval(D, s)))
+        )
+
+    w = np.logspace(-2, 2, 1600)  # the loops here peak near 1 rad/s
+    k = int(np.argmax(s_of(w)))
+    lo, hi = w[max(k - 1, 0)], w[min(k + 1, len(w) - 1)]
+    best = minimize_scalar(lambda x: -s_of(x), bounds=(lo, hi), method="bounded")
+    return float(max(-best.fun, s_of(w[k])))
+
+
+# --- lead-lag: a brute force over (T, alpha), k on the Ms boundary ------------------------
+
+INTEGRATING = np.array([1.0, 2.0, 1.0, 0.0])  # s·(s + 1)², its set-point error settles
+
+
+def _lead_lag_ise(k: float, T: float, alpha: float) -> float:
+    """The set-point ISE of 1/(s(s+1)²) under k(Ts + 1)/(αTs + 1): E/s = D'·Dc/(D·Dc + N·Nc)
+    with D = s·D'."""
+    Nc, Dc = np.array([k * T, k]), np.array([alpha * T, 1.0])
+    char = np.polyadd(np.polymul(INTEGRATING, Dc), Nc)
+    if np.any(np.roots(char).real >= 0):
+        return np.inf
+    return _ise(np.polymul(INTEGRATING[:-1], Dc), char)
+
+
+def _lead_lag_brute_force(ms: float, k_max: float, alpha_min: float) -> float:
+    """For each (T, alpha) of a grid, the least ISE over k up to the Ms boundary (Brent's
+    root finder for the boundary, golden section below it); Nelder–Mead from the grid's best
+    cell over (log T, log alpha), alpha held in its box."""
+
+    def best_k(T: float, alpha: float) -> float:
+        def excess(k: float) -> float:
+            Nc, Dc = np.array([k * T, k]), np.array([alpha * T, 1.0])
+            return _largest_sensitivity(np.array([1.0]), INTEGRATING, Nc, Dc) - ms
+
+        top, k = k_max, 1e-2
+        while k < k_max and excess(k * 1.5) < 0:
+            k *= 1.5
+        if k < k_max:
+            top = brentq(excess, k, min(1.5 * k, k_max), xtol=1e-12, rtol=1e-12)
+        found = minimize_scalar(
+            lambda v: _lead_lag_ise(v, T, alpha),
+            bounds=(1e-3, top),
+            method="bounded",
+            options={"xatol": 1e-10},
+        )
+        return float(found.fun)
+
+    cells = [
+        (best_k(T, a), np.log(T), np.log(a))
+        for T in np.geomspace(0.3, 10.0, 6)
+        for a in np.geomspace(alpha_min, 1.0, 4)
+    ]
+    _, logT, loga = min(cells)
+
+    def of(v: np.ndarray) -> float:
+        return best_k(float(np.exp(v[0])), float(max(np.exp(v[1]), alpha_min)))
+
+    found = minimize(
+        of, [logT, loga], method="Nelder-Mead", options={"xatol": 1e-7, "fatol": 1e-12}
+    )
+    return float(found.fun)
+
+
+def test_lead_lag_on_an_integrating_plant_agrees_with_a_brute_force() -> None:
+    request = {
+        "system": {
+            "type": "loop",
+            "plant": {"num": [1.0], "den": INTEGRATING.tolist()},
+            "controller": {"form": "leadlag"},
+        },
+        "objective": {"name": "ise", "input": "setpoint"},
+        "constraints": {"Ms": 1.4},
+    }
+    result = _tune(request)
+    g = result.gains
+    assert_allclose(_value(result), _lead_lag_ise(g["k"], g["T"], g["alpha"]), rtol=1e-5)
+    brute = _lead_lag_brute_force(1.4, k_max=100.0, alpha_min=0.05)
+    assert _value(result) <= brute * (1 + 1e-6)
+    assert_allclose(_value(result), brute, rtol=1e-4)
+    assert any(c.name == "Ms" and c.active for c in result.constraints)
+
+
+# --- bad requests ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("controller", "objective", "bounds", "said"),
+    [
+        ({"form": "pd", "b": 0.5}, None, {}, "controller.b"),
+        ({"form": "pi", "c": 0.5}, None, {}, "controller.c"),
+        ({"form": "pid", "b": 1.5e1}, None, {}, "b"),
+        ({"form": "pid", "b": "tune"}, None, {}, "b"),
+        ({"form": "leadlag", "Tf": 0.1}, None, {}, "controller.Tf"),
+        ({"form": "pi", "integral": True}, None, {}, "controller.integral"),
+        ({"form": "fixed"}, None, {}, "controller.degrees"),
+        ({"form": "pid", "degrees": [1, 1]}, None, {}, "controller.degrees"),
+        ({"form": "fixed", "degrees": [3, 2]}, None, {}, "improper"),
+        ({"form": "fixed", "degrees": [0, 5]}, None, {}, "degrees"),
+        ({"form": "fixed", "degrees": [1, 1], "poles": 2}, None, {}, "poles"),
+        ({"form": "leadlag"}, None, {}, "controller.integral: true"),
+        ({"form": "fixed", "degrees": [1, 1]}, {"name": "ie"}, {}, "integral action"),
+        ({"form": "pi", "b": "tuned"}, None, {}, "set-point objective"),
+        ({"form": "leadlag", "integral": True}, None, {"kp": [0, 1]}, "unknown gain"),
+    ],
+)
+def test_bad_structures_are_refused_with_422(
+    controller: dict[str, Any], objective: dict[str, Any] | None, bounds: dict[str, Any], said: str
+) -> None:
+    request = _load_iae(controller) | {"bounds": bounds}
+    if objective is not None:
+        request["objective"] = objective
+    response = TestClient(app).post("/v1/tune", json=request)
+    assert response.status_code == 422, response.text
+    assert response.headers["content-type"].startswith("application/problem+json")
+    assert said in response.text
