@@ -2,10 +2,14 @@
 a fixed-order controller of degrees (1, 1) with integral action is the PI, one of (2, 2) the
 PID with a tuned filter (the same controller in other coordinates); a lead-lag against a
 brute force over (T, alpha) with k on the Ms boundary (the exact ISE of the delay-free loop
-from a Lyapunov equation); bad requests refused with 422."""
+from a Lyapunov equation); a 2-DOF PID's set-point weights, the feedback gains held, against
+scipy's minimisers on the exact ISE and on the exact IAE (partial fractions, split at the
+error's zeros), and its feedback loop unchanged by them; analyses of given gains against the
+exact ISE; bad requests refused with 422."""
 
 from __future__ import annotations
 
+import itertools
 from typing import Any
 
 import control as ct
@@ -15,6 +19,7 @@ from fastapi.testclient import TestClient
 from numpy.testing import assert_allclose
 from scipy.linalg import solve_continuous_lyapunov
 from scipy.optimize import brentq, minimize, minimize_scalar
+from scipy.signal import residue
 
 import tuner
 from api.app import app
@@ -176,6 +181,149 @@ def test_lead_lag_on_an_integrating_plant_agrees_with_a_brute_force() -> None:
     assert _value(result) <= brute * (1 + 1e-6)
     assert_allclose(_value(result), brute, rtol=1e-4)
     assert any(c.name == "Ms" and c.active for c in result.constraints)
+
+
+# --- 2-DOF PID: the set-point weights with the feedback held ------------------------------
+
+
+def _setpoint_error(
+    kp: float, ki: float, kd: float, Tf: float, b: float, c: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """E_r(s)/s of 1/(s+1)³ under u = kp(b·r - y) + ki/s·(r - y) + kd·s/(Tf·s + 1)·(c·r - y):
+    E_r = (D·Dc + N·(Ny - Nr))/(D·Dc + N·Ny), both numerators over Dc = s·(Tf·s + 1)."""
+    lag = [Tf, 1.0] if kd else [1.0]
+    Dc = np.polymul([1.0, 0.0], lag)
+
+    def numerator(p: float, d: float) -> np.ndarray:
+        out = np.polyadd(np.polymul([p], Dc), np.polymul([ki], lag))
+        return np.polyadd(out, [d, 0.0, 0.0]) if kd else out
+
+    Ny, Nr = numerator(kp, kd), numerator(kp * b, kd * c)
+    char = np.polyadd(np.polymul(LAG3, Dc), Ny)
+    error, rest = np.polydiv(np.polyadd(np.polymul(LAG3, Dc), np.polysub(Ny, Nr)), [1.0, 0.0])
+    assert abs(rest[-1]) < 1e-12  # Dc and Ny - Nr share the factor s
+    return error, char
+
+
+def _weights_request(
+    controller: dict[str, Any], gains: dict[str, float], name: str
+) -> dict[str, Any]:
+    """The feedback gains held by their bounds; the weights tuned."""
+    return {
+        "system": {"type": "loop", "plant": {"num": [1.0], "den": LAG3}, "controller": controller},
+        "objective": {"name": name, "input": "setpoint"},
+        "bounds": {n: [v, v] for n, v in gains.items()},
+    }
+
+
+def _iae(num: np.ndarray, den: np.ndarray) -> float:
+    """∫|y| of the impulse response of num/den (strictly proper, stable, simple poles),
+    exactly: y = Σ r·e^{p·t} by partial fractions, its zeros located by Brent's method on a
+    grid's sign changes, and Σ r/p·e^{p·t} between them."""
+    r, p, _ = residue(num, den)
+
+    def y(t: float) -> float:
+        return float(np.real(np.sum(r * np.exp(p * t))))
+
+    def primitive(t: float) -> float:
+        return float(np.real(np.sum(r / p * np.exp(p * t)))) if np.isfinite(t) else 0.0
+
+    t = np.linspace(0.0, 40.0 / float(np.min(-p.real)), 20001)
+    v = np.real(np.exp(np.outer(t, p)) @ r)
+    crossings = [brentq(y, t[i], t[i + 1], xtol=1e-15) for i in np.flatnonzero(v[:-1] * v[1:] < 0)]
+    ends = [0.0, *crossings, np.inf]
+    return sum(abs(primitive(b) - primitive(a)) for a, b in itertools.pairwise(ends))
+
+
+def test_2dof_pi_weight_is_the_least_iae_of_a_scan() -> None:
+    kp, ki = 2.0, 0.8
+    request = _weights_request({"form": "pi", "b": "tuned"}, {"kp": kp, "ki": ki}, "iae")
+    result = _tune(request)
+
+    def iae(b: float) -> float:
+        return _iae(*_setpoint_error(kp, ki, 0.0, 0.0, b, 1.0))
+
+    scan = np.linspace(0.0, 1.0, 101)
+    coarse = scan[int(np.argmin([iae(b) for b in scan]))]
+    best = minimize_scalar(
+        iae, bounds=(coarse - 0.01, coarse + 0.01), method="bounded", options={"xatol": 1e-9}
+    )
+    assert 0.05 < best.x < 0.95  # an interior optimum, not the box's edge
+    assert_allclose(result.gains["b"], best.x, rtol=1e-3)
+    # the tuner's objective is its simulation's, to about 1e-5
+    assert_allclose(_value(result), best.fun, rtol=5e-5)
+    assert _value(result) <= iae(result.gains["b"]) * (1 + 5e-5)
+
+
+def test_2dof_pid_weights_are_the_least_exact_ise() -> None:
+    kp, ki, kd, Tf = 2.0, 0.8, 1.5, 0.1
+    controller = {"form": "pid", "Tf": Tf, "b": "tuned", "c": "tuned"}
+    request = _weights_request(controller, {"kp": kp, "ki": ki, "kd": kd}, "ise")
+    request["bounds"] |= {"b": [0.0, 3.0], "c": [0.0, 3.0]}  # the weights' optimum lies beyond 1
+    result = _tune(request)
+
+    def ise(v: np.ndarray) -> float:
+        return _ise(*_setpoint_error(kp, ki, kd, Tf, float(v[0]), float(v[1])))
+
+    best = minimize(ise, [1.0, 1.0], method="Nelder-Mead", options={"xatol": 1e-10, "fatol": 1e-14})
+    assert np.all((best.x > 0.05) & (best.x < 2.95))
+    assert_allclose([result.gains["b"], result.gains["c"]], best.x, rtol=1e-3)
+    assert_allclose(_value(result), best.fun, rtol=5e-5)
+    # the weights leave the feedback loop alone: its load response is the 1-DOF PID's
+    one_dof = tuner.analyze(
+        tuner.AnalyzeRequest.model_validate(
+            {
+                "system": {
+                    "type": "loop",
+                    "plant": {"num": [1.0], "den": LAG3},
+                    "controller": {"form": "pid", "Tf": Tf},
+                },
+                "gains": {"kp": kp, "ki": ki, "kd": kd},
+            }
+        )
+    )
+    assert result.verification is not None and one_dof.verification is not None
+    assert result.verification.load is not None and one_dof.verification.load is not None
+    assert_allclose(
+        result.verification.load.peak_error, one_dof.verification.load.peak_error, rtol=1e-9
+    )
+    assert_allclose(result.verification.M, one_dof.verification.M, rtol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("controller", "gains", "exact"),
+    [
+        (
+            {"form": "pid", "Tf": 0.1, "b": 0.4, "c": 0.0},
+            {"kp": 2.0, "ki": 0.8, "kd": 1.5},
+            lambda: _ise(*_setpoint_error(2.0, 0.8, 1.5, 0.1, 0.4, 0.0)),
+        ),
+        (
+            {"form": "fixed", "degrees": [1, 1], "integral": True},
+            {"n1": 2.0, "n0": 0.8},
+            lambda: _ise(*_setpoint_error(2.0, 0.8, 0.0, 0.0, 1.0, 1.0)),
+        ),
+    ],
+)
+def test_analysis_of_given_gains_has_the_exact_ise(
+    controller: dict[str, Any], gains: dict[str, float], exact: Any
+) -> None:
+    result = tuner.analyze(
+        tuner.AnalyzeRequest.model_validate(
+            {
+                "system": {
+                    "type": "loop",
+                    "plant": {"num": [1.0], "den": LAG3},
+                    "controller": controller,
+                },
+                "gains": gains,
+                "objective": {"name": "ise", "input": "setpoint"},
+            }
+        )
+    )
+    assert result.stable and result.verification is not None and result.verification.passed
+    assert result.objective is not None and result.objective.value is not None
+    assert_allclose(result.objective.value, exact(), rtol=1e-5)
 
 
 # --- bad requests ---------------------------------------------------------------------------
