@@ -363,17 +363,23 @@ class ControllerModel(Request):
             return "pid" if m >= 2 and n >= 2 else "pi"
         return "pd" if m >= 1 else "p"
 
-    def from_pid(self, c: Controller, unit: float) -> tuple[dict[str, float], bool] | None:
+    def from_pid(
+        self, c: Controller, unit: float, start: bool = False
+    ) -> tuple[dict[str, float], bool] | None:
         """A PID-family design of ``base_form`` in this structure's gains, and whether it is
         the same controller (a lead-lag with alpha = 1 is k, plus ki/s; a fixed-order
         controller whose degrees exceed the design's takes extra poles at -20/τ, τ =
-        ``unit``); None where the degrees cannot hold it."""
+        ``unit``); None where the degrees cannot hold it. As a ``start``, a lead-lag is a
+        lead, alpha = 0.5 and T = τ/2: at alpha = 1 its T has no effect, a flat direction
+        that leaves the optimiser adrift."""
         if self.pid:
             values = {"kp": c.kp, "ki": c.ki, "kd": c.kd, "Tf": c.Tf, "b": 1.0, "c": 1.0}
             return {n: values[n] for n in self.gains()}, True
         if self.form == "leadlag":
             g = {"k": c.kp, "T": unit, "alpha": 1.0, "ki": c.ki}
-            return {n: g[n] for n in self.gains()}, True
+            if start:
+                g |= {"T": unit / 2, "alpha": 0.5}
+            return {n: g[n] for n in self.gains()}, not start
         m, n = self.degrees or (0, 0)
         num, den = np.array(c.num, dtype=float), np.array(c.den, dtype=float)
         if len(num) - 1 > m or len(den) - 1 > n:

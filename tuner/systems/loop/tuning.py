@@ -81,9 +81,12 @@ def _base(system: LoopSystem) -> LoopSystem:
     return LoopSystem(plant=system.plant, controller=ControllerModel(form=model.base_form, Tf=Tf))
 
 
-def _mapped(system: LoopSystem, c: Controller) -> tuple[dict[str, float], bool] | None:
-    """A PID-family design in the system's gains, and whether it is the same controller."""
-    return system.controller.from_pid(c, system.plant.plant().time_unit)
+def _mapped(
+    system: LoopSystem, c: Controller, start: bool = False
+) -> tuple[dict[str, float], bool] | None:
+    """A PID-family design in the system's gains (as a start: ``from_pid``'s), and whether it
+    is the same controller."""
+    return system.controller.from_pid(c, system.plant.plant().time_unit, start)
 
 
 def side(system: LoopSystem) -> tuple[float, dict[str, float] | None]:
@@ -412,7 +415,7 @@ def _starts(
             name = f"a point of the scan (kp {factor:g}·natural, Ti {ti:g}·τ)"
             designs[name] = cast(Controller, base.controller_of({n: g[n] for n in base.gains()}))
     for name, c in designs.items():
-        mapped = _mapped(system, c)
+        mapped = _mapped(system, c, start=True)
         if mapped is not None:
             out[name] = _clip(mapped[0], bounds)
     return {name: g for name, g in out.items() if _abscissa(system, g) < 0}
