@@ -290,6 +290,19 @@ def test_2dof_pid_weights_are_the_least_exact_ise() -> None:
     assert_allclose(result.verification.M, one_dof.verification.M, rtol=1e-9)
 
 
+def test_2dof_closed_loop_is_the_set_point_weighted_loop() -> None:
+    # the family's python-control closed loop: C_r·P/(1 + C·P), its step 1 - e(t)
+    controller = {"form": "pid", "Tf": 0.1, "b": 0.4, "c": 0.2}
+    system = tuner.systems.loop.LoopSystem.model_validate(
+        {"type": "loop", "plant": {"num": [1.0], "den": LAG3}, "controller": controller}
+    )
+    gains = {"kp": 2.0, "ki": 0.8, "kd": 1.5}
+    T_r = tuner.systems.loop.FAMILY.closed_loop(system, gains, None)
+    t = np.linspace(0.0, 30.0, 601)
+    error = ct.impulse_response(ct.tf(*_setpoint_error(2.0, 0.8, 1.5, 0.1, 0.4, 0.2)), t)
+    assert_allclose(ct.step_response(T_r, t).outputs, 1 - error.outputs, atol=1e-9)
+
+
 @pytest.mark.parametrize(
     ("controller", "gains", "exact"),
     [
@@ -347,6 +360,7 @@ def test_analysis_of_given_gains_has_the_exact_ise(
         ({"form": "fixed", "degrees": [1, 1]}, {"name": "ie"}, {}, "integral action"),
         ({"form": "pi", "b": "tuned"}, None, {}, "set-point objective"),
         ({"form": "leadlag", "integral": True}, None, {"kp": [0, 1]}, "unknown gain"),
+        ({"form": "leadlag", "integral": True}, None, {"T": [0, 1]}, "bounds.T: must be > 0"),
     ],
 )
 def test_bad_structures_are_refused_with_422(
@@ -359,3 +373,13 @@ def test_bad_structures_are_refused_with_422(
     assert response.status_code == 422, response.text
     assert response.headers["content-type"].startswith("application/problem+json")
     assert said in response.text
+
+
+def test_an_improper_lead_lag_is_refused_for_analysis() -> None:
+    request = {
+        "system": {"type": "loop", "plant": FOPDT, "controller": {"form": "leadlag"}},
+        "gains": {"k": 1.0, "T": 1.0, "alpha": 0.0},
+    }
+    response = TestClient(app).post("/v1/analyze", json=request)
+    assert response.status_code == 422, response.text
+    assert "gains.alpha: must be > 0" in response.text

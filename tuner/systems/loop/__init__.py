@@ -53,11 +53,15 @@ class Loop(Family):
         return cast(LoopSystem, system).plant.plant().time_unit
 
     def check_tune(self, request: TuneRequest) -> None:
-        _check_objective(cast(LoopSystem, request.system), request.objective, tuned=True)
+        system = cast(LoopSystem, request.system)
+        _check_objective(system, request.objective, tuned=True)
+        _check_positive(system, {n: lo for n, (lo, _) in request.bounds.items()}, "bounds")
 
     def check_analyze(self, request: AnalyzeRequest) -> None:
+        system = cast(LoopSystem, request.system)
         if request.objective is not None:
-            _check_objective(cast(LoopSystem, request.system), request.objective, tuned=False)
+            _check_objective(system, request.objective, tuned=False)
+        _check_positive(system, dict(request.gains), "gains")
 
     def tune(self, request: TuneRequest) -> TuneResult:
         return tuning.tune(request)
@@ -104,6 +108,17 @@ class Loop(Family):
             "constraints": {"Ms": 1.4},
             "bounds": {"kp": [0, 5], "ki": [0, 5], "kd": [0, 2]},
         }
+
+
+def _check_positive(system: LoopSystem, values: dict[str, float], field: str) -> None:
+    """The time constants (Tf, a lead-lag's T) and alpha are positive: at 0 the controller
+    is improper, below it unstable."""
+    model = system.controller
+    for name, value in values.items():
+        if model.kind(name) == "log" and not value > 0:
+            raise ValueError(
+                f"{field}.{name}: must be > 0, not {value:g} (a time constant or ratio)"
+            )
 
 
 def _check_objective(system: LoopSystem, objective: Any, tuned: bool) -> None:
