@@ -30,6 +30,7 @@ from tuner.systems.loop import rules
 from tuner.systems.loop import tuning as continuous
 from tuner.systems.loop.frequency import Margins
 from tuner.systems.loop.models import LoopConstraints, LoopSystem
+from tuner.systems.loop.plant import Controller
 from tuner.systems.loop.sampled import DigitalController, SampledLoop, sampled_plant
 from tuner.vocabulary import (
     AnalyzeResult,
@@ -81,7 +82,7 @@ DESCRIPTIONS = {
 
 def controller_of(system: LoopSystem, gains: dict[str, float]) -> DigitalController:
     c = system.controller_of(gains)
-    assert system.controller.T is not None
+    assert system.controller.T is not None and isinstance(c, Controller)
     return DigitalController(c.kp, c.ki, c.kd, c.Tf, system.controller.T)
 
 
@@ -467,7 +468,7 @@ class _Tuning:
             out["the given start (options.start)"] = dict(given)
         for b in rules.baselines(self.plant, self.system.controller.form):
             if b.controller is not None:
-                out[b.name] = continuous._gains_of(self.system, b.controller)
+                out[b.name] = _rule_gains(self.system, b.controller)
         for factor in (0.3, 1.0):
             for ti in (3.0, 10.0):
                 g = {
@@ -586,7 +587,7 @@ class _Tuning:
             verification=verification,
             solver=SolverStats(**stats, verify_time=time.perf_counter() - t1),
             baselines=baselines,
-            forms={"standard": continuous.standard_form(best.gains, self.system.controller.Tf)},
+            forms=continuous.forms(self.system.controller, best.gains),
         )
 
     def baselines(self) -> tuple[list[PaperResult], list[DigitalDesign]]:
@@ -614,7 +615,7 @@ class _Tuning:
                 "the rule's continuous gains in the digital controller (backward differences "
                 f"at T = {self.system.controller.T:g} s)"
             )
-            gains = continuous._gains_of(self.system, b.controller)
+            gains = _rule_gains(self.system, b.controller)
             design = replace(
                 evaluate(self.system, gains, self.objective), origin=f"{b.name}'s design"
             )
@@ -637,6 +638,12 @@ class _Tuning:
                 )
             )
         return out, designs
+
+
+def _rule_gains(system: LoopSystem, c: Controller) -> dict[str, float]:
+    """A rule's PID gains as the system's (a fixed Tf the request's)."""
+    values = {"kp": c.kp, "ki": c.ki, "kd": c.kd, "Tf": c.Tf}
+    return {n: values[n] for n in system.gains()}
 
 
 def _agreeing(candidates: list[DigitalDesign]) -> list[DigitalDesign]:

@@ -37,6 +37,7 @@ from tuner.optimality import Piece, Problem, check_optimality
 from tuner.systems.loop import tuning as continuous
 from tuner.systems.loop.frequency import Margins, crossovers, margins_of
 from tuner.systems.loop.models import LoopConstraints, LoopSystem
+from tuner.systems.loop.plant import Controller
 from tuner.systems.loop.sampled import SUBSTEPS
 from tuner.verification import (
     PIECE_RTOL,
@@ -187,6 +188,7 @@ def digital_blocks(system: LoopSystem, gains: dict[str, float]) -> DigitalBlocks
     T = system.controller.T
     assert T is not None
     c = system.controller_of(gains)
+    assert isinstance(c, Controller)  # the PID family (the request's model says so)
     P = _continuous(plant.num, plant.den)
     model, shift, theta = sampled_plant(P, plant.delay, T)
     C = _controller(c.kp, c.ki, c.kd, c.Tf, T)
