@@ -324,3 +324,19 @@ def test_a_robust_digital_request_is_solved_on_the_digital_formulas() -> None:
     assert robust.gains is not None and nominal.gains is not None
     for name in ("kp", "ki"):
         assert robust.gains[name] * 1.25 == pytest.approx(nominal.gains[name], rel=1e-4)
+
+
+@pytest.mark.parametrize(
+    "controller",
+    [
+        {"form": "leadlag", "T": 0.1},
+        {"form": "pid", "Tf": 0.05, "b": 0.5, "T": 0.1},
+        {"form": "fixed", "degrees": [1, 2], "T": 0.1},
+    ],
+)
+def test_a_digital_controller_outside_the_unweighted_pid_family_gets_a_422(
+    controller: dict[str, Any],
+) -> None:
+    response = TestClient(app).post("/v1/tune", json=_request(FOTD, controller))
+    assert response.status_code == 422, response.text
+    assert "controller.T" in response.text and "PID family" in response.text
