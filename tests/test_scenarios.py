@@ -1,6 +1,7 @@
 """Robust tuning over scenarios: the issue's example returns a verified optimum with a report
-per system; a FOTD PI over three plants and the drive with τ_M varied are optimal against
-brute forces of the aggregate on independent formulas (every aggregate for the drive);
+per system; FOTD PIs over uncertain gains and delays and the drive with τ_M varied are
+optimal against brute forces of the aggregate on independent formulas (every aggregate for
+the drive);
 shadow prices against re-solves; an infeasible scenario is named; bad scenarios are 422s.
 (A sweep of robust requests as a batch job: tests/api/test_jobs.py.)"""
 
@@ -68,20 +69,33 @@ def test_the_issue_example_is_a_verified_robust_optimum() -> None:
     assert "worst of 2 systems" in result.objective.name
 
 
-def test_worst_case_pi_over_three_plants_against_a_brute_force() -> None:
-    result = tuner.tune(THREE_PLANTS)
-    _verified_robust(result, 3)
-    assert result.binding == ["scenarios[0]"]  # Ms on the higher gain
+@pytest.mark.parametrize(
+    ("plants", "binding"),
+    [
+        (PLANTS, ["scenarios[0]"]),  # Ms on the higher gain
+        ([(1.0, 1.0), (1.0, 1.5), (1.0, 2.0)], ["scenarios[1]"]),  # the delay uncertain
+        ([(1.0, 1.0), (0.8, 1.2)], ["system"]),  # the issue's: the nominal binds
+    ],
+)
+def test_worst_case_pi_over_fotd_plants_against_a_brute_force(
+    plants: list[tuple[float, float]], binding: list[str]
+) -> None:
+    request = copy.deepcopy(THREE_PLANTS)
+    request["system"] = _fotd(*plants[0])
+    request["scenarios"] = [_fotd(*p) for p in plants[1:]]
+    result = tuner.tune(request)
+    _verified_robust(result, len(plants))
+    assert result.binding == binding
     assert result.gains is not None and result.objective and result.objective.value
     kp0, ki0 = result.gains["kp"], result.gains["ki"]
     # the optimum re-simulated independently
-    mine = max(float(fotd_pi_load_iae(K, 1.0, L, kp0, ki0, 0.01, 60.0)) for K, L in PLANTS)
+    mine = max(float(fotd_pi_load_iae(K, 1.0, L, kp0, ki0, 0.01, 80.0)) for K, L in plants)
     assert mine == pytest.approx(result.objective.value, rel=1e-4)
-    assert max(float(fotd_pi_ms(K, 1.0, L, kp0, ki0)) for K, L in PLANTS) <= 1.4 * (1 + 1e-6)
+    assert max(float(fotd_pi_ms(K, 1.0, L, kp0, ki0)) for K, L in plants) <= 1.4 * (1 + 1e-6)
     # no admissible point of a grid around it does better
     kp, ki = np.meshgrid(kp0 * np.linspace(0.9, 1.1, 31), ki0 * np.linspace(0.97, 1.03, 31))
-    worst = np.max([fotd_pi_load_iae(K, 1.0, L, kp, ki, 0.01, 60.0) for K, L in PLANTS], axis=0)
-    ms = np.max([fotd_pi_ms(K, 1.0, L, kp, ki) for K, L in PLANTS], axis=0)
+    worst = np.max([fotd_pi_load_iae(K, 1.0, L, kp, ki, 0.01, 80.0) for K, L in plants], axis=0)
+    ms = np.max([fotd_pi_ms(K, 1.0, L, kp, ki) for K, L in plants], axis=0)
     best = float(np.min(worst[ms <= 1.4]))
     assert best >= mine * (1 - 1e-4)
     assert best <= mine * (1 + 5e-3)  # and the grid reaches near it

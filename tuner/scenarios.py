@@ -104,7 +104,9 @@ def _agreement(solved: float, analysed: float | None) -> Check:
 
 
 class _Robust:
-    def __init__(self, family: Family, request: TuneRequest) -> None:
+    def __init__(self, family: Family, request: TuneRequest, within_budget: bool = False) -> None:
+        """``within_budget``: the answer's verification too (else only the solve)."""
+        self.within_budget = within_budget
         self.family = family
         self.request = request
         self.deadline = time.monotonic() + request.options.max_wall_time
@@ -305,7 +307,8 @@ class _Robust:
                 tried,
             )
         value, x, evaluators, converged = best
-        self.deadline = math.inf  # the budget is the solve's: the answer's few evaluations
+        if not self.within_budget:  # the budget is the solve's: the answer's few evaluations
+            self.deadline = math.inf
         stats = dict(
             starts=tried,
             starts_converged=tried,
@@ -587,14 +590,17 @@ def robust_tune(family: Family, request: TuneRequest) -> TuneResult:
 def rescued(family: Family, request: TuneRequest, result: TuneResult, left: float) -> TuneResult:
     """A family's result that stopped short of a verified optimum ("failed", or "timeout"
     with time left) with gains that meet its constraints, solved again from them by the
-    robust solve on the family's formulas within ``left`` seconds and verified the same way:
-    the verified optimum, with the family's article design and baselines beside it, or the
-    family's result as it was."""
+    robust solve on the family's formulas and verified the same way, both within ``left``
+    seconds: the verified optimum, with the family's article design and baselines beside
+    it, or the family's result as it was."""
     if result.status not in ("failed", "timeout") or not result.gains or left <= 0:
         return result
     options = request.options.model_copy(update={"max_wall_time": left})
-    solve = _Robust(family, request.model_copy(update={"options": options}))
-    polished = solve.run(alone=[result])
+    solve = _Robust(family, request.model_copy(update={"options": options}), within_budget=True)
+    try:
+        polished = solve.run(alone=[result])
+    except _OutOfTimeError:  # the verification of its answer ran out
+        return result
     if polished.status != "optimal":
         return result
     message = (

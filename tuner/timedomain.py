@@ -42,6 +42,7 @@ PADE_ORDER = 6
 SQUARINGS = 16
 PIECE_STEPS = 500  # samples per uniform piece of the grid that brackets sign changes and peaks
 STEPS_PER_TIME_CONSTANT = 20
+MAX_PIECES = 4000  # 2e6 samples: beyond, a lightly damped fast mode outlives the slow tail
 
 
 def _sx_realization(num: Sequence[Any], den: Sequence[Any]) -> tuple[ca.SX, ca.SX]:
@@ -124,8 +125,13 @@ def time_pieces(poles: np.ndarray, horizon: float) -> list[tuple[float, float]]:
     than e^-30), so a stiff loop and its slow tail are both resolved."""
     fastest = float(np.max(np.abs(poles)))
     step = 1.0 / (STEPS_PER_TIME_CONSTANT * fastest)
-    start, pieces = 0.0, []
+    start, pieces = 0.0, list[tuple[float, float]]()
     while start < horizon:
+        if len(pieces) >= MAX_PIECES:  # a fast mode that rings on for the whole horizon
+            raise ArithmeticError(
+                f"the response rings for more than {MAX_PIECES * PIECE_STEPS:.0e} samples of "
+                "its fastest time constant: too long to sample"
+            )
         pieces.append((start, step))
         start += PIECE_STEPS * step
         alive = np.abs(poles[poles.real * start > -30.0])

@@ -370,6 +370,8 @@ def optimise_itae(
     )
     radius = ITAE_TRUST_RADIUS
     iterations = 0
+    if not math.isfinite(current.itae):  # its error rings on: no descent from there
+        return current, iterations
     for _ in range(ITAE_ROUNDS):
         if time.monotonic() >= deadline:
             break

@@ -155,7 +155,10 @@ def itae(loop: Loop) -> float:
     """ITAE, the integral of t*|e(t)| of the normalised step error, exact between its sign
     changes."""
     num, den = error_transform(loop)
-    return td.itae(td.Motion.of(num, den))
+    try:
+        return td.itae(td.Motion.of(num, den))
+    except ArithmeticError:  # a fast mode rings on past any sampling: no design to keep
+        return math.inf
 
 
 def control_peak(loop: Loop) -> float:
@@ -165,7 +168,10 @@ def control_peak(loop: Loop) -> float:
     if deviation is None:
         return math.inf
     num, u_inf = deviation
-    return td.peak_abs(td.Motion.of(num, loop.den), float(u_inf))[0]
+    try:
+        return td.peak_abs(td.Motion.of(num, loop.den), float(u_inf))[0]
+    except ArithmeticError:  # as for the ITAE
+        return math.inf
 
 
 def t_u_boundary(obj: Object, k_nd: float, k_n: float, T_nd: float, k_dif: float) -> float:
