@@ -73,7 +73,8 @@ def test_the_issue_example_is_a_verified_robust_optimum() -> None:
     ("plants", "binding"),
     [
         (PLANTS, ["scenarios[0]"]),  # Ms on the higher gain
-        ([(1.0, 1.0), (1.0, 1.5), (1.0, 2.0)], ["scenarios[1]"]),  # the delay uncertain
+        # the delay uncertain: Ms binds on the longest, and every IAE is 1/ki (no overshoot)
+        ([(1.0, 1.0), (1.0, 1.5), (1.0, 2.0)], ["system", "scenarios[0]", "scenarios[1]"]),
         ([(1.0, 1.0), (0.8, 1.2)], ["system"]),  # the issue's: the nominal binds
     ],
 )
