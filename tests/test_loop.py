@@ -22,7 +22,10 @@ from tuner.systems.loop.plant import Controller, Plant
 
 
 def _tune(request: dict[str, Any]) -> tuner.TuneResult:
-    return tuner.tune(tuner.TuneRequest.model_validate(request))
+    # the budget of the whole optimum (these tests are about the answer, the speed is
+    # bench/'s): the default 10 s is machine-dependent for the slowest plants here
+    options = {"max_wall_time": 60.0, **request.get("options", {})}
+    return tuner.tune(tuner.TuneRequest.model_validate({**request, "options": options}))
 
 
 def _assert_verified_optimum_beating_the_rules(result: tuner.TuneResult) -> None:
