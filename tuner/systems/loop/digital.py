@@ -197,40 +197,11 @@ def reports(
             sense=">=",
         )
     ]
-    for kind, limit in _limits(c).items():
-        if limit is None:
-            continue
-        value = d.peaks[kind][0] if d.peaks else math.inf
-        out.append(
-            ConstraintReport(
-                name=NAMES[kind],
-                value=value if math.isfinite(value) else None,
-                limit=limit,
-                satisfied=value <= limit * (1 + LIMIT_RTOL),
-                active=math.isfinite(value) and value >= limit * (1 - 1e-5),
-                description=DESCRIPTIONS[kind],
-                sense="<=",
-            )
-        )
-    for name, value, limit, unit in (
-        ("gain margin", d.margins.gain, c.gain_margin_min, ""),
-        ("phase margin", d.margins.phase, c.phase_margin_min, "°"),
-    ):
-        if limit is None:
-            continue
-        out.append(
-            ConstraintReport(
-                name=name,
-                value=value if math.isfinite(value) else None,
-                limit=limit,
-                satisfied=value >= limit * (1 - LIMIT_RTOL),
-                active=math.isfinite(value) and value <= limit * (1 + 1e-5),
-                description=f"{name} >= {limit:g}{unit} on the unit circle (the least over "
-                "its crossovers)",
-                sense=">=",
-            )
-        )
-    return out + bound_reports(d.gains, bounds, continuous.natural_sizes(system))
+    return (
+        out
+        + continuous.limit_reports(d, c, DESCRIPTIONS, " on the unit circle")
+        + bound_reports(d.gains, bounds, continuous.natural_sizes(system))
+    )
 
 
 def _objective_report(objective: StepErrorObjective, value: float) -> ObjectiveValue:

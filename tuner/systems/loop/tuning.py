@@ -340,6 +340,19 @@ def reports(
             sense=">=",
         )
     ]
+    return (
+        out
+        + limit_reports(design, c, _DESCRIPTIONS, "")
+        + bound_reports(design.gains, bounds, natural_sizes(system))
+    )
+
+
+def limit_reports(
+    design: Any, c: LoopConstraints, descriptions: dict[str, str], where: str
+) -> list[ConstraintReport]:
+    """Each limited peak and margin of a design (continuous or digital: its ``peaks`` and
+    ``margins``), ``where`` naming where the margins are taken (after their limit)."""
+    out = []
     for kind, limit in _limits(c).items():
         if limit is None:
             continue
@@ -351,7 +364,7 @@ def reports(
                 limit=limit,
                 satisfied=value <= limit * (1 + LIMIT_RTOL),
                 active=math.isfinite(value) and value >= limit * (1 - 1e-5),
-                description=_DESCRIPTIONS[kind],
+                description=descriptions[kind],
                 sense="<=",
             )
         )
@@ -368,11 +381,11 @@ def reports(
                 limit=limit,
                 satisfied=value >= limit * (1 - LIMIT_RTOL),
                 active=math.isfinite(value) and value <= limit * (1 + 1e-5),
-                description=f"{name} >= {limit:g}{unit} (the least over its crossovers)",
+                description=f"{name} >= {limit:g}{unit}{where} (the least over its crossovers)",
                 sense=">=",
             )
         )
-    return out + bound_reports(design.gains, bounds, natural_sizes(system))
+    return out
 
 
 def forms(model: ControllerModel, gains: dict[str, float]) -> dict[str, dict[str, float]]:
