@@ -111,14 +111,22 @@ class Store:
                 self.db.execute("ALTER TABLE jobs ADD COLUMN owner TEXT")
 
     @contextmanager
-    def _transaction(self) -> Iterator[sqlite3.Connection]:
-        self.db.execute("BEGIN IMMEDIATE")
+    def _transaction(self, durable: bool = True) -> Iterator[sqlite3.Connection]:
+        """BEGIN IMMEDIATE ... COMMIT. A commit that is not ``durable`` is not synced to disk
+        by itself: in WAL mode the next synced commit, of any connection, writes it out."""
+        if not durable:
+            self.db.execute("PRAGMA synchronous = NORMAL")
         try:
-            yield self.db
-        except BaseException:
-            self.db.execute("ROLLBACK")
-            raise
-        self.db.execute("COMMIT")
+            self.db.execute("BEGIN IMMEDIATE")
+            try:
+                yield self.db
+            except BaseException:
+                self.db.execute("ROLLBACK")
+                raise
+            self.db.execute("COMMIT")
+        finally:
+            if not durable:
+                self.db.execute("PRAGMA synchronous = FULL")
 
     def submit(
         self,
@@ -198,8 +206,12 @@ class Store:
         return True
 
     def claim(self, worker: str) -> Claim | None:
-        """The oldest queued item, now running under this worker (None: the queue is empty)."""
-        with self._transaction() as db:
+        """The oldest queued item, now running under this worker (None: the queue is empty).
+
+        The claim is not synced (half of an item's cost in fsyncs): a power cut that loses it
+        leaves the item queued, to run again, as it would anyway with its worker gone. Its
+        result (``finish``) is synced, and with it the claim."""
+        with self._transaction(durable=False) as db:
             row = db.execute(
                 "SELECT job_id, idx, request FROM items WHERE state = 'queued' "
                 "ORDER BY rowid LIMIT 1"
