@@ -1,4 +1,5 @@
-"""The embedded job store: one SQLite file (WAL, synchronous FULL) under the data directory.
+"""The embedded job store: one SQLite file (WAL; synchronous FULL but for claims) under the
+data directory.
 
 A job is its items, each one tune request with its state: queued -> running -> done or
 failed (or cancelled). A worker claims an item by writing its own id ("<server pid>-<random>")
