@@ -4,9 +4,11 @@ numpy roots and dense frequency grids. Nothing here imports the code under test.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 from hypothesis import strategies as st
+from scipy.linalg import expm
 
 # A levitated rotor (seeds.md): mass m, negative stiffness k_x, coil L, R, sensor gain k_oc,
 # and the number of loops; a0 = m*L/(k_x*R), a1 = m/k_x, a2 = -L/R, k_oy = 1/k_x.
@@ -189,3 +191,102 @@ def fotd_pi_ms(K: float, T: float, L: float, kp: np.ndarray, ki: np.ndarray) -> 
     P = K * np.exp(-L * s) / (T * s + 1)
     C = np.asarray(kp)[..., None] + np.asarray(ki)[..., None] / s
     return np.max(np.abs(1 / (1 + C * P)), axis=-1)
+
+
+def _tracking_cascade(T1: float, T2: float, T: float) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of 1/(p (T1 p + 1)(T2 p + 1)) as an integrator and the lags in series, with
+    time in periods (so that the matrix exponential sees ratios of the lags to T)."""
+    lags = [t / T for t in (T1, T2) if t]
+    n = 1 + len(lags)
+    A = np.zeros((n, n))
+    for i, lag in enumerate(lags, start=1):
+        A[i, i - 1], A[i, i] = 1.0 / lag, -1.0 / lag
+    B = np.zeros(n)
+    B[0] = T  # x0 integrates u over seconds: T per period
+    return A, B
+
+
+def _held(A: np.ndarray, B: np.ndarray, fraction: float) -> tuple[np.ndarray, np.ndarray]:
+    """(e^{A f}, ∫_0^f e^{A s} ds B): the state after a fraction f of a period of held input."""
+    n = len(B)
+    aug = np.zeros((n + 1, n + 1))
+    aug[:n, :n], aug[:n, n] = A, B
+    E = expm(aug * fraction)
+    return E[:n, :n], E[:n, n]
+
+
+def tracking_brute_force(
+    T1: float,
+    T2: float,
+    T: float,
+    l: int,
+    filters: dict[str, Callable[[float], tuple[float, float]]],
+    kind: str,
+    size: float,
+    measure: str,
+    horizon: float,
+    M_d: float,
+    K_box: tuple[float, float] | None = None,
+    points: int = 300,
+) -> tuple[float, float]:
+    """(the least tracking error over a dense geometric scan of K with M <= M_d, the K_cr of
+    the scan) for the digital tracking loop, written out independently: the lags' state
+    stepped by matrix exponentials with the input held over each period, the error at the
+    samples delayed l periods, the output 20 times a period (the error's ISE by the
+    trapezoid rule on those points, or its largest magnitude); M = max |Φ^k| on a unit-
+    circle grid of 256 points per order of the loop, G(z) = C (zI - A_d)^-1 B_d there.
+    ``filters`` maps a name to (c1, c2) as a function of K. inf when no K qualifies."""
+    A, B = _tracking_cascade(T1, T2, T)
+    n = len(B)
+    C = np.zeros(n)
+    C[-1] = 1.0
+    Ad, Bd = _held(A, B, 1.0)
+    theta = np.linspace(1e-9, math.pi, 256 * (l + n + 1) + 1)
+    z = np.exp(1j * theta)
+    G = np.array([C @ np.linalg.solve(zk * np.eye(n) - Ad, Bd) for zk in z]) * z ** (-l)
+    # K_cr: where 1 + K G = 0 on the circle, the smallest K with G real and negative
+    crossings = np.flatnonzero(np.sign(G.imag[:-1]) != np.sign(G.imag[1:]))
+    negative = [-1.0 / G[i].real for i in crossings if G[i].real < 0] + (
+        [-1.0 / G[-1].real] if G[-1].real < 0 else []
+    )
+    K_cr = min(negative) if negative else math.inf
+    lo, hi = K_box if K_box is not None else (1e-6 * K_cr, K_cr)
+    K_grid = np.geomspace(max(lo, 1e-6 * K_cr), min(hi, K_cr * (1 - 1e-6)), points)
+    periods = math.ceil(horizon / T * (1 - 1e-12))
+    fractions = [_held(A, B, j / 20) for j in range(20)]
+    t_k = T * np.arange(periods)
+    r_k = {"step": size * np.ones(periods), "ramp": size * t_k, "parabola": 0.5 * size * t_k**2}[
+        kind
+    ]
+    t = (t_k[:, None] + T * np.arange(20)[None, :] / 20).ravel()
+    r = {"step": size * np.ones_like(t), "ramp": size * t, "parabola": 0.5 * size * t**2}[kind]
+    d1 = np.diff(r_k, prepend=0.0)
+    d2 = np.diff(d1, prepend=0.0)
+    best = math.inf
+    for c_of in filters.values():
+        c = np.array([c_of(float(K)) for K in K_grid])  # (K, 2)
+        d = 1.0 - 1.0 / z
+        loop = K_grid[:, None] * G[None, :]
+        M = np.max(np.abs((1 + c[:, :1] * d + c[:, 1:] * d**2) * loop / (1 + loop)), axis=1)
+        ok = M <= M_d
+        if not ok.any():
+            continue
+        Ks, cs = K_grid[ok], c[ok]
+        v = r_k[None, :] + cs[:, :1] * d1[None, :] + cs[:, 1:] * d2[None, :]
+        x = np.zeros((len(Ks), n))
+        u = np.zeros((len(Ks), periods))
+        e = np.zeros((len(Ks), periods))
+        X = np.zeros((len(Ks), periods, n))
+        for k in range(periods):
+            X[:, k] = x
+            e[:, k] = v[:, k] - x @ C
+            if k >= l:
+                u[:, k] = Ks * e[:, k - l]
+            x = x @ Ad.T + u[:, k : k + 1] * Bd[None, :]
+        y = np.stack([X @ (C @ E) + u * (C @ F) for E, F in fractions], axis=2)
+        err = r[None, :] - y.reshape(len(Ks), -1)
+        values = (
+            np.max(np.abs(err), axis=1) if measure == "max" else np.trapezoid(err**2, t, axis=1)
+        )
+        best = min(best, float(np.min(values)))
+    return best, K_cr

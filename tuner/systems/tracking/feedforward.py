@@ -28,6 +28,8 @@ SLOTS = 16  # least rows of each kind in the NLP (more when more bind)
 ADD_PER_ROUND = 4
 ROUNDS = 40
 VIOLATION_TOL = 1e-9
+NEAR_OPTIMAL = ("Solved_To_Acceptable_Level", "Search_Direction_Becomes_Too_Small")
+NEAR = 1e-2  # a row within 1 % of its limit is carried to the next K
 
 
 @dataclass(frozen=True)
@@ -145,22 +147,41 @@ def _build(measure: str, slots: int) -> NlpSpec:
     return NlpSpec(x, p, f, ca.vertcat(*g), np.array(lbg), np.array(ubg))
 
 
-def _rows(
-    problem: FilterProblem, c: np.ndarray, t: float
-) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Every row of each kind (as NLP data, width 3 or 5) and its violation at (c, t)."""
+def _row_data(problem: FilterProblem) -> dict[str, np.ndarray]:
+    """Every row of each kind as NLP data (width 3 or 5): the same in every round."""
     out = {}
     if problem.step is not None:
         s = problem.step
-        data = np.column_stack([s[1], s[2], problem.step_limit - s[0]])
-        out["step"] = (data, data[:, :2] @ c - data[:, 2])
+        out["step"] = np.column_stack([s[1], s[2], problem.step_limit - s[0]])
     if problem.measure == "max":
-        data = np.column_stack([problem.y[0], problem.y[1], problem.e0])
-        out["peak"] = (data, np.abs(data[:, 2] - data[:, :2] @ c) - t)
+        out["peak"] = np.column_stack([problem.y[0], problem.y[1], problem.e0])
     d = problem.d
-    data = np.column_stack([d[0].real, d[0].imag, d[1].real, d[1].imag, problem.phi2])
+    out["circle"] = np.column_stack([d[0].real, d[0].imag, d[1].real, d[1].imag, problem.phi2])
+    return out
+
+
+def _worst(v: np.ndarray, tol: float) -> list[int]:
+    """The rows of the ADD_PER_ROUND largest violations beyond tol, each the largest of its
+    own local peak of v (not its neighbours on the same peak)."""
+    padded = np.r_[-np.inf, v, -np.inf]
+    peaks = np.flatnonzero((v > tol) & (v >= padded[:-2]) & (v >= padded[2:]))
+    if peaks.size > ADD_PER_ROUND:
+        peaks = peaks[np.argpartition(v[peaks], -ADD_PER_ROUND)[-ADD_PER_ROUND:]]
+    return [int(i) for i in peaks[np.argsort(v[peaks])[::-1]]]
+
+
+def _violations(
+    problem: FilterProblem, data: dict[str, np.ndarray], c: np.ndarray, t: float
+) -> dict[str, np.ndarray]:
+    """Each row's violation at (c, t)."""
+    out = {}
+    if "step" in data:
+        out["step"] = data["step"][:, :2] @ c - data["step"][:, 2]
+    if "peak" in data:
+        out["peak"] = np.abs(data["peak"][:, 2] - data["peak"][:, :2] @ c) - t
+    d = problem.d
     gain = np.abs(1.0 + c[0] * d[0] + c[1] * d[1]) ** 2 * problem.phi2
-    out["circle"] = (data, gain - problem.M_d**2)
+    out["circle"] = gain - problem.M_d**2
     return out
 
 
@@ -168,12 +189,28 @@ def _rows(
 FILLERS = {"step": [0.0, 0.0, 1.0], "peak": [0.0, 0.0, 0.0], "circle": [0.0, 0.0, 0.0, 0.0, 0.0]}
 
 
-def optimal_filter(
-    problem: FilterProblem, start: tuple[float, float]
-) -> tuple[tuple[float, float] | None, float]:
-    """The optimal (c1, c2) (None when the rows cannot all hold) and the objective value:
-    the ISE over the horizon or the largest |error|."""
-    c = np.array(start, dtype=float)
+@dataclass(frozen=True)
+class Warm:
+    """Where a neighbouring K's exchange ended: its scaled (c1, c2) and the rows it chose
+    (indices into the time grid and the unit-circle grid, the same at every K)."""
+
+    c: tuple[float, float] = (1.0, 0.0)
+    rows: tuple[tuple[str, tuple[int, ...]], ...] = ()
+
+
+@dataclass(frozen=True)
+class Filter:
+    c: tuple[float, float] | None  # None when the rows cannot all hold
+    value: float  # the ISE over the horizon or the largest |error| (inf without c)
+    M: float  # the oscillation index at (K, c), checked at its true peak
+    warm: Warm
+
+
+def optimal_filter(problem: FilterProblem, warm: Warm = Warm()) -> Filter:
+    """The optimal (c1, c2) and the objective value, by an exchange from ``warm``: its rows
+    (a neighbouring K's binding rows) and the worst violators at its c join from the start,
+    so that a search over K mostly needs a single solve at each."""
+    c = np.array(warm.c, dtype=float)
     Hy = problem.y * problem.weights
     quad = np.array(
         [
@@ -185,16 +222,27 @@ def optimal_filter(
             max(float(problem.weights @ problem.e0**2), 1e-300),
         ]
     )
-    t = float(np.max(np.abs(problem.e0 - problem.y.T @ c)))
-    chosen: dict[str, list[int]] = {kind: [] for kind in FILLERS}
+    # the peak rows per unit of the start's largest error: t is then ~1 whatever the
+    # reference's size and the loop's gain, and IPOPT's tolerances relative to it
+    t0 = max(float(np.max(np.abs(problem.e0 - problem.y.T @ c))), 1e-300)
+    t = 1.0
+    data = _row_data(problem)
+    if "peak" in data:
+        data["peak"] = data["peak"] / t0
+    base = problem.phi2.size  # the circle rows beyond it are this K's own peaks
+    carried = dict(warm.rows)
+    chosen = {kind: list(carried.get(kind, ())) if kind in data else [] for kind in FILLERS}
     solved = False
+    M = math.inf
     for _ in range(ROUNDS):
-        rows = _rows(problem, c, t)
+        violations = _violations(problem, data, c, t)
         # a cutting-plane exchange: rows only join (the problem is convex, so it settles)
         added = 0
-        for kind, (_, v) in rows.items():
+        for kind, v in violations.items():
             tol = VIOLATION_TOL * (1.0 + float(np.abs(v).max()))
-            worst = [int(i) for i in np.argsort(v)[::-1][:ADD_PER_ROUND] if v[i] > tol]
+            if kind == "peak" and not solved:  # t is the largest error: its peaks bind
+                tol = -NEAR * t
+            worst = _worst(v, tol)
             new = [i for i in worst if i not in chosen[kind]]
             chosen[kind] += new
             added += len(new)
@@ -205,14 +253,14 @@ def optimal_filter(
             if M <= problem.M_d * (1 + VIOLATION_TOL):
                 break
             problem = problem.with_circle_point(w_M * problem.plant.T)
+            data["circle"] = _row_data(problem)["circle"]
             chosen["circle"].append(problem.phi2.size - 1)
-            rows = _rows(problem, c, t)
         slots = max(SLOTS, 2 ** math.ceil(math.log2(max(len(v) for v in chosen.values()) or 1)))
         blocks = []
         for kind, filler in FILLERS.items():
             picked = np.tile(filler, (slots, 1))
             if chosen[kind]:
-                picked[: len(chosen[kind])] = rows[kind][0][chosen[kind]]
+                picked[: len(chosen[kind])] = data[kind][chosen[kind]]
             blocks.append(np.ravel(picked, order="F"))
         p = np.concatenate([quad, *blocks, [problem.M_d**2]])
         x, stats = solve(
@@ -224,15 +272,41 @@ def optimal_filter(
             np.full(3, ca.inf),
         )
         if not stats.get("success", False):
-            return None, math.inf
+            # at a tiny step IPOPT may stop short of its tolerance on a convex problem:
+            # the point stands if it keeps every row it was given
+            held = stats.get("return_status") in NEAR_OPTIMAL and all(
+                np.all(v[chosen[kind]] <= VIOLATION_TOL * (1.0 + np.abs(v).max()))
+                for kind, v in _violations(problem, data, x[:2], float(x[2])).items()
+                if chosen[kind]
+            )
+            if not held:
+                return Filter(None, math.inf, math.inf, warm)
         c, t = x[:2], float(x[2])
         solved = True
     else:
-        return None, math.inf  # the exchange did not settle
+        return Filter(None, math.inf, math.inf, warm)  # the exchange did not settle
     error = problem.e0 - problem.y.T @ c
     value = (
         float(problem.weights @ error**2) * problem.size**2
         if problem.measure == "ise"
         else float(np.max(np.abs(error))) * problem.size
     )
-    return (float(c[0] * problem.scale[0]), float(c[1] * problem.scale[1])), value
+    # the rows that (nearly) bind here, for the next K; the circle's own peaks are this K's
+    final = _violations(problem, data, c, t)
+    scale = {"step": problem.step_limit, "peak": t, "circle": problem.M_d**2}
+    binding = tuple(
+        (
+            kind,
+            tuple(
+                i
+                for i in rows
+                if i < len(final[kind])
+                and final[kind][i] > -NEAR * scale[kind]
+                and (kind != "circle" or i < base)
+            ),
+        )
+        for kind, rows in chosen.items()
+        if kind in final
+    )
+    filt = (float(c[0] * problem.scale[0]), float(c[1] * problem.scale[1]))
+    return Filter(filt, value, M, Warm((float(c[0]), float(c[1])), binding))

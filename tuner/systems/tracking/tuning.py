@@ -282,6 +282,8 @@ class _Search:
         self.M_d = m_d_of(self.constraints)
         self.filters: dict[float, tuple[float, float] | None] = {}  # every K tried
         self.objectives: dict[float, float] = {}
+        self.warm: dict[float, feedforward.Warm] = {}  # where the optimised filter ended
+        self.M: dict[float, float] = {}  # the optimised filter's M, checked at its peak
         self.violations: dict[float, float] = {}
         self.least_M = math.inf  # over every K tried, for the infeasibility message
         self.least_overshoot = math.inf
@@ -310,10 +312,18 @@ class _Search:
                     self.M_d,
                     c.overshoot_max,
                 )
-                self.filters[K], self.objectives[K] = feedforward.optimal_filter(
-                    problem, (1.0, 0.0)
-                )
+                found = feedforward.optimal_filter(problem, self._warm(K))
+                self.filters[K], self.objectives[K] = found.c, found.value
+                if found.c is not None:
+                    self.warm[K], self.M[K] = found.warm, found.M
         return self.filters[K]
+
+    def _warm(self, K: float) -> feedforward.Warm:
+        """The end of the exchange at the nearest K solved (in ratio), else the article's
+        velocity filter."""
+        if not self.warm:
+            return feedforward.Warm()
+        return self.warm[min(self.warm, key=lambda k: abs(math.log(k / K)))]
 
     def objective(self, K: float) -> float:
         c = self.filter(K)
@@ -330,16 +340,20 @@ class _Search:
 
     def violation(self, K: float) -> float:
         """max(M/M_d - 1, relative overshoot excess) beyond ROUNDING: <= 0 where every
-        constraint holds. (The optimised filter holds M at M_d, where rounding alone would
-        decide the sign.)"""
+        constraint holds. The optimised filter exists only where its exchange has held
+        M <= M_d (to its tolerance) and the overshoot limit: there it is -1, since at M = M_d
+        rounding alone would decide the sign (and a boundary search would chase it)."""
         if K not in self.violations:
             c = self.filter(K)
             if c is None:
                 self.violations[K] = math.inf
             else:
-                M = tr.oscillation_index(self.plant, K, c)[0]
+                if K in self.M:  # the optimised filter's exchange has held M <= M_d
+                    M, violation = self.M[K], -1.0
+                else:
+                    M = tr.oscillation_index(self.plant, K, c)[0]
+                    violation = M / self.M_d - 1.0
                 self.least_M = min(self.least_M, M)
-                violation = M / self.M_d - 1.0
                 limit = self.constraints.overshoot_max
                 if limit is not None and self.system.feedforward != "optimised":
                     over = _overshoot(self.plant, K, c, self.horizon)
