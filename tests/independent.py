@@ -251,7 +251,10 @@ def tracking_brute_force(
     )
     K_cr = min(negative) if negative else math.inf
     lo, hi = K_box if K_box is not None else (1e-6 * K_cr, K_cr)
-    K_grid = np.geomspace(max(lo, 1e-6 * K_cr), min(hi, K_cr * (1 - 1e-6)), points)
+    hi = min(hi, K_cr * (1 - 1e-6))
+    if lo >= hi:
+        return math.inf, K_cr
+    K_grid = np.geomspace(lo, hi, points)
     periods = math.ceil(horizon / T * (1 - 1e-12))
     fractions = [_held(A, B, j / 20) for j in range(20)]
     t_k = T * np.arange(periods)

@@ -50,6 +50,7 @@ if TYPE_CHECKING:
 __all__ = ["analyze", "default_horizon", "plant_of", "tune"]
 
 SCAN = 40  # K values of the scan
+OPEN_EDGE = 1e-6  # the least K searched without a lower bound, relative to K_cr
 STABILITY_MARGIN = 1e-6  # in units of 1/T: a stability degree below it is active
 ROUNDING = 1e-12  # a relative excess over a limit that is rounding, not a violation
 SERIES_POINTS = 2000
@@ -129,7 +130,9 @@ def _measure(response: tr.Response, measure: str) -> float:
     e = response.error
     if measure == "max":
         return max(float(e.max()), -float(e.min()))
-    return float(np.trapezoid(e**2, response.t))
+    # the trapezoid rule on the uniform fine grid (without np.trapezoid's differences of t)
+    e2 = e**2
+    return float((response.t[1] - response.t[0]) * (e2.sum() - 0.5 * (e2[0] + e2[-1])))
 
 
 def _overshoot(plant: tr.Plant, K: float, c: tuple[float, float], horizon: float) -> float:
@@ -372,7 +375,8 @@ def tune(request: TuneRequest) -> TuneResult:
     K_cr, _ = tr.critical_gain(plant)
     lo, hi = request.bounds.get("K", (0.0, K_cr))
     K_hi = min(hi, K_cr * (1 - 1e-9), K_cr / (c.gain_margin_min or 1.0))
-    K_lo = max(lo, 1e-6 * K_cr)
+    # K > 0 is an open edge: without a lower bound the search stops at a margin above it
+    K_lo = lo if lo > 0 else OPEN_EDGE * K_cr
     search = _Search(request, system, plant)
     bounds = {"K": (float(lo), float(hi))}
     reason = ""
@@ -441,11 +445,16 @@ def tune(request: TuneRequest) -> TuneResult:
             overshoot_max=c.overshoot_max,
             feedforward=system.feedforward,
             gain_margin_min=c.gain_margin_min,
-            optimal_within=bounds,
+            optimal_within={"K": (K_lo, hi)},  # a minimum at the margin is one there
         )
         verification = verify_tracking(plant, K, filt, claims, search.horizon, request.options)
     verify_time = time.perf_counter() - t_verify
     status, message = "optimal", found_message("K", reports)
+    if K <= K_lo * (1 + BOUNDARY_RTOL) and lo <= 0:
+        message += (
+            f"; the error falls towards the open edge K → 0: answered at the margin "
+            f"K = {OPEN_EDGE:g}·K_cr"
+        )
     status, message = after_verification(status, message, verification)
     return TuneResult(
         success=status == "optimal",

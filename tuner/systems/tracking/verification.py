@@ -181,11 +181,13 @@ def tracking_optimality(
     def in_s(z: np.ndarray) -> np.ndarray:
         return np.asarray(np.log(z[np.abs(z) > 0]) / plant.T)
 
+    @functools.lru_cache(maxsize=64)  # every pole piece asks at the same probe points
+    def roots(gain: float) -> np.ndarray:
+        return np.roots(np.polyadd(np.polymul(den, np.r_[1.0, np.zeros(plant.l)]), gain * num))
+
     def poles_at(x: np.ndarray) -> np.ndarray:
         """The closed-loop poles as s = ln(z)/T (the filter adds poles at 0 only)."""
-        return in_s(
-            np.roots(np.polyadd(np.polymul(den, np.r_[1.0, np.zeros(plant.l)]), x[0] * num))
-        )
+        return in_s(roots(float(x[0])))
 
     s_poles = in_s(poles)
 
