@@ -130,7 +130,8 @@ def tune_example(feedforward: str, reference: dict[str, Any], **constraints: Any
                 "system": TRACKING | {"feedforward": feedforward},
                 "objective": {"name": "tracking_error", "reference": reference, "measure": "max"},
                 "constraints": {"sigma_d": 0.2} | constraints,
-                # the optimised filter's search takes ~10 s here: more than the default budget
+                # the optimised filter's search (~70 convex problems) may need more than the
+                # default budget on a busy machine
                 "options": {"series": False, "max_wall_time": 30.0},
             }
         )
