@@ -50,6 +50,7 @@ if TYPE_CHECKING:
 __all__ = ["analyze", "default_horizon", "plant_of", "tune"]
 
 SCAN = 40  # K values of the scan
+OPEN_EDGE = 1e-6  # the least K searched without a lower bound, relative to K_cr
 STABILITY_MARGIN = 1e-6  # in units of 1/T: a stability degree below it is active
 ROUNDING = 1e-12  # a relative excess over a limit that is rounding, not a violation
 SERIES_POINTS = 2000
@@ -129,7 +130,9 @@ def _measure(response: tr.Response, measure: str) -> float:
     e = response.error
     if measure == "max":
         return max(float(e.max()), -float(e.min()))
-    return float(np.trapezoid(e**2, response.t))
+    # the trapezoid rule on the uniform fine grid (without np.trapezoid's differences of t)
+    e2 = e**2
+    return float((response.t[1] - response.t[0]) * (e2.sum() - 0.5 * (e2[0] + e2[-1])))
 
 
 def _overshoot(plant: tr.Plant, K: float, c: tuple[float, float], horizon: float) -> float:
@@ -282,6 +285,8 @@ class _Search:
         self.M_d = m_d_of(self.constraints)
         self.filters: dict[float, tuple[float, float] | None] = {}  # every K tried
         self.objectives: dict[float, float] = {}
+        self.warm: dict[float, feedforward.Warm] = {}  # where the optimised filter ended
+        self.M: dict[float, float] = {}  # the optimised filter's M, checked at its peak
         self.violations: dict[float, float] = {}
         self.least_M = math.inf  # over every K tried, for the infeasibility message
         self.least_overshoot = math.inf
@@ -310,10 +315,18 @@ class _Search:
                     self.M_d,
                     c.overshoot_max,
                 )
-                self.filters[K], self.objectives[K] = feedforward.optimal_filter(
-                    problem, (1.0, 0.0)
-                )
+                found = feedforward.optimal_filter(problem, self._warm(K))
+                self.filters[K], self.objectives[K] = found.c, found.value
+                if found.c is not None:
+                    self.warm[K], self.M[K] = found.warm, found.M
         return self.filters[K]
+
+    def _warm(self, K: float) -> feedforward.Warm:
+        """The end of the exchange at the nearest K solved (in ratio), else the article's
+        velocity filter."""
+        if not self.warm:
+            return feedforward.Warm()
+        return self.warm[min(self.warm, key=lambda k: abs(math.log(k / K)))]
 
     def objective(self, K: float) -> float:
         c = self.filter(K)
@@ -330,16 +343,20 @@ class _Search:
 
     def violation(self, K: float) -> float:
         """max(M/M_d - 1, relative overshoot excess) beyond ROUNDING: <= 0 where every
-        constraint holds. (The optimised filter holds M at M_d, where rounding alone would
-        decide the sign.)"""
+        constraint holds. The optimised filter exists only where its exchange has held
+        M <= M_d (to its tolerance) and the overshoot limit: there it is -1, since at M = M_d
+        rounding alone would decide the sign (and a boundary search would chase it)."""
         if K not in self.violations:
             c = self.filter(K)
             if c is None:
                 self.violations[K] = math.inf
             else:
-                M = tr.oscillation_index(self.plant, K, c)[0]
+                if K in self.M:  # the optimised filter's exchange has held M <= M_d
+                    M, violation = self.M[K], -1.0
+                else:
+                    M = tr.oscillation_index(self.plant, K, c)[0]
+                    violation = M / self.M_d - 1.0
                 self.least_M = min(self.least_M, M)
-                violation = M / self.M_d - 1.0
                 limit = self.constraints.overshoot_max
                 if limit is not None and self.system.feedforward != "optimised":
                     over = _overshoot(self.plant, K, c, self.horizon)
@@ -358,7 +375,8 @@ def tune(request: TuneRequest) -> TuneResult:
     K_cr, _ = tr.critical_gain(plant)
     lo, hi = request.bounds.get("K", (0.0, K_cr))
     K_hi = min(hi, K_cr * (1 - 1e-9), K_cr / (c.gain_margin_min or 1.0))
-    K_lo = max(lo, 1e-6 * K_cr)
+    # K > 0 is an open edge: without a lower bound the search stops at a margin above it
+    K_lo = lo if lo > 0 else OPEN_EDGE * K_cr
     search = _Search(request, system, plant)
     bounds = {"K": (float(lo), float(hi))}
     reason = ""
@@ -427,11 +445,16 @@ def tune(request: TuneRequest) -> TuneResult:
             overshoot_max=c.overshoot_max,
             feedforward=system.feedforward,
             gain_margin_min=c.gain_margin_min,
-            optimal_within=bounds,
+            optimal_within={"K": (K_lo, hi)},  # a minimum at the margin is one there
         )
         verification = verify_tracking(plant, K, filt, claims, search.horizon, request.options)
     verify_time = time.perf_counter() - t_verify
     status, message = "optimal", found_message("K", reports)
+    if K <= K_lo * (1 + BOUNDARY_RTOL) and lo <= 0:
+        message += (
+            f"; the error falls towards the open edge K → 0: answered at the margin "
+            f"K = {OPEN_EDGE:g}·K_cr"
+        )
     status, message = after_verification(status, message, verification)
     return TuneResult(
         success=status == "optimal",
