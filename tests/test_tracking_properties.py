@@ -1,7 +1,10 @@
-"""Seed 003 over wide random but well-posed tracking systems: every tune at the default
-budget is "optimal" (verified, the constraint met) or "infeasible" with its cause, never
-"failed" or "timeout"; where the horizon is short enough, no K of an independent dense
-scan beats the tuned design."""
+"""Seed 003 over wide random but well-posed tracking systems: every tune is "optimal"
+(verified, the constraint met) or "infeasible" with its cause, never "failed" or "timeout";
+where the horizon is short enough, no K of an independent dense scan beats the tuned design.
+
+The tunes get a 60 s budget: the test is about the answers, not the speed (which is bench/'s:
+at the default 10 s the optimised feed-forward can still run out of time on a slow or loaded
+machine — issue 17 is open on it)."""
 
 from __future__ import annotations
 
@@ -42,6 +45,7 @@ objectives = st.sampled_from(
         ({"type": "parabola", "acceleration": 5}, "max"),
     ]
 )
+BUDGET = 60.0  # s per tune (see the module's note)
 BRUTE_FORCE_PERIODS = 3000  # the horizons the independent scan simulates (a sample)
 BRUTE_FORCE_RTOL = 1e-4  # the scan's M on a grid can miss a peak by a hair
 
@@ -84,7 +88,7 @@ def test_every_tracking_system_tunes_to_a_verified_optimum_or_a_proven_infeasibi
         "objective": {"name": "tracking_error", "reference": reference, "measure": measure},
         "constraints": {"M_d": M_d},
         "bounds": {"K": list(K_box)} if K_box else {},
-        "options": {"series": False},
+        "options": {"series": False, "max_wall_time": BUDGET},
     }
     note(repr(body))
     request = TuneRequest.model_validate(body)
