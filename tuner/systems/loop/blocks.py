@@ -5,14 +5,14 @@ formulas.
 - A 2-DOF PID's set point enters through its own block, u = C_r·r - C·y: as
   u = C·e + F·r with F = C_r - C (python-control's algebra of the weighted terms), F's
   states driven by the step of r beside the loop's.
-- Time responses: a fixed step h with the delay an exact number m of steps, both blocks
-  sampled by python-control's exact zero-order hold, the delay a buffer of samples; h halved
-  until the IAE moves by less than 0.1 %. A short delay (up to BUFFERED steps) keeps its
-  samples as states of the sampled closed loop, whose powers give every step (so does no
-  delay). Over a longer one, within any m consecutive steps the plant is driven by inputs
-  already known (those one delay back), so the steps are taken a block at a time: the
-  block's outputs are the sampled free motion plus a Toeplitz matrix of Markov parameters
-  times its inputs.
+- Time responses: a fixed step h with the delay an exact number m of steps, both blocks'
+  python-control realisations sampled by the exact zero-order hold, the delay a buffer of
+  samples; h halved until the IAE moves by less than 0.1 %. A short delay (up to BUFFERED
+  steps) keeps its samples as states of the sampled closed loop, whose powers give every
+  step (so does no delay). Over a longer one, within any m consecutive steps the plant is
+  driven by inputs already known (those one delay back), so the steps are taken a block at
+  a time: the block's outputs are the sampled free motion plus a Toeplitz matrix of Markov
+  parameters times its inputs.
   The zero-order hold's error is first order in h: Richardson's rule over the steps 2h, h
   and h/2 gives the integrals to about the cube of it.
 - Frequency responses: the blocks' responses times e^{-jωL} on a dense grid, refined locally
@@ -24,13 +24,14 @@ formulas.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import control as ct
 import numpy as np
-from scipy.linalg import toeplitz
+from scipy.linalg import expm, toeplitz
 
 from tuner.systems.loop.frequency import Margins, margins_of
 from tuner.systems.loop.plant import AnyController, Controller, Plant
@@ -86,6 +87,13 @@ class Blocks:
 
     def polynomials(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         return self.N, self.D, self.Nc, self.Dc
+
+    @functools.cached_property
+    def realisations(self) -> dict[str, tuple[np.ndarray, ...]]:
+        """(A, B, C, D) of each block's python-control state-space realisation, balanced
+        (once: every step of the simulations samples them)."""
+        out = {"plant": self.plant, "controller": self.controller, "setpoint": self.setpoint}
+        return {name: matrices(ct.ss(tf)) for name, tf in out.items() if tf is not None}
 
 
 def blocks(plant: Plant, controller: AnyController) -> Blocks:
@@ -157,9 +165,16 @@ class _Sampled:
     D: float
 
     @staticmethod
-    def of(tf: ct.TransferFunction, h: float) -> _Sampled:
-        A, B, C, D = matrices(ct.sample_system(ct.ss(tf), h, method="zoh"))
-        return _Sampled(A, B[:, 0], C[0], float(D[0, 0]))
+    def of(block: tuple[np.ndarray, ...], h: float) -> _Sampled:
+        """The block's python-control realisation (``Blocks.realisation``) sampled: the
+        exponential of [A·h, B·h; 0, 0] (python-control's and SciPy's zero-order hold,
+        without their systems built anew for each step)."""
+        A, B, C, D = block
+        n = len(A)
+        augmented = np.zeros((n + 1, n + 1))
+        augmented[:n, :n], augmented[:n, n] = A * h, B[:, 0] * h
+        E = expm(augmented)
+        return _Sampled(E[:n, :n], E[:n, n], C[0], float(D[0, 0]))
 
 
 _NONE = _Sampled(np.zeros((0, 0)), np.zeros(0), np.zeros(0), 0.0)
@@ -205,10 +220,11 @@ def simulate_at(b: Blocks, load: bool, horizon: float, h: float) -> Response:
 def _simulated_at(b: Blocks, load: bool, horizon: float, h: float) -> Response:
     m = round(b.delay / h)
     n = math.ceil(horizon / h) + 1
-    plant, controller = _Sampled.of(b.plant, h), _Sampled.of(b.controller, h)
+    blocks = b.realisations
+    plant, controller = _Sampled.of(blocks["plant"], h), _Sampled.of(blocks["controller"], h)
     r, d = (0.0, 1.0) if load else (1.0, 0.0)
     # the set-point block, driven by r = 1 from t = 0 (none: a block without states or output)
-    ff = _Sampled.of(b.setpoint, h) if b.setpoint is not None and r else _NONE
+    ff = _Sampled.of(blocks["setpoint"], h) if "setpoint" in blocks and r else _NONE
     t = h * np.arange(n)
     if m == 0:
         e, u = _undelayed(plant, controller, ff, r, d, n)
