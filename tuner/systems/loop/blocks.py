@@ -336,10 +336,21 @@ def simulate(b: Blocks, load: bool, horizon: float) -> tuple[Response, Response]
     return finer, previous
 
 
-def extrapolated(b: Blocks, load: bool, horizon: float, h: float, name: str) -> float:
+def extrapolated(
+    b: Blocks,
+    load: bool,
+    horizon: float,
+    h: float,
+    name: str,
+    known: tuple[Response, Response] | None = None,
+) -> float:
     """An integral from the steps 2h, h and h/2 by Richardson's rule: the zero-order hold's
-    error a·h + b·h² + ... leaves c·h³ (inf where the loop diverges)."""
-    J = [simulate_at(b, load, horizon, step).integrals()[name] for step in (2 * h, h, h / 2)]
+    error a·h + b·h² + ... leaves c·h³ (inf where the loop diverges). ``known``: the
+    responses at 2h and h already simulated (``simulate``'s pair, the finer first)."""
+    if known is None:
+        known = (simulate_at(b, load, horizon, h), simulate_at(b, load, horizon, 2 * h))
+    finer, coarse = known
+    J = [r.integrals()[name] for r in (coarse, finer, simulate_at(b, load, horizon, h / 2))]
     value = (8.0 * J[2] - 6.0 * J[1] + J[0]) / 3.0
     return value if math.isfinite(value) else math.inf
 

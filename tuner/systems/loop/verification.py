@@ -220,7 +220,7 @@ def verify_loop(
                 simulated_check(
                     f"{name.upper()} of the {which} step",
                     claims.value,
-                    bl.extrapolated(b, which == "load", horizon, h, name),
+                    bl.extrapolated(b, which == "load", horizon, h, name, responses[which]),
                     f"the blocks simulated at a fixed step h = {h:.3g} s (exact zero-order "
                     "hold, the delay a buffer of samples, h halved until the IAE moved < "
                     f"{bl.REFINE_RTOL:.1%}), integrated by the trapezoid rule; Richardson's "
@@ -236,7 +236,8 @@ def verify_loop(
         if options.series:
             series = _series(b, responses)
         if claims.optimal_within is not None and claims.objective is not None:
-            check, optimality = loop_optimality(system, gains, claims, horizon, roots)
+            h = responses[claims.objective.input or "load"][0].step
+            check, optimality = loop_optimality(system, gains, claims, horizon, h, roots)
             checks.append(check)
     M = measured.get("Md")
     return Verification(
@@ -294,11 +295,13 @@ def loop_optimality(
     gains: dict[str, float],
     claims: LoopClaims,
     horizon: float,
+    h: float,
     roots: np.ndarray,
 ) -> tuple[Check, Optimality]:
     """The optimality check of a tuned design on the blocks: the objective from the
-    simulation (Richardson over the steps 2h, h and h/2, kept fixed), against the
-    root clusters near -η, the peaks at their limits, the margins at theirs and the box."""
+    simulation (Richardson over the steps 2h, h and h/2, h that of the design's own refined
+    simulation, kept fixed), against the root clusters near -η, the peaks at their limits,
+    the margins at theirs and the box."""
     assert claims.optimal_within is not None and claims.objective is not None
     constraints = claims.constraints
     assert constraints is not None
@@ -309,7 +312,6 @@ def loop_optimality(
     eta = constraints.eta
     objective_name = claims.objective.name
     load = (claims.objective.input or "load") == "load"
-    h = bl.simulate(bl.blocks(plant, system.controller_of(gains)), load, horizon)[0].step
     rate = 1.0 / plant.time_unit
 
     def controller(x: np.ndarray) -> AnyController:
