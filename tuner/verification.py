@@ -106,7 +106,7 @@ def powers_applied(phi: np.ndarray, x0: np.ndarray, n: int) -> np.ndarray:
         head.append(phi @ head[-1])
     columns = [np.column_stack(head)]
     jump = np.linalg.matrix_power(phi, block)
-    while sum(c.shape[1] for c in columns) < n:
+    for _ in range(1, -(-n // block)):  # the blocks after the first, up to n columns
         columns.append(jump @ columns[-1])
     return np.hstack(columns)[:, :n]
 
