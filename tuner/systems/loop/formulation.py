@@ -42,6 +42,7 @@ __all__ = ["KINDS", "Limits", "LoopFormulation", "Scaled", "scaled", "simulation
 
 KINDS = ("S", "T", "CS", "Md")  # the peak constraints, in the order of the fixed sets
 EXCHANGE_TOL = 1e-7  # relative
+MAX_ITER = 100  # IPOPT's iterations of one solve
 TRACK_FRACTION = 0.9  # follow peaks at least this fraction of their limit
 MAX_TRACKED = 2  # peaks of each kind, crossovers of each kind
 FOLLOWED_RTOL = 1e-3  # a followed peak this far (relative) from every local maximum ...
@@ -303,7 +304,10 @@ class LoopFormulation:
             ca.vertcat(*expressions) if expressions else ca.MX(0, 1),
             np.array(lbg, dtype=float),
             np.array(ubg, dtype=float),
-            {"ipopt.hessian_approximation": "limited-memory"},
+            # a start far from the optimum spends its iterations on its own grid, which
+            # does not resolve the loop there: it is cut short and goes on from where it
+            # got to, on that point's grid (tuning.solve_from)
+            {"ipopt.hessian_approximation": "limited-memory", "ipopt.max_iter": MAX_ITER},
         )
 
     def _log_gain(

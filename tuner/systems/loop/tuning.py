@@ -636,7 +636,8 @@ class _Tuning:
     def solve_from(self, name: str, start: dict[str, float]) -> Design | None:
         """One exchange run from a start, on the grid of the previous end point (the first:
         the start's own). The end point's own grid then gives its objective; where that
-        differs from the solve's by more than GRID_RTOL, the NLP is solved again on it."""
+        differs from the solve's by more than GRID_RTOL, or where the solve stopped short of
+        convergence, the NLP is solved again on it from there (at most MAX_GRIDS solves)."""
         if self.objective.name == "ie":
             grid = None
         else:
@@ -660,14 +661,20 @@ class _Tuning:
                 return design  # the end point is unstable or does not settle
             design = evaluate(self.system, gains, self.objective, end_grid)
             design = replace(design, converged=out.converged, origin=name)
-            if grid is None or end_grid is None or not out.converged:
+            if grid is None or end_grid is None or out.timed_out:
+                return design
+            if not out.converged and gains == start:  # the solve got nowhere
                 return design
             if end_grid.steps > NLP_MAX_STEPS:  # the solve's own grid stands
                 return design
-            on_grid = self.objective_on(gains, grid)
-            if abs(on_grid - design.objective) <= GRID_RTOL * design.objective:
-                self.grid = grid
-                return design
+            if out.converged:
+                on_grid = self.objective_on(gains, grid)
+                if abs(on_grid - design.objective) <= GRID_RTOL * design.objective:
+                    self.grid = grid
+                    return design
+            # a solve that stopped short (its iterations spent far from the start, whose grid
+            # need not resolve the loop there) goes on from its end point on that point's
+            # grid, as a converged one whose grid was too coarse does
             grid, start = end_grid, gains
         return design
 
