@@ -1,0 +1,61 @@
+"""The loop family over random well-posed problems drawn from tests/test_loop_properties.py's
+strategy (derandomised: the same ones on every run), each tuned cold at the default time
+budget: how many answers are optimal, infeasible, failed or timed out, and the times.
+
+    .venv/bin/python -m bench.loop_properties [--examples N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import statistics
+import time
+from typing import Any
+
+from hypothesis import Phase, given, settings
+
+import tuner
+from tests.test_loop_properties import loops
+
+
+def examples(n: int) -> list[dict[str, Any]]:
+    """The first n problems hypothesis draws from the strategy (derandomised)."""
+    out: list[dict[str, Any]] = []
+
+    @settings(max_examples=n, derandomize=True, database=None, phases=[Phase.generate])
+    @given(loops())
+    def collect(request: dict[str, Any]) -> None:
+        out.append(request)
+
+    collect()
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--examples", type=int, default=12, help="how many problems")
+    args = parser.parse_args()
+    counts: collections.Counter[str] = collections.Counter()
+    times = []
+    for request in examples(args.examples):
+        start = time.perf_counter()
+        result = tuner.tune(tuner.TuneRequest.model_validate(request))
+        times.append(time.perf_counter() - start)
+        counts[result.status] += 1
+        system = request["system"]
+        print(
+            f"{result.status:10} {times[-1]:6.2f} s  {system['plant']} "
+            f"{system['controller']} {request['objective']['input']} "
+            f"Ms {request['constraints']['Ms']:.3g}"
+            + ("" if result.status == "optimal" else f": {result.message}"),
+            flush=True,
+        )
+    print(
+        f"{dict(counts)}; cold tunes at the default budget: median "
+        f"{statistics.median(times):.2f} s, max {max(times):.2f} s"
+    )
+
+
+if __name__ == "__main__":
+    main()
