@@ -11,7 +11,6 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-import casadi as ca
 import numpy as np
 from numpy.polynomial import polynomial as P
 
@@ -206,31 +205,27 @@ def companion(num: Sequence[Any], den: Sequence[Any]) -> tuple[list[list[Any]], 
 
 def h2_squared(num: Sequence[Any], den: Sequence[Any]) -> Any:
     """The integral of y(t)^2 over t >= 0 for Y(s) = num(s)/den(s) strictly proper and stable
-    (the ISE of an error whose transform is Y), from a Lyapunov equation.
+    (the ISE of an error whose transform is Y), by Åström's recursion.
 
-    In the controllable canonical form (A, B, C) of Y, ISE = C P C' with A P + P A' + B B' = 0;
-    the Lyapunov equation is solved as its Kronecker linear system. Generic: floats give a
-    float, CasADi SX coefficients an SX expression (the system is small, n <= 5).
+    The recursion is the Routh table of den carried along with num: each row removes the
+    leading power, with alpha_k = a0/a1 and beta_k = b1/a1 of the current pair, and the
+    integral is the sum of beta_k^2/(2 alpha_k) (every alpha_k > 0 exactly when den is
+    Hurwitz). O(n^2) operations, where a Lyapunov equation solved as a linear system takes
+    O(n^6): a short expression for the optimiser, and no pivot-free elimination in it.
+    Generic: floats give a float, CasADi SX coefficients an SX expression.
     """
-    A, C = companion(num, den)
-    n = len(A)
-    # (I kron A + A kron I) vec(P) = -vec(B B')
-    size = n * n
-    K = [[0.0] * size for _ in range(size)]
-    for i in range(n):
-        for j in range(n):
-            row = i * n + j
-            for k in range(n):
-                K[row][k * n + j] = K[row][k * n + j] + A[i][k]
-                K[row][i * n + k] = K[row][i * n + k] + A[j][k]
-    rhs = [0.0] * size
-    rhs[size - 1] = -1.0
-    P: Any
-    if any(isinstance(c, ca.SX) for c in [*num, *den]):
-        P = ca.solve(ca.SX(ca.vertcat(*[ca.horzcat(*r) for r in K])), ca.SX(rhs))
-    else:
-        P = np.linalg.solve(np.array(K, dtype=float), np.array(rhs))
-    return sum(C[i] * P[i * n + j] * C[j] for i in range(n) for j in range(n))
+    a = list(den)
+    n = len(a) - 1
+    b = ([0.0] * (n - len(num)) + list(num))[-n:]
+    total: Any = 0.0
+    for k in range(n, 0, -1):
+        alpha, beta = a[0] / a[1], b[0] / a[1]
+        total = total + beta * beta / (2.0 * alpha)
+        a_next, b_next = [*a, 0.0, 0.0], [*b, 0.0, 0.0]
+        # odd entries lose the next row's contribution; even ones shift up
+        a = [a_next[i + 1] - (alpha * a_next[i + 2] if i % 2 else 0.0) for i in range(k)]
+        b = [b_next[i + 1] - (beta * a_next[i + 2] if i % 2 else 0.0) for i in range(k - 1)]
+    return total
 
 
 def bounds_stable_set(p: Numeric, eta: float = 0.0) -> bool:
