@@ -6,6 +6,7 @@ trust-region searches built on it.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Hashable
 from dataclasses import dataclass, replace
@@ -168,7 +169,8 @@ class UnstableFormulation:
         n_g, n_c = len(self.names), self.n_crossings
         x = ca.SX.sym("x", self.n_base + n_t)
         head = ca.SX.sym("head", 9)
-        a1, a2, k_oy, k_oc, T_f, eta, log_md2, u_max, scale = (head[i] for i in range(9))
+        # (the last, the ITAE scale, is read by _itae_nlp)
+        a1, a2, k_oy, k_oc, T_f, eta, log_md2, u_max, _ = (head[i] for i in range(9))
         w_m, t_u = ca.SX.sym("w_m", n_m), ca.SX.sym("t_u", n_u)
         slopes = ca.SX.sym("slopes", n_c)
         obj = Object(1.0, a1, a2, k_oy, k_oc, T_f if self.obj.T_f > 0 else 0.0)
@@ -194,24 +196,48 @@ class UnstableFormulation:
                 value = (u_inf + td.sx_impulse(num, loop.den, t)) / u_max
                 rows += [(ca.jacobian(value, t), 0.0, 0.0), (value, -1.0, 1.0)]
         if self.objective == "itae":
-            # the sign changes of e are variables held at its zeros, in order (local
-            # reduction), so the sum below is the exact ITAE while their number holds; each
-            # zero condition divided by the slope of e there, so that the solver's tolerance
-            # is in time: in the tail, where e is tiny, it would let a sign change drift
-            e_num, e_den = error_transform(loop)
-            tau = [x[n_g + k] for k in range(n_c)]
-            rows += [
-                (td.sx_impulse(e_num, e_den, t) / slopes[k], 0.0, 0.0) for k, t in enumerate(tau)
-            ]
-            rows += [(tau[k + 1] - tau[k], 0.0, ca.inf) for k in range(n_c - 1)]
-            F: list[Any] = [td.sx_moment_antiderivative(e_num, e_den, t) for t in [0.0, *tau]]
-            F.append(0.0)  # F(inf)
-            f = sum((-1) ** k * (F[k + 1] - F[k]) for k in range(n_c + 1)) / scale
-        else:
-            f = ca.log(ise(loop))
+            return self._itae_nlp(x, ca.vertcat(head, w_m, t_u, slopes), rows, loop)
         g, lbg, ubg = zip(*rows, strict=True)
         p = ca.vertcat(head, w_m, t_u, slopes)
-        return NlpSpec(x, p, f, ca.vertcat(*g), np.array(lbg), np.array(ubg))
+        spec = NlpSpec(x, p, ca.log(ise(loop)), ca.vertcat(*g), np.array(lbg), np.array(ubg))
+        return _with_deadline(spec)
+
+    def _itae_nlp(self, x: Any, p: Any, rows: list[Any], loop: Loop) -> NlpSpec:
+        """The ITAE NLP: the sign changes of e are variables held at its zeros, in order
+        (local reduction), so the sum below is the exact ITAE while their number holds; each
+        zero condition divided by the slope of e there, so that the solver's tolerance is in
+        time: in the tail, where e is tiny, it would let a sign change drift.
+
+        e and its moment at each sign change are calls of one function of the error's
+        coefficients (:func:`_error_pieces`) in an MX graph: its derivatives are made once
+        per process, where an SX expression per sign change took seconds to differentiate
+        for each number of them (a build the time budget cannot interrupt)."""
+        n_g, n_c = len(self.names), self.n_crossings
+        e_num, e_den = error_transform(loop)
+        base = ca.Function(
+            "base", [x, p], [ca.vertcat(*(r[0] for r in rows)), ca.vertcat(*e_num, *e_den)]
+        )
+        xm, pm = ca.MX.sym("x", x.numel()), ca.MX.sym("p", p.numel())
+        g_base, coefficients = base(xm, pm)
+        pieces = _error_pieces(len(e_num), len(e_den))
+        slopes, scale = pm[p.numel() - n_c :], pm[8]
+        tau = [xm[n_g + k] for k in range(n_c)]
+        g: list[Any] = [g_base]
+        lbg, ubg = [r[1] for r in rows], [r[2] for r in rows]
+        F = [pieces(coefficients, 0.0)[1]]
+        for k, t in enumerate(tau):
+            e, moment = pieces(coefficients, t)
+            g.append(e / slopes[k])
+            lbg.append(0.0)
+            ubg.append(0.0)
+            F.append(moment)
+        for k in range(n_c - 1):
+            g.append(tau[k + 1] - tau[k])
+            lbg.append(0.0)
+            ubg.append(ca.inf)
+        F.append(0.0)  # F(inf)
+        f = sum((-1) ** k * (F[k + 1] - F[k]) for k in range(n_c + 1)) / scale
+        return _with_deadline(NlpSpec(xm, pm, f, ca.vertcat(*g), np.array(lbg), np.array(ubg)))
 
     def params(self, sets: tuple[list[float], ...]) -> np.ndarray:
         o = self.scaled
@@ -294,6 +320,60 @@ class UnstableFormulation:
         return (w if too_high else None, t_worst)
 
 
+class _DeadlineStop(ca.Callback):  # type: ignore[misc]
+    """IPOPT's iteration callback: stops a solve at the deadline of the search that runs it
+    (``_RUNNING.deadline`` of the solving thread); a cached solver's own wall-time cap is
+    fixed when it is built, and a solve near a stability edge can run into it."""
+
+    def __init__(self, nx: int, ng: int, np_: int) -> None:
+        ca.Callback.__init__(self)
+        self.sizes = {"x": nx, "f": 1, "g": ng, "lam_x": nx, "lam_g": ng, "lam_p": np_}
+        self.construct("deadline_stop", {})
+
+    def get_n_in(self) -> int:
+        return int(ca.nlpsol_n_out())
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return str(ca.nlpsol_out(i))
+
+    def get_name_out(self, i: int) -> str:
+        return "stop"
+
+    def get_sparsity_in(self, i: int) -> Any:
+        return ca.Sparsity.dense(self.sizes[ca.nlpsol_out(i)], 1)
+
+    def eval(self, arg: Any) -> list[int]:
+        return [int(time.monotonic() >= getattr(_RUNNING, "deadline", math.inf))]
+
+
+_RUNNING = threading.local()  # the deadline of the search this thread runs
+_STOPS: list[_DeadlineStop] = []  # kept alive as long as the solvers that call them
+
+
+def _with_deadline(spec: NlpSpec) -> NlpSpec:
+    """The NLP with the deadline's iteration callback."""
+    stop = _DeadlineStop(spec.x.numel(), spec.g.numel(), spec.p.numel())
+    _STOPS.append(stop)
+    return replace(spec, options={**spec.options, "iteration_callback": stop})
+
+
+_PIECES: dict[tuple[int, int], ca.Function] = {}
+
+
+def _error_pieces(n_num: int, n_den: int) -> ca.Function:
+    """(coefficients of E's numerator and denominator, t) -> (e(t), F(t)), F the
+    antiderivative of t*e(t) that vanishes at infinity; one per size, made once."""
+    if (n_num, n_den) not in _PIECES:
+        c, t = ca.SX.sym("c", n_num + n_den), ca.SX.sym("t")
+        num, den = [c[i] for i in range(n_num)], [c[n_num + i] for i in range(n_den)]
+        outputs = [td.sx_impulse(num, den, t), td.sx_moment_antiderivative(num, den, t)]
+        _PIECES[n_num, n_den] = ca.Function("error_pieces", [c, t], outputs)
+    return _PIECES[n_num, n_den]
+
+
 @dataclass(frozen=True)
 class ExchangeTotals:
     converged: int  # starts whose solves and exchange converged
@@ -319,6 +399,7 @@ def optimise(
     form = UnstableFormulation(obj, loops, limits)
     effort = limits.u_max is not None
     best = None
+    _RUNNING.deadline = deadline
 
     def consider(design: Design, converged: bool, origin: str) -> None:
         """The better design, or a converged one as good as an unconverged best (a solve
@@ -363,6 +444,7 @@ def optimise_itae(
     the same number of sign changes, a KKT point of the exact ITAE problem.
     """
     form = UnstableFormulation(obj, loops, limits, objective="itae")
+    _RUNNING.deadline = deadline
     effort = limits.u_max is not None
     n_g = len(form.names)
     current = replace(
