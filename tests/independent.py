@@ -189,3 +189,46 @@ def fotd_pi_ms(K: float, T: float, L: float, kp: np.ndarray, ki: np.ndarray) -> 
     P = K * np.exp(-L * s) / (T * s + 1)
     C = np.asarray(kp)[..., None] + np.asarray(ki)[..., None] / s
     return np.max(np.abs(1 / (1 + C * P)), axis=-1)
+
+
+def unstable_object_grid(
+    obj: tuple[float, float, float, float, float],
+    T_nd: float,
+    k_dif: float,
+    T_u: float | None,
+    k_nds: np.ndarray,
+    k_ns: np.ndarray,
+    M_d: float,
+    degree: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """ISE of the normalised set-point error of the unstable object under two-loop (T_u
+    None) or three-loop control at every (k_nd, k_n) of the grid, from the article's W2 and
+    W3 written out by hand, a state-space model and scipy's Lyapunov solver; and whether
+    each point has every pole left of -degree and max |W(jw)|/|W(0)| <= M_d on a dense
+    grid. obj = (a0, a1, a2, k_oy, k_oc); T_f = 0."""
+    from scipy.linalg import solve_continuous_lyapunov
+    from scipy.signal import tf2ss
+
+    a0, a1, a2, k_oy, k_oc = obj
+    ise = np.full((len(k_nds), len(k_ns)), np.inf)
+    ok = np.zeros(ise.shape, dtype=bool)
+    for i, k_nd in enumerate(k_nds):
+        for j, k_n in enumerate(k_ns):
+            k_p1, k_p2 = k_nd * k_oy * k_dif * k_oc, k_n * k_nd * k_oy * k_oc
+            d2 = np.array([a0, a1 + k_p1 * T_nd, a2 + k_p1 + k_p2 * T_nd, k_p2 - 1])
+            num = k_p2 * np.array([T_nd, 1.0])
+            den = d2 if T_u is None else np.polyadd(np.polymul(d2, [T_u, 0.0]), num)
+            roots = np.roots(den)
+            if np.max(roots.real) >= 0:
+                continue
+            w0 = num[-1] / den[-1]
+            # e = 1 - x/x(inf): E(s) = (w0 den - num)/(w0 s den), the constant cancelling
+            e_num = np.polysub(w0 * den, num)[:-1]
+            A, B, C, _ = tf2ss(e_num, w0 * den)
+            P = solve_continuous_lyapunov(A, -B @ B.T)
+            ise[i, j] = float((C @ P @ C.T).item())
+            r = np.abs(roots)
+            w = np.logspace(math.log10(r.min()) - 2, math.log10(r.max()) + 2, 4000)
+            M = np.max(np.abs(np.polyval(num, 1j * w) / np.polyval(den, 1j * w))) / abs(w0)
+            ok[i, j] = -np.max(roots.real) > degree and M <= M_d
+    return ise, ok

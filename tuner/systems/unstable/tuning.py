@@ -209,11 +209,24 @@ def _proper(system: UnstableObjectSystem) -> bool:
     return system.loops == 3 or system.T_f > 0
 
 
-def _infeasibility(
-    system: UnstableObjectSystem, c: UnstableConstraints, hi: dict[str, float]
-) -> str:
+def degree_ceiling(system: UnstableObjectSystem, limits: Limits) -> float:
+    """An upper bound on the stability degree within the gain bounds, 1/s: the product of
+    the poles' moduli is the characteristic polynomial's constant over its leading
+    coefficient, (k_p2 - 1)/a0 (two loops) or k_p2/(a0·T_u) (three), over T_f as well with
+    the filter, so every pole left of -eta needs eta^n below it."""
+    hi = limits.hi
+    k_p2 = hi["k_nd"] * hi["k_n"] * system.k_oy * system.k_oc
+    product = (k_p2 - 1 if system.loops == 2 else k_p2 / limits.lo["T_u"]) / system.a0
+    order = system.loops + 1
+    if system.T_f:
+        product, order = product / system.T_f, order + 1
+    return float(max(product, 0.0) ** (1.0 / order))
+
+
+def _infeasibility(system: UnstableObjectSystem, c: UnstableConstraints, limits: Limits) -> str:
     """The reason no gains within the bounds can meet the limits, when one is exact."""
     ko = system.k_oy * system.k_oc
+    hi = limits.hi
     k_p2_max = hi["k_nd"] * hi["k_n"] * ko
     if c.seed_M_d < 1:
         return "M >= 1 for every gain (M is normalised by |W(0)|), so M_d < 1 cannot hold"
@@ -221,6 +234,14 @@ def _infeasibility(
         return (
             f"k_p2 = k_n·k_nd·k_oy·k_oc <= {k_p2_max:.6g} within the bounds, but stability "
             "needs k_p2 > 1 (eq. 3)"
+        )
+    ceiling = degree_ceiling(system, limits)
+    if ceiling <= c.eta:
+        product = "(k_p2 - 1)/a0" if system.loops == 2 else "k_p2/(a0·T_u)"
+        return (
+            f"stability degree η = {c.eta:g} 1/s cannot be reached within the bounds: the "
+            f"product of the poles' moduli is {product}{'/T_f' if system.T_f else ''}, so "
+            f"the degree is at most {ceiling:.6g} 1/s"
         )
     if c.u_max is not None:
         # holding x(inf) against the unstable object takes u(inf) = -x(inf)/k_oy, and
@@ -265,7 +286,7 @@ def tune(request: TuneRequest) -> TuneResult:
         starts = {"the geometric middle of the gain box": middle}
     if request.options.start is not None:
         starts = {"the given start (options.start)": dict(request.options.start), **starts}
-    reason = _infeasibility(system, c, limits.hi)
+    reason = _infeasibility(system, c, limits)
     best, totals = None, ExchangeTotals(0, 0, 0, 0)
     if not reason:
         best, totals = optimise(obj, system.loops, limits, starts, deadline)
