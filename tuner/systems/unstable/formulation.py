@@ -6,7 +6,6 @@ trust-region searches built on it.
 from __future__ import annotations
 
 import math
-import threading
 import time
 from collections.abc import Hashable
 from dataclasses import dataclass, replace
@@ -199,8 +198,7 @@ class UnstableFormulation:
             return self._itae_nlp(x, ca.vertcat(head, w_m, t_u, slopes), rows, loop)
         g, lbg, ubg = zip(*rows, strict=True)
         p = ca.vertcat(head, w_m, t_u, slopes)
-        spec = NlpSpec(x, p, ca.log(ise(loop)), ca.vertcat(*g), np.array(lbg), np.array(ubg))
-        return _with_deadline(spec)
+        return NlpSpec(x, p, ca.log(ise(loop)), ca.vertcat(*g), np.array(lbg), np.array(ubg))
 
     def _itae_nlp(self, x: Any, p: Any, rows: list[Any], loop: Loop) -> NlpSpec:
         """The ITAE NLP: the sign changes of e are variables held at its zeros, in order
@@ -224,7 +222,7 @@ class UnstableFormulation:
         tau = [xm[n_g + k] for k in range(n_c)]
         g: list[Any] = [g_base]
         lbg, ubg = [r[1] for r in rows], [r[2] for r in rows]
-        F = [pieces(coefficients, 0.0)[1]]
+        F: list[Any] = [pieces(coefficients, 0.0)[1]]
         for k, t in enumerate(tau):
             e, moment = pieces(coefficients, t)
             g.append(e / slopes[k])
@@ -237,7 +235,7 @@ class UnstableFormulation:
             ubg.append(ca.inf)
         F.append(0.0)  # F(inf)
         f = sum((-1) ** k * (F[k + 1] - F[k]) for k in range(n_c + 1)) / scale
-        return _with_deadline(NlpSpec(xm, pm, f, ca.vertcat(*g), np.array(lbg), np.array(ubg)))
+        return NlpSpec(xm, pm, f, ca.vertcat(*g), np.array(lbg), np.array(ubg))
 
     def params(self, sets: tuple[list[float], ...]) -> np.ndarray:
         o = self.scaled
@@ -320,46 +318,6 @@ class UnstableFormulation:
         return (w if too_high else None, t_worst)
 
 
-class _DeadlineStop(ca.Callback):  # type: ignore[misc]
-    """IPOPT's iteration callback: stops a solve at the deadline of the search that runs it
-    (``_RUNNING.deadline`` of the solving thread); a cached solver's own wall-time cap is
-    fixed when it is built, and a solve near a stability edge can run into it."""
-
-    def __init__(self, nx: int, ng: int, np_: int) -> None:
-        ca.Callback.__init__(self)
-        self.sizes = {"x": nx, "f": 1, "g": ng, "lam_x": nx, "lam_g": ng, "lam_p": np_}
-        self.construct("deadline_stop", {})
-
-    def get_n_in(self) -> int:
-        return int(ca.nlpsol_n_out())
-
-    def get_n_out(self) -> int:
-        return 1
-
-    def get_name_in(self, i: int) -> str:
-        return str(ca.nlpsol_out(i))
-
-    def get_name_out(self, i: int) -> str:
-        return "stop"
-
-    def get_sparsity_in(self, i: int) -> Any:
-        return ca.Sparsity.dense(self.sizes[ca.nlpsol_out(i)], 1)
-
-    def eval(self, arg: Any) -> list[int]:
-        return [int(time.monotonic() >= getattr(_RUNNING, "deadline", math.inf))]
-
-
-_RUNNING = threading.local()  # the deadline of the search this thread runs
-_STOPS: list[_DeadlineStop] = []  # kept alive as long as the solvers that call them
-
-
-def _with_deadline(spec: NlpSpec) -> NlpSpec:
-    """The NLP with the deadline's iteration callback."""
-    stop = _DeadlineStop(spec.x.numel(), spec.g.numel(), spec.p.numel())
-    _STOPS.append(stop)
-    return replace(spec, options={**spec.options, "iteration_callback": stop})
-
-
 _PIECES: dict[tuple[int, int], ca.Function] = {}
 
 
@@ -399,7 +357,6 @@ def optimise(
     form = UnstableFormulation(obj, loops, limits)
     effort = limits.u_max is not None
     best = None
-    _RUNNING.deadline = deadline
 
     def consider(design: Design, converged: bool, origin: str) -> None:
         """The better design, or a converged one as good as an unconverged best (a solve
@@ -444,7 +401,6 @@ def optimise_itae(
     the same number of sign changes, a KKT point of the exact ITAE problem.
     """
     form = UnstableFormulation(obj, loops, limits, objective="itae")
-    _RUNNING.deadline = deadline
     effort = limits.u_max is not None
     n_g = len(form.names)
     current = replace(
