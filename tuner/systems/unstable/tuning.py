@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import replace
+from dataclasses import astuple, replace
 from typing import TYPE_CHECKING, cast
 
 import numpy as np
@@ -41,6 +41,7 @@ from tuner.systems.unstable.models import (
     UnstableTuneFields,
 )
 from tuner.systems.unstable.paper import paper_design
+from tuner.systems.unstable.starts import stable_starts
 from tuner.systems.unstable.verification import UnstableClaims, verify_unstable
 from tuner.vocabulary import (
     AnalyzeResult,
@@ -283,13 +284,25 @@ def tune(request: TuneRequest) -> TuneResult:
         middle = {
             n: math.sqrt(max(limits.lo[n], 1e-12 * limits.hi[n]) * limits.hi[n]) for n in bounds
         }
-        starts = {"the geometric middle of the gain box": middle}
+        starts = {
+            **stable_starts(obj, system.loops, limits),
+            "the geometric middle of the gain box": middle,
+        }
     if request.options.start is not None:
         starts = {"the given start (options.start)": dict(request.options.start), **starts}
     reason = _infeasibility(system, c, limits)
     best, totals = None, ExchangeTotals(0, 0, 0, 0)
     if not reason:
         best, totals = optimise(obj, system.loops, limits, starts, deadline)
+    if not reason and paper is not None and (best is None or not best.converged):
+        more = stable_starts(obj, system.loops, limits)  # the article's design led nowhere
+        again, extra = optimise(obj, system.loops, limits, more, deadline)
+        starts |= more
+        totals = ExchangeTotals(*map(sum, zip(astuple(totals), astuple(extra), strict=True)))
+        if again is not None and (
+            best is None or (again.converged, -again.ise) > (best.converged, -best.ise)
+        ):
+            best = again
     iterations = totals.iterations
     if best is not None and request.objective.name == "itae":
         # a local descent, from the ISE optimum and from the article's design

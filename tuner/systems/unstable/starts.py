@@ -1,0 +1,69 @@
+"""Stable starts for the unstable object's search when the article's design does not apply
+(no stable real pole of the object for its zero to cancel) or leads nowhere.
+
+In the object's time scale (a0 = 1) with the ideal PD the two-loop D2 = p^3 + c2 p^2 + c1 p
++ c0 has c2 = a1 + k_p1 T_nd, c1 = a2 + k_p1 + k_p2 T_nd and c0 = k_p2 - 1, so given the
+coefficients T_nd solves k_p2 T^2 - (c1 - a2) T + (c2 - a1) = 0 and k_p1 = (c2 - a1)/T_nd.
+A real root needs (c1 - a2)^2 >= 4 k_p2 (c2 - a1): c1 large beside c2, poles far apart. So
+the starts place a slow real pole -sigma and a fast pair of damping 0.7 and modulus w
+(sigma w^2 = k_p2 - 1): the zero -1/T_nd of the larger root nearly cancels the slow pole,
+as at the optimum for eta = 0. Three loops add the integral regulator at T_u = 4 T_u.gr
+(the article's eqs 12-13) of that two-loop design.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from tuner.systems.unstable.loops import TIMED_GAINS, Limits, Object, t_u_boundary
+
+__all__ = ["stable_starts"]
+
+DAMPING = 0.7
+SPREADS = (2.0, 4.0, 8.0)  # w over its least reachable size (8 damping k_p2)^(1/3)
+
+
+def stable_starts(obj: Object, loops: int, limits: Limits) -> dict[str, dict[str, float]]:
+    """Gains of stable designs (for the ideal PD; with a filter they are only starts),
+    named for the result's message, at k_p2 near the largest the bounds allow."""
+    s, t0 = obj.in_time_scale(), obj.time_scale
+    ko = obj.k_oy * obj.k_oc
+    k_p2_max = limits.hi["k_nd"] * limits.hi["k_n"] * ko
+    starts: dict[str, dict[str, float]] = {}
+    if k_p2_max <= 1:
+        return starts
+    k_p2 = 1.0 + 0.9 * (k_p2_max - 1.0)
+    for spread in SPREADS:
+        # (and beyond the object's own coefficients, which the gains must outweigh)
+        w = spread * (8.0 * DAMPING * k_p2) ** (1.0 / 3.0) + math.sqrt(abs(s.a2)) + max(s.a1, 0)
+        sigma = (k_p2 - 1.0) / w**2
+        c2, c1 = sigma + 2 * DAMPING * w, w**2 + 2 * DAMPING * w * sigma
+        for T in np.roots([k_p2, -(c1 - s.a2), c2 - s.a1]):
+            if abs(T.imag) > 0 or T.real <= 0 or c2 <= s.a1:
+                continue
+            gains = _gains(obj, (c2 - s.a1) / float(T.real), k_p2, float(T.real), limits)
+            if loops == 3:
+                g = gains
+                try:  # (no real boundary: the integral loop is left at the time unit)
+                    T_u_gr = t_u_boundary(obj, g["k_nd"], g["k_n"], g["T_nd"], g["k_dif"])
+                except (ValueError, ZeroDivisionError):
+                    continue
+                gains["T_u"] = 4.0 * T_u_gr if T_u_gr > 0 else t0
+            kind = "slow" if T.real * sigma > 0.1 else "fast"
+            starts[f"a stable design with a {kind} PD zero (spread {spread:g})"] = gains
+    return starts
+
+
+def _gains(obj: Object, k_p1: float, k_p2: float, T: float, limits: Limits) -> dict[str, float]:
+    """Physical gains for (k_p1, k_p2, T_nd) in the time scale: k_nd as near
+    sqrt(k_p2/(k_oy k_oc)) (the article's k_nd = k_n) as the bounds on k_n allow."""
+    t0, ko = obj.time_scale, obj.k_oy * obj.k_oc
+    lo = max(limits.lo["k_nd"], k_p2 / (ko * limits.hi["k_n"]))
+    hi = min(
+        limits.hi["k_nd"], k_p2 / (ko * limits.lo["k_n"]) if limits.lo["k_n"] > 0 else math.inf
+    )
+    k_nd = min(max(math.sqrt(k_p2 / ko), lo), max(hi, lo))
+    scaled = {"k_nd": k_nd, "k_n": k_p2 / (ko * k_nd), "T_nd": T, "k_dif": k_p1 / (ko * k_nd)}
+    return {n: v * t0 if n in TIMED_GAINS else v for n, v in scaled.items()}
