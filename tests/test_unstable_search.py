@@ -21,10 +21,9 @@ CAUSES = ("k_p2", "stability degree", "M >= 1", "|u(∞)|", "M <=")  # what an "
 
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 17 open: the family's own search still ends 'failed' ('no start reached a "
-    "point that meets every constraint') for random objects whose article design does not "
-    "apply or misses; pole-placement starts were tried and left out (their near-cancelling "
-    "designs made the verification's simulation run for minutes)",
+    reason="issue 17 open: on random objects the family's own search still ends 'failed' or "
+    "'timeout' (no start reaching the limits, an optimality check missed, the ITAE descent "
+    "out of time, the simulation disagreeing on the ITAE of a near-cancelled slow mode)",
 )
 @settings(
     max_examples=14,

@@ -214,12 +214,19 @@ def _golden_max(f: Any, lo: float, hi: float) -> float:
     return 0.5 * (lo + hi)
 
 
-def local_peaks(y: Motion, offset: float) -> list[tuple[float, float]]:
-    """Every interior local maximum (t, |offset + y(t)|) over t > 0, refined."""
+PEAK_CANDIDATES = 0.9  # peak_abs refines the sampled maxima within this of the largest
+
+
+def local_peaks(y: Motion, offset: float, within: float = 0.0) -> list[tuple[float, float]]:
+    """Every interior local maximum (t, |offset + y(t)|) over t > 0, refined; with
+    ``within``, only those sampled at least that fraction of the largest sampled one."""
     t, v = _samples(y)
     values = np.abs(offset + v)
     out = []
-    for i in np.flatnonzero((values[1:-1] > values[:-2]) & (values[1:-1] >= values[2:])) + 1:
+    maxima = np.flatnonzero((values[1:-1] > values[:-2]) & (values[1:-1] >= values[2:])) + 1
+    if within and len(maxima):
+        maxima = maxima[values[maxima] >= within * np.max(values[maxima])]
+    for i in maxima:
         where = _golden_max(lambda s: abs(offset + impulse(y, s)), float(t[i - 1]), float(t[i + 1]))
         out.append((where, abs(offset + impulse(y, where))))
     return out
@@ -228,4 +235,8 @@ def local_peaks(y: Motion, offset: float) -> list[tuple[float, float]]:
 def peak_abs(y: Motion, offset: float) -> tuple[float, float]:
     """The largest |offset + y(t)| over t >= 0 and where it is."""
     start = abs(offset + impulse(y, 0.0))
-    return max([(start, 0.0), *((v, w) for w, v in local_peaks(y, offset))])
+    # a ringing response has hundreds of maxima, each refined with matrix exponentials; the
+    # samples (20 per time constant of the live modes) miss a maximum by far less than 10 %,
+    # so those sampled below 90 % of the largest cannot hold the peak
+    peaks = local_peaks(y, offset, PEAK_CANDIDATES)
+    return max([(start, 0.0), *((v, w) for w, v in peaks)])
