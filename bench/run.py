@@ -1,10 +1,17 @@
 """Benchmarks with baselines in the same run: prints a table, writes bench/results.json.
 
-    .venv/bin/python -m bench.run [--quick]
+    .venv/bin/python -m bench.run [--quick] [--drive]
+
+(``--drive``: only the drive's latency, baselines and batch throughput, written to
+bench/results_drive.json.)
 
 - in-process tune latency per system, warm (median, p95 over random problems) and cold (the
   first tune in a fresh process), with the verification's share;
-- the drive against two baselines on the same problems: SciPy SLSQP with finite-difference
+- the drive's default tune against the same tune with every one of its 6 starts solved (the
+  strategy before issue 17), interleaved on the same problems;
+- the drive against a plain CasADi/IPOPT solve of its own NLP with M on a fixed grid of 300
+  frequencies (one solve from the triple-pole start: no exchange, no verification), and
+  against SciPy SLSQP with finite-difference
   gradients on the same formulation (log-variables, Liénard–Chipart rows, M on a fixed grid
   of 200 frequencies) from the same start and from each of the tuner's own starts, and the
   zoomed brute-force grid of the tests;
@@ -32,6 +39,7 @@ import tempfile
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -44,7 +52,7 @@ from tests import independent as ref
 from tests.api.load import run_load
 from tests.examples import BEARING, RAMP_ERROR, TRACKING
 from tuner.criteria import lienard_chipart, peak_gain, poly_shift
-from tuner.solver import exchange
+from tuner.solver import exchange, solve
 from tuner.systems.drive import loop as drive
 from tuner.systems.drive.formulation import DriveFormulation
 from tuner.systems.drive.models import DriveSystem
@@ -57,6 +65,7 @@ from tuner.systems.unstable import tuning as unstable_tuning
 from tuner.systems.unstable.models import UnstableObjectSystem
 
 OUT = Path(__file__).with_name("results.json")
+DRIVE_OUT = Path(__file__).with_name("results_drive.json")
 
 
 def percentile(values: list[float], q: float) -> float:
@@ -164,7 +173,7 @@ def tuner_starts(body: dict[str, Any]) -> list[tuple[float, float]]:
     assert isinstance(request.system, DriveSystem)
     tuning = _DriveTuning(request, request.system)
     form = tuning.formulation(tuning.kind)
-    return [tuple(float(v) for v in form.ab(x)) for x in tuning.starts(form)]  # type: ignore[misc]
+    return [tuple(float(v) for v in form.ab(s.x)) for s in tuning.starts(form)[0]]  # type: ignore[misc]
 
 
 def slsqp_drive(
@@ -208,6 +217,31 @@ def slsqp_drive(
     return elapsed, value, not infeasible
 
 
+PLAIN_POINTS = 300
+
+
+def plain_ipopt_drive(body: dict[str, Any]) -> tuple[float, float, bool]:
+    """(time, K_E, feasible by the exact check) of one IPOPT solve of the tuner's own NLP
+    with M on a fixed grid of 300 frequencies over the tuner's M band, from the triple-pole
+    start: the plain solve, without the exchange, the multi-start and the verification."""
+    request = tuner.TuneRequest.model_validate(body)
+    assert isinstance(request.system, DriveSystem)
+    tuning = _DriveTuning(request, request.system)
+    form = tuning.formulation(tuning.kind)
+    band = form.m_grid()
+    sizes = (PLAIN_POINTS, 0, 0)
+    grid = [float(w) for w in np.geomspace(band[0], band[-1], PLAIN_POINTS)]
+    x0 = form.initial_x(*drive.triple_pole_start(tuning.sc, tuning.lo, tuning.hi))
+    args = (form.key(sizes), partial(form.build, sizes), x0, form.params((grid, [], [])))
+    solve(*args, *form.x_bounds(0))  # builds the NLP the first time: the timed solve is warm
+    t = time.perf_counter()
+    x, stats = solve(*args, *form.x_bounds(0))
+    elapsed = time.perf_counter() - t
+    evaluation = form.evaluate(x[:2])
+    feasible = bool(stats.get("success")) and tuning.meets_constraints(evaluation)
+    return elapsed, math.exp(evaluation.objective), feasible
+
+
 def grid_drive(body: dict[str, Any]) -> tuple[float, float]:
     s = body["system"]
     system = DriveSystem.model_validate(s)
@@ -227,19 +261,35 @@ def grid_drive(body: dict[str, Any]) -> tuple[float, float]:
     return time.perf_counter() - t, value
 
 
+def six_starts(body: dict[str, Any]) -> dict[str, Any]:
+    """The request with its 6 starts asked for: every one is solved (the strategy before
+    issue 17, which the default now shortens when the scan shows the rest cannot win)."""
+    return body | {"options": body["options"] | {"starts": 6}}
+
+
 def baselines(bodies: list[dict[str, Any]]) -> dict[str, Any]:
+    plain_ipopt_drive(bodies[0])  # builds the plain NLP
     rows = []
     for body in bodies:
         t_ours, ours = timed_tune(body)
-        if ours.status != "optimal":
+        t_six, six = timed_tune(six_starts(body))
+        if ours.status != "optimal" or ours.objective is None or six.objective is None:
             continue
         ke = ours.objective.value
+        assert ke is not None and six.objective.value is not None
+        t_plain, ke_plain, plain_feasible = plain_ipopt_drive(body)
         t_slsqp, ke_slsqp, feasible = slsqp_drive(body)
         t_multi, ke_multi, multi_feasible = slsqp_drive(body, tuner_starts(body))
         t_grid, ke_grid = grid_drive(body)
         rows.append(
             {
                 "tuner_s": t_ours,
+                "tuner_optimisation_s": t_ours - ours.solver.verify_time,
+                "six_starts_s": t_six,
+                "six_starts_optimisation_s": t_six - six.solver.verify_time,
+                "six_over_tuner_K_E": six.objective.value / ke,
+                "plain_s": t_plain,
+                "plain_over_tuner_K_E": ke_plain / ke if plain_feasible else None,
                 "slsqp_s": t_slsqp,
                 "grid_s": t_grid,
                 "slsqp_over_tuner_K_E": ke_slsqp / ke if feasible else None,
@@ -251,9 +301,39 @@ def baselines(bodies: list[dict[str, Any]]) -> dict[str, Any]:
         )
     ok = [r for r in rows if r["slsqp_over_tuner_K_E"] is not None]
     multi = [r for r in rows if r["multistart_over_tuner_K_E"] is not None]
+    plain = [r for r in rows if r["plain_over_tuner_K_E"] is not None]
+
+    def median(key: str) -> float:
+        return statistics.median(r[key] for r in rows)
+
     return {
         "problems": len(rows),
-        "tuner_median_s": statistics.median(r["tuner_s"] for r in rows),
+        "tuner_median_s": median("tuner_s"),
+        "tuner_optimisation_median_s": median("tuner_optimisation_s"),
+        # the same tunes with all 6 starts solved, interleaved with the default ones
+        "six_starts_median_s": median("six_starts_s"),
+        "six_starts_optimisation_median_s": median("six_starts_optimisation_s"),
+        "six_starts_time_ratio_median": statistics.median(
+            r["six_starts_s"] / r["tuner_s"] for r in rows
+        ),
+        "six_starts_optimisation_ratio_median": statistics.median(
+            r["six_starts_optimisation_s"] / r["tuner_optimisation_s"] for r in rows
+        ),
+        "six_over_tuner_K_E_min": min(r["six_over_tuner_K_E"] for r in rows),
+        "six_over_tuner_K_E_max": max(r["six_over_tuner_K_E"] for r in rows),
+        # one IPOPT solve with M on 300 fixed frequencies: tuner / plain
+        "plain_median_s": median("plain_s"),
+        "tuner_over_plain_time_median": statistics.median(
+            r["tuner_s"] / r["plain_s"] for r in rows
+        ),
+        "tuner_optimisation_over_plain_time_median": statistics.median(
+            r["tuner_optimisation_s"] / r["plain_s"] for r in rows
+        ),
+        "plain_feasible": len(plain),
+        "plain_K_E_ratio_min": min((r["plain_over_tuner_K_E"] for r in plain), default=None),
+        "plain_K_E_ratio_median": statistics.median(r["plain_over_tuner_K_E"] for r in plain)
+        if plain
+        else None,
         "slsqp_median_s": statistics.median(r["slsqp_s"] for r in rows),
         "grid_median_s": statistics.median(r["grid_s"] for r in rows),
         "slsqp_time_ratio_median": statistics.median(r["slsqp_s"] / r["tuner_s"] for r in rows),
@@ -531,6 +611,7 @@ def throughput(bodies: list[dict[str, Any]], dask: bool) -> dict[str, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer problems")
+    parser.add_argument("--drive", action="store_true", help="only the drive's parts")
     args = parser.parse_args()
     n = 8 if args.quick else 20
     rng = random.Random(5)
@@ -538,6 +619,18 @@ def main() -> None:
     small = [b | {"options": {"series": False, "verify": False, "starts": 1}} for b in drives]
     results: dict[str, Any] = {"machine": {"python": sys.version.split()[0], "cpus": 2}}
     one_start = [b | {"options": {"series": False, "starts": 1}} for b in drives]
+    if args.drive:
+        results["latency"] = {
+            "drive": latency(drives),
+            "drive_six_starts": latency([six_starts(b) for b in drives]),
+            "drive_one_start": latency(one_start),
+        }
+        results["drive_baselines"] = baselines(drives)
+        results["throughput"] = throughput(small * (5 if args.quick else 10), dask=False)
+        results["throughput_default_options"] = throughput(drives * 2, dask=False)
+        DRIVE_OUT.write_text(json.dumps(results, indent=2) + "\n")
+        print(json.dumps(results, indent=2))
+        return
     results["latency"] = {
         "drive": latency(drives),
         "drive_one_start": latency(one_start),

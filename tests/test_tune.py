@@ -248,3 +248,41 @@ def test_nlps_are_built_once_and_reused() -> None:
         assert tuner.tune(r).status == "optimal"
     # new numbers are new parameters, not new NLPs (the exchange may need a new set size)
     assert tuner.solver.nlp_cache_size() <= built + 2
+
+
+# Random drives (bench.run's random_drive, seed 5): the first two have a wide feasible set on
+# the scan, where the default starts stop early; on the last two only a few grid points
+# pass and every start is solved
+DEFAULT_STARTS_CASES = [
+    (dict(tau=0.005565, tau_m=0.1236, r_over_s=7.704), 12.66, 1.55, 0.2264, True),
+    (dict(tau=0.01603, tau_m=0.1314, r_over_s=2.566), 1.25, 1.588, 0.04573, True),
+    (dict(tau=0.04976, tau_m=0.3642, r_over_s=3.894), 39.92, 1.47, 1.845, False),
+    (dict(tau=0.07433, tau_m=0.8217, r_over_s=1.823), 21.82, 1.153, 0.8691, False),
+]
+
+
+@pytest.mark.parametrize(("system", "omega", "M_d", "eta", "wide"), DEFAULT_STARTS_CASES)
+def test_default_starts_find_the_brute_force_optimum(
+    system: dict[str, float], omega: float, M_d: float, eta: float, wide: bool
+) -> None:
+    """The default start strategy (it stops early where the scan shows the other starts
+    cannot win) reaches the optimum of all six starts and of the brute-force grid."""
+    kw: dict[str, Any] = dict(
+        system=system,
+        objective={"name": "efficiency", "omega": omega},
+        constraints={"M_d": M_d, "eta": eta},
+    )
+    req = request(**kw, options={"series": False})
+    result = tuner.tune(req)
+    check_optimal(req, result)
+    assert (result.solver.starts < 6) == wide
+    every = tuner.tune(request(**kw, options={"series": False, "verify": False, "starts": 6}))
+    assert every.solver.starts == 6 and every.objective is not None
+    assert result.objective is not None and result.objective.value is not None
+    assert result.objective.value <= every.objective.value * (1 + 1e-6)
+    s = req.system
+    bounds = default_bounds(s)
+    best, _ = ref.brute_force(
+        s.tau, s.tau_m, s.tau_p, s.r_over_s, omega, M_d, eta, bounds["k"], bounds["k1"]
+    )
+    assert result.objective.value <= best * (1 + 1e-3)

@@ -169,9 +169,9 @@ class DriveFormulation:
     def refresh(self, x: np.ndarray) -> np.ndarray:
         return x
 
-    def scan_starts(self, n: int, least_M: bool = False) -> tuple[list[tuple[float, float]], bool]:
+    def scan_starts(self, n: int, least_M: bool = False) -> tuple[list[ScanPoint], int]:
         """Start points from a coarse scan of the whole box, best first, in distinct places,
-        and whether they pass the scan's test.
+        with their values on the scan, and how many grid points pass its test.
 
         Each grid point gets its exact stability test (Liénard–Chipart on the shifted
         polynomial) and M and K_E on a coarse frequency grid; the best points that pass
@@ -183,7 +183,7 @@ class DriveFormulation:
         first.
         """
         if n <= 0:
-            return [], False
+            return [], 0
         a = _scan_axis(self.lo[0], self.hi[0])
         b = _scan_axis(self.lo[1], self.hi[1])
         A, B = (g.ravel() for g in np.meshgrid(a, b, indexing="ij"))
@@ -223,7 +223,6 @@ class DriveFormulation:
         # rank: points that pass first (by objective), then the rest by how far M is over
         key = np.where(ok, objective, np.inf)
         order = np.lexsort((M, key))
-        passing = bool(ok.any())
         chosen: list[int] = []
         shape = (len(a), len(b))
         for i in order:
@@ -235,13 +234,19 @@ class DriveFormulation:
                 chosen.append(int(i))
             if len(chosen) == n:
                 break
-        return [(float(A[i]), float(B[i])) for i in chosen], passing
+        points = [
+            ScanPoint((float(A[i]), float(B[i])), math.log(key[i]), bool(stable[i])) for i in chosen
+        ]
+        return points, int(np.count_nonzero(ok))
 
-    def passes(self, a: float, b: float) -> bool:
-        """The exact test at (tau*alpha, beta): every pole left of -eta (with the NLP's
-        margin) and M <= M_d."""
+    def rating(self, a: float, b: float) -> float:
+        """The exact counterpart of a scan point's value at (tau*alpha, beta): the log
+        objective (log M for the "degree" kind) where every pole is left of -eta (with the
+        NLP's margin) and M <= M_d, else inf."""
         ev = self.evaluate(self.initial_x(a, b)[:2])
-        return ev.max_real < -self.eta and ev.M <= self.M_d
+        if not (ev.max_real < -self.eta and ev.M <= self.M_d):
+            return math.inf
+        return math.log(ev.M) if self.kind == "degree" else ev.objective
 
     def least_M(self, starts: list[tuple[float, float]]) -> tuple[np.ndarray, float]:
         """The least M over the gains with every pole left of -eta, within the bounds.
@@ -325,6 +330,13 @@ class DriveFormulation:
             if math.log(ke) > x[2] + EXCHANGE_TOL:
                 add_e = w_ke
         return (add_m, add_e)
+
+
+@dataclass(frozen=True)
+class ScanPoint:
+    ab: tuple[float, float]  # (tau*alpha, beta)
+    value: float  # the log of the scan's objective where the point passes its test, else inf
+    stable: bool  # every pole passes (M may be over its limit)
 
 
 TINY = 1e-30  # stands for 0 in the logarithm of tau*alpha or 1 + beta

@@ -51,6 +51,23 @@ if TYPE_CHECKING:
 
 AGREE_RTOL = 1e-5  # starts whose objectives differ less than this agree
 
+# A start whose log objective on the scan is within this of an admissible end may still lie
+# in a better basin (a factor 2 in K_E); on 117 random drives of bench.drive_optimality's
+# ranges the best end came from a start within 0.05 of the first admissible end
+SCAN_GAP = math.log(2.0)
+
+# Grid points of the scan (of 1600) that must pass its test for the starts to stop early:
+# on a smaller feasible set a start from an unstable point can find the better part that
+# the grid stepped over (a drive of bench.drive_optimality --bounds with one passing point)
+WIDE = 10
+
+
+@dataclass(frozen=True)
+class _Start:
+    x: np.ndarray  # the NLP point
+    value: float  # its log objective where it passes the scan's test, else inf
+    stable: bool = True  # every pole passes the scan's test (M may be over)
+
 
 @dataclass
 class _Candidate:
@@ -104,25 +121,51 @@ class _DriveTuning:
             self.omega,
         )
 
-    def solve_all(self, form: DriveFormulation, starts: list[np.ndarray]) -> list[_Candidate]:
+    def solve_all(
+        self, form: DriveFormulation, starts: list[_Start], adaptive: bool = False
+    ) -> list[_Candidate]:
+        """Local solves from the starts in turn.
+
+        ``adaptive``: once a start has ended at a point that meets every constraint, of the
+        points that pass the scan's test only those it rates nearly as good (within
+        ``SCAN_GAP``) are solved, since one may lie in a better basin; the stable points
+        whose M is over are all solved (next to them may lie a sliver of the feasible set
+        that the grid stepped over), the unstable ones not.
+        """
         out: list[_Candidate] = []
-        for x0 in starts:
-            for margin in stability_margins(form.eta_required):
-                if time.monotonic() >= self.deadline:
-                    self.timed_out = True
-                    return out
-                outcome = exchange(form.with_margin(margin), x0, self.deadline)
-                self.rounds += outcome.rounds
-                self.iterations += outcome.iterations
-                self.timed_out |= outcome.timed_out
-                candidate = _Candidate(
-                    outcome, form.evaluate(outcome.x), form.ab(outcome.x), margin / self.sc.tau
-                )
-                if not self.just_misses(candidate.evaluation):
-                    break
-                x0 = outcome.x
+        best = math.inf
+        for start in starts:
+            if adaptive and math.isfinite(best):
+                competitive = start.value < best + SCAN_GAP
+                if not (competitive or (start.stable and start.value == math.inf)):
+                    continue
+            candidate = self.solve_one(form, start.x)
+            if candidate is None:
+                return out
             out.append(candidate)
+            if self.meets_constraints(candidate.evaluation):
+                best = min(best, candidate.evaluation.objective)
         return out
+
+    def solve_one(self, form: DriveFormulation, x0: np.ndarray) -> _Candidate | None:
+        """The exchange solve from x0, again with a larger margin while the end misses the
+        stability check by a hair; None when the time budget ran out first."""
+        candidate = None
+        for margin in stability_margins(form.eta_required):
+            if time.monotonic() >= self.deadline:
+                self.timed_out = True
+                return candidate
+            outcome = exchange(form.with_margin(margin), x0, self.deadline)
+            self.rounds += outcome.rounds
+            self.iterations += outcome.iterations
+            self.timed_out |= outcome.timed_out
+            candidate = _Candidate(
+                outcome, form.evaluate(outcome.x), form.ab(outcome.x), margin / self.sc.tau
+            )
+            if not self.just_misses(candidate.evaluation):
+                break
+            x0 = outcome.x
+        return candidate
 
     def just_misses(self, ev: Evaluation) -> bool:
         """Fails the exact stability check only by a numerical hair: worth a larger margin."""
@@ -136,18 +179,24 @@ class _DriveTuning:
     def meets_constraints(self, ev: Evaluation) -> bool:
         return ev.max_real < -self.eta * self.sc.tau and ev.M <= self.M_d * (1 + FEASIBILITY_RTOL)
 
-    def starts(self, form: DriveFormulation) -> list[np.ndarray]:
-        """The request's own start (options.start), then the triple-pole point and the
-        scan's."""
+    def starts(self, form: DriveFormulation) -> tuple[list[_Start], bool]:
+        """The request's own start (options.start), then the scan's points and the
+        triple-pole point, those that pass the scan's test first, best first; and whether
+        the feasible set is wide on the scan (``WIDE`` grid points pass)."""
         n = self.request.options.starts
-        points, passing = form.scan_starts(n)
+        scan, passing = form.scan_starts(n)
         triple = triple_pole_start(self.sc, self.lo, self.hi)
-        if not passing or form.passes(*triple):
-            points = [triple, *points[: n - 1]]
+        points = [_Start(form.initial_x(*p.ab), p.value, p.stable) for p in scan]
+        value = form.rating(*triple)
+        if math.isfinite(value) or not any(math.isfinite(p.value) for p in scan):
+            x = form.initial_x(*triple)
+            points = [_Start(x, value, math.isfinite(value)), *points[: n - 1]]
+        points.sort(key=lambda p: p.value)  # stable: with no value, the triple-pole first
         given = self.request.options.start
         if given is not None:
-            points = [self.sc.gains_to_x(given["k"], given["k1"]), *points]
-        return [form.initial_x(a, b) for a, b in points]
+            x = form.initial_x(*self.sc.gains_to_x(given["k"], given["k1"]))
+            points = [_Start(x, -math.inf), *points]
+        return points, passing >= WIDE
 
     def run(self) -> TuneResult:
         t0 = time.perf_counter()
@@ -159,14 +208,22 @@ class _DriveTuning:
             or self.eta >= degree_ceiling(self.sc) / self.sc.tau
             or not form.stable_point_possible()
         )
-        candidates = [] if hopeless else self.solve_all(form, self.starts(form))
+        candidates = []
+        if not hopeless:
+            starts, wide = self.starts(form)
+            # unless the request asks for a number of starts, on a wide feasible set they
+            # stop once the scan rates the rest clearly worse than an admissible end
+            adaptive = wide and "starts" not in self.request.options.model_fields_set
+            candidates = self.solve_all(form, starts, adaptive)
         good = [c for c in candidates if self.meets_constraints(c.evaluation)]
         if not good:
             verdict = self.diagnose()
             if verdict.feasible is not None:  # a feasible point exists: solve again from it
                 x0 = form.initial_x(*verdict.feasible[:2])
                 good = [
-                    c for c in self.solve_all(form, [x0]) if self.meets_constraints(c.evaluation)
+                    c
+                    for c in self.solve_all(form, [_Start(x0, -math.inf)])
+                    if self.meets_constraints(c.evaluation)
                 ]
             if not good:
                 solve_time = time.perf_counter() - t0
@@ -190,7 +247,7 @@ class _DriveTuning:
                 proven=True,
             )
         degree_form = self.formulation("degree")
-        by_degree = self.solve_all(degree_form, self.starts(degree_form))
+        by_degree = self.solve_all(degree_form, self.starts(degree_form)[0])
         if not by_degree:
             return _Verdict("no solve finished", proven=False)
         most_stable = max(by_degree, key=lambda c: -c.evaluation.max_real)
@@ -213,7 +270,7 @@ class _DriveTuning:
             return _Verdict(why, proven=True, compromise=self.flattest_near(most_stable, largest))
         # the scan ranks the stable points by their M: the least-M search starts there
         form = self.formulation(self.kind)
-        starts = [*form.scan_starts(4, least_M=True)[0], tuple(most_stable.ab)]
+        starts = [*(p.ab for p in form.scan_starts(4, least_M=True)[0]), tuple(most_stable.ab)]
         x, least = form.least_M(starts)
         if least <= self.M_d * (1 + FEASIBILITY_RTOL):
             return _Verdict(
