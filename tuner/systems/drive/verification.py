@@ -281,34 +281,47 @@ def drive_optimality(
     scales = gain_scales(system)
     sizes = np.array([abs(x0[0]) or scales["k"], abs(x0[1] + scales["k1"]) or scales["k1"]])
 
+    # each function of the gains builds their loop once, not at every frequency it probes
     def loop(x: np.ndarray) -> ct.StateSpace:
         return drive_loop(system, float(x[0]), float(x[1]))
 
+    def poles_of(here: ct.StateSpace) -> np.ndarray:
+        return np.linalg.eigvals(np.asarray(here.A, dtype=float))
+
     def poles_at(x: np.ndarray) -> np.ndarray:
-        return np.linalg.eigvals(np.asarray(loop(x).A, dtype=float))
+        return poles_of(loop(x))
 
     def program(x: np.ndarray) -> Callable[[float], float]:
         here = loop(x)
         return lambda w: float(np.abs(_program_response(here, np.array([w]))[0]))
 
-    def error(x: np.ndarray, w: np.ndarray) -> np.ndarray:
-        h = frequency_response(loop(x), 1j * w)
-        return np.asarray(np.abs(h[:, 2, 0] + 1j * w * h[:, 2, 1]))
+    def error(x: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+        here = loop(x)
 
-    def efficiency(x: np.ndarray, w: np.ndarray) -> np.ndarray:
-        return np.asarray(error(x, w) / error(np.zeros(2), w))
+        def at(w: np.ndarray) -> np.ndarray:
+            h = frequency_response(here, 1j * w)
+            return np.asarray(np.abs(h[:, 2, 0] + 1j * w * h[:, 2, 1]))
+
+        return at
+
+    open_loop_error = error(np.zeros(2))
+
+    def efficiency(x: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+        closed = error(x)
+        return lambda w: np.asarray(closed(w) / open_loop_error(w))
 
     band = claims.band or (claims.omega or 1.0, claims.omega or 1.0)
     band_grid = np.geomspace(band[0], band[1], 400 if band[1] > band[0] else 1)
 
     def band_peaks(x: np.ndarray) -> list[tuple[float, float]]:
-        return refined_peaks(lambda w: efficiency(x, w), band_grid, 1.0 / (1.0 - PIECE_RTOL))
+        return refined_peaks(efficiency(x), band_grid, 1.0 / (1.0 - PIECE_RTOL))
 
     def objective(x: np.ndarray) -> float:
-        return band_peaks(x)[0][0] if claims.band else float(efficiency(x, band_grid)[0])
+        return band_peaks(x)[0][0] if claims.band else float(efficiency(x)(band_grid)[0])
 
     def piece(x: np.ndarray, where: float) -> float:
-        return local_max(lambda w: float(efficiency(x, np.array([w]))[0]), where, band[0], band[1])
+        ke = efficiency(x)
+        return local_max(lambda w: float(ke(np.array([w]))[0]), where, band[0], band[1])
 
     objective_pieces = tuple(
         functools.partial(piece, where=w)
@@ -316,7 +329,8 @@ def drive_optimality(
     )
 
     def peak(x: np.ndarray) -> float:
-        return measured_peak(lambda w: _program_response(loop(x), w), poles_at(x))[0]
+        here = loop(x)
+        return measured_peak(lambda w: _program_response(here, w), poles_of(here))[0]
 
     # a probe point may use no more of M_d than the gains do
     M_limit = max(claims.M_d, peak(x0)) * (1 + 1e-12)
