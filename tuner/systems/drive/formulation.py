@@ -234,9 +234,7 @@ class DriveFormulation:
                 chosen.append(int(i))
             if len(chosen) == n:
                 break
-        points = [
-            ScanPoint((float(A[i]), float(B[i])), math.log(key[i]), bool(stable[i])) for i in chosen
-        ]
+        points = [ScanPoint((float(A[i]), float(B[i])), math.log(key[i])) for i in chosen]
         return points, int(np.count_nonzero(ok))
 
     def rating(self, a: float, b: float) -> float:
@@ -336,7 +334,6 @@ class DriveFormulation:
 class ScanPoint:
     ab: tuple[float, float]  # (tau*alpha, beta)
     value: float  # the log of the scan's objective where the point passes its test, else inf
-    stable: bool  # every pole passes (M may be over its limit)
 
 
 TINY = 1e-30  # stands for 0 in the logarithm of tau*alpha or 1 + beta

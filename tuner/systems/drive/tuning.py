@@ -57,8 +57,9 @@ AGREE_RTOL = 1e-5  # starts whose objectives differ less than this agree
 SCAN_GAP = math.log(2.0)
 
 # Grid points of the scan (of 1600) that must pass its test for the starts to stop early:
-# on a smaller feasible set a start from an unstable point can find the better part that
-# the grid stepped over (a drive of bench.drive_optimality --bounds with one passing point)
+# on a smaller feasible set a start from a point that fails it can find the better part
+# that the grid stepped over (test_tune.py's case 2 and a drive of bench.drive_optimality
+# --bounds, each with one passing point)
 WIDE = 10
 
 
@@ -66,7 +67,6 @@ WIDE = 10
 class _Start:
     x: np.ndarray  # the NLP point
     value: float  # its log objective where it passes the scan's test, else inf
-    stable: bool = True  # every pole passes the scan's test (M may be over)
 
 
 @dataclass
@@ -126,19 +126,15 @@ class _DriveTuning:
     ) -> list[_Candidate]:
         """Local solves from the starts in turn.
 
-        ``adaptive``: once a start has ended at a point that meets every constraint, of the
-        points that pass the scan's test only those it rates nearly as good (within
-        ``SCAN_GAP``) are solved, since one may lie in a better basin; the stable points
-        whose M is over are all solved (next to them may lie a sliver of the feasible set
-        that the grid stepped over), the unstable ones not.
+        ``adaptive``: once a start has ended at a point that meets every constraint, only
+        the points that pass the scan's test and that it rates nearly as good (within
+        ``SCAN_GAP``) are solved, since one may lie in a better basin.
         """
         out: list[_Candidate] = []
         best = math.inf
         for start in starts:
-            if adaptive and math.isfinite(best):
-                competitive = start.value < best + SCAN_GAP
-                if not (competitive or (start.stable and start.value == math.inf)):
-                    continue
+            if adaptive and math.isfinite(best) and start.value >= best + SCAN_GAP:
+                break
             candidate = self.solve_one(form, start.x)
             if candidate is None:
                 return out
@@ -186,11 +182,11 @@ class _DriveTuning:
         n = self.request.options.starts
         scan, passing = form.scan_starts(n)
         triple = triple_pole_start(self.sc, self.lo, self.hi)
-        points = [_Start(form.initial_x(*p.ab), p.value, p.stable) for p in scan]
+        points = [_Start(form.initial_x(*p.ab), p.value) for p in scan]
         value = form.rating(*triple)
         if math.isfinite(value) or not any(math.isfinite(p.value) for p in scan):
             x = form.initial_x(*triple)
-            points = [_Start(x, value, math.isfinite(value)), *points[: n - 1]]
+            points = [_Start(x, value), *points[: n - 1]]
         points.sort(key=lambda p: p.value)  # stable: with no value, the triple-pole first
         given = self.request.options.start
         if given is not None:
