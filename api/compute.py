@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import asyncio
 import multiprocessing as mp
+import os
 import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -24,6 +26,21 @@ R = TypeVar("R")
 
 class WorkerCrashedError(RuntimeError):
     """The process computing a request died (the pool is started again)."""
+
+
+PARENT_CHECK = 1.0  # s between a worker's looks at its server
+
+
+def _exit_with_parent(parent: int) -> None:
+    """A worker whose server is gone (a kill -9 leaves no one to shut the pool down) exits
+    instead of waiting on its queue forever."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_CHECK)
+        os._exit(0)
+
+    threading.Thread(target=watch, name="tuner-parent-watch", daemon=True).start()
 
 
 def _warm() -> None:
@@ -51,7 +68,12 @@ class Compute:
     def _executor(self) -> ProcessPoolExecutor:
         with self._lock:
             if self._pool is None:
-                self._pool = ProcessPoolExecutor(self.processes, mp_context=mp.get_context("spawn"))
+                self._pool = ProcessPoolExecutor(
+                    self.processes,
+                    mp_context=mp.get_context("spawn"),
+                    initializer=_exit_with_parent,
+                    initargs=(os.getpid(),),
+                )
             return self._pool
 
     def _restart(self, broken: ProcessPoolExecutor) -> None:

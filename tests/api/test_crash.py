@@ -97,3 +97,20 @@ def test_repeated_kills_lose_and_double_nothing(tmp_path: Path) -> None:
         else:  # an item that happened to be running at MAX_ATTEMPTS kills
             assert item["state"] == "failed"
             assert f"stopped its worker {MAX_ATTEMPTS} times" in item["error"]
+
+
+def test_a_killed_servers_processes_do_not_outlive_it(tmp_path: Path) -> None:
+    """Its batch workers and the synchronous requests' workers exit on their own."""
+    server = Server(tmp_path)
+    server.start()
+    assert server.process is not None
+    spawned = children(server.process.pid)
+    assert len(spawned) >= 3, spawned  # two batch workers and the synchronous ones
+    server.kill()
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline and any(Path(f"/proc/{p}").exists() for p in spawned):
+        time.sleep(0.2)
+    left = [p for p in spawned if Path(f"/proc/{p}").exists()]
+    for p in left:  # not to leave them to the next test
+        os.kill(p, signal.SIGKILL)
+    assert not left, left
