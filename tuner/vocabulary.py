@@ -274,7 +274,14 @@ class StepErrorObjective(Aggregated):
 class Options(Request):
     """How to solve."""
 
-    starts: int = Field(6, ge=1, le=16, description="multi-start points (deterministic)")
+    starts: int = Field(
+        6,
+        ge=1,
+        le=16,
+        description="multi-start points (deterministic); given, every one is solved; by "
+        "default a family may stop early where its scan shows the rest cannot win (the drive "
+        "on a wide feasible set)",
+    )
     max_wall_time: Positive = Field(
         10.0,
         le=60.0,
