@@ -14,27 +14,15 @@ from typing import Any
 from hypothesis import HealthCheck, Phase, given, note, settings
 from hypothesis import strategies as st
 
+from tests.api.test_robustness import tracking_like
 from tests.independent import tracking_brute_force
 from tuner.models import TuneRequest
 from tuner.systems.tracking.models import DigitalTrackingSystem
 from tuner.systems.tracking.tuning import default_horizon
 from tuner.tuning import tune
 
+systems = tracking_like  # the robustness test's ranges
 
-def log_uniform(lo: float, hi: float) -> st.SearchStrategy[float]:
-    return st.floats(math.log10(lo), math.log10(hi)).map(lambda e: 10.0**e)
-
-
-systems = st.fixed_dictionaries(
-    {
-        "type": st.just("digital_tracking"),
-        "T": log_uniform(1e-4, 1.0),
-        "l": st.sampled_from([0, 1, 7, 60, 300, 1000]),
-        "T1": st.one_of(st.just(0.0), log_uniform(1e-3, 10.0)),  # stiff to slow lags
-        "T2": st.one_of(st.just(0.0), log_uniform(1e-4, 1.0)),
-        "feedforward": st.sampled_from(["none", "velocity", "acceleration", "optimised"]),
-    }
-)
 # (reference, measure): the largest error of a step is the step itself (a 422)
 objectives = st.sampled_from(
     [
