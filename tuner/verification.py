@@ -32,6 +32,7 @@ __all__ = [
     "SERIES_POINTS",
     "SIMULATION_RTOL",
     "STEP_POINTS",
+    "Realisation",
     "degree_check",
     "followed",
     "frequency_grid",
@@ -85,13 +86,18 @@ def matrices(loop: ct.StateSpace) -> tuple[np.ndarray, np.ndarray, np.ndarray, n
     return A, B / common, C * common, D
 
 
-def frequency_response(loop: ct.StateSpace, s: np.ndarray) -> np.ndarray:
+Realisation = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]  # (A, B, C, D)
+
+
+def frequency_response(loop: ct.StateSpace | Realisation, s: np.ndarray) -> np.ndarray:
     """H(s) = C (sI - A)^-1 B + D at every s at once, shape (len(s), outputs, inputs).
 
     python-control evaluates a state-space system point by point; one batched solve is
-    ~50 times faster on a dense grid and gives the same numbers.
+    ~50 times faster on a dense grid and gives the same numbers. A search that asks for one
+    frequency at a time passes the loop's :func:`matrices` once made (balancing the loop
+    again at every frequency was a third of the drive's optimality check).
     """
-    A, B, C, D = matrices(loop)
+    A, B, C, D = loop if isinstance(loop, tuple) else matrices(loop)
     s = np.atleast_1d(s)
     pencil = s[:, None, None] * np.eye(len(A)) - A
     return np.asarray(C @ np.linalg.solve(pencil, np.broadcast_to(B, (len(s), *B.shape))) + D)

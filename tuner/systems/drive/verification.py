@@ -25,6 +25,7 @@ from tuner.verification import (
     PIECE_RTOL,
     SERIES_POINTS,
     STEP_POINTS,
+    Realisation,
     degree_check,
     frequency_grid,
     frequency_response,
@@ -125,7 +126,7 @@ def drive_loop(system: DriveSystem, k: float, k1: float) -> ct.StateSpace:
     return ct.ss(A + B_e @ G @ C_psi, B[:, :2] + B_e @ G @ D_psi, C[:3], D[:3, :2])
 
 
-def _program_response(loop: ct.StateSpace, w: np.ndarray) -> np.ndarray:
+def _program_response(loop: ct.StateSpace | Realisation, w: np.ndarray) -> np.ndarray:
     """q/q_P at s = jw: the program enters as q_P and as its derivative q_P' = s*q_P."""
     h = frequency_response(loop, 1j * w)
     return np.asarray(h[:, 0, 0] + 1j * w * h[:, 0, 1])
@@ -210,8 +211,9 @@ def verify_drive(
     poles = np.asarray(ct.poles(loop))
     degree = float(-np.max(poles.real))
     stable = degree > 0
+    realised = matrices(loop)
     m_check, M, w_M = peak_check(
-        lambda w: _program_response(loop, w), poles, claims.M, claims.M_d, "|q/q_P|"
+        lambda w: _program_response(realised, w), poles, claims.M, claims.M_d, "|q/q_P|"
     )
     checks = [
         degree_check(poles, claims.stability_degree, claims.eta, 1.0 / system.tau),
@@ -244,7 +246,7 @@ def verify_drive(
     if stable:
         step, series["step"] = _step(loop, degree, options.settling_band, system.tau)
         if options.series:
-            series["frequency"] = frequency_series(lambda w: _program_response(loop, w), poles)
+            series["frequency"] = frequency_series(lambda w: _program_response(realised, w), poles)
     optimality = None
     if stable and claims.optimal_within is not None:
         check, optimality = drive_optimality(system, gains, claims)
@@ -292,11 +294,11 @@ def drive_optimality(
         return poles_of(loop(x))
 
     def program(x: np.ndarray) -> Callable[[float], float]:
-        here = loop(x)
+        here = matrices(loop(x))
         return lambda w: float(np.abs(_program_response(here, np.array([w]))[0]))
 
     def error(x: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
-        here = loop(x)
+        here = matrices(loop(x))
 
         def at(w: np.ndarray) -> np.ndarray:
             h = frequency_response(here, 1j * w)
@@ -330,7 +332,8 @@ def drive_optimality(
 
     def peak(x: np.ndarray) -> float:
         here = loop(x)
-        return measured_peak(lambda w: _program_response(here, w), poles_of(here))[0]
+        realised = matrices(here)
+        return measured_peak(lambda w: _program_response(realised, w), poles_of(here))[0]
 
     # a probe point may use no more of M_d than the gains do
     M_limit = max(claims.M_d, peak(x0)) * (1 + 1e-12)
@@ -340,7 +343,9 @@ def drive_optimality(
 
     poles = poles_at(x0)
     peaks = refined_peaks(
-        lambda w: _program_response(loop(x0), w), frequency_grid(poles, GRID_POINTS), 1.05
+        functools.partial(_program_response, matrices(loop(x0))),
+        frequency_grid(poles, GRID_POINTS),
+        1.05,
     )
     constraints = [
         *pole_pieces(poles_at, poles, eta, 2 * claims.margin + 1e-4 * eta, 1.0 / system.tau),
