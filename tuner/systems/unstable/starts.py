@@ -40,8 +40,10 @@ def stable_starts(obj: Object, loops: int, limits: Limits) -> dict[str, dict[str
         w = spread * (8.0 * DAMPING * k_p2) ** (1.0 / 3.0) + math.sqrt(abs(s.a2)) + max(s.a1, 0)
         sigma = (k_p2 - 1.0) / w**2
         c2, c1 = sigma + 2 * DAMPING * w, w**2 + 2 * DAMPING * w * sigma
+        if c2 <= s.a1:  # k_p1 = (c2 - a1)/T_nd would not be positive
+            continue
         for T in np.roots([k_p2, -(c1 - s.a2), c2 - s.a1]):
-            if abs(T.imag) > 0 or T.real <= 0 or c2 <= s.a1:
+            if abs(T.imag) > 0 or T.real <= 0:
                 continue
             gains = _gains(obj, (c2 - s.a1) / float(T.real), k_p2, float(T.real), limits)
             if loops == 3:
