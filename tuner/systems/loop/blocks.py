@@ -166,7 +166,7 @@ class _Sampled:
 
     @staticmethod
     def of(block: tuple[np.ndarray, ...], h: float) -> _Sampled:
-        """The block's python-control realisation (``Blocks.realisation``) sampled: the
+        """The block's python-control realisation (``Blocks.realisations``) sampled: the
         exponential of [A·h, B·h; 0, 0] (python-control's and SciPy's zero-order hold,
         without their systems built anew for each step)."""
         A, B, C, D = block
