@@ -16,6 +16,7 @@ from collections.abc import Callable
 
 import control as ct
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.linalg import matrix_balance
 from scipy.optimize import minimize_scalar
 
@@ -66,16 +67,24 @@ SERIES_POINTS = 400
 STEP_POINTS = 4001
 
 
-def matrices(loop: ct.StateSpace) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(A, B, C, D) of a state-space model as float arrays, in a diagonally balanced
-    realisation: a loop assembled in seconds mixes entries of 1 (q' = q̇, or the object's
-    phase variables x, x', x'') with rates up to 1/unit^3, and unbalanced those sizes, not
-    the dynamics, would decide the rounding of its solves and matrix exponentials.
+Realisation = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]  # (A, B, C, D)
+
+
+def matrices(loop: ct.StateSpace) -> Realisation:
+    """(A, B, C, D) of a state-space model as float arrays, :func:`balanced`."""
+    return balanced(loop.A, loop.B, loop.C, loop.D)
+
+
+def balanced(A: ArrayLike, B: ArrayLike, C: ArrayLike, D: ArrayLike) -> Realisation:
+    """(A, B, C, D) as float arrays in a diagonally balanced realisation: a loop assembled
+    in seconds mixes entries of 1 (q' = q̇, or the object's phase variables x, x', x'')
+    with rates up to 1/unit^3, and unbalanced those sizes, not the dynamics, would decide
+    the rounding of its solves and matrix exponentials.
 
     Balancing fixes the states' sizes up to a common factor; that one makes B and C equally
     large (B of 1e47 beside C of 1e-35 would overflow python-control's exponential of
     [A*dt, B*dt; 0, I])."""
-    A, B, C, D = (np.asarray(m, dtype=float) for m in (loop.A, loop.B, loop.C, loop.D))
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (A, B, C, D))
     if not len(A):
         return A, B, C, D
     with np.errstate(invalid="ignore"):  # scipy casts scalings past 2^63 to int, unused
@@ -84,9 +93,6 @@ def matrices(loop: ct.StateSpace) -> tuple[np.ndarray, np.ndarray, np.ndarray, n
     b, c = float(np.max(np.abs(B))), float(np.max(np.abs(C)))
     common = 2.0 ** round(0.5 * math.log2(b / c)) if b > 0 and c > 0 else 1.0
     return A, B / common, C * common, D
-
-
-Realisation = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]  # (A, B, C, D)
 
 
 def frequency_response(loop: ct.StateSpace | Realisation, s: np.ndarray) -> np.ndarray:

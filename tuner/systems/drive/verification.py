@@ -26,6 +26,7 @@ from tuner.verification import (
     SERIES_POINTS,
     STEP_POINTS,
     Realisation,
+    balanced,
     degree_check,
     frequency_grid,
     frequency_response,
@@ -115,7 +116,13 @@ def _drive_opened(system: DriveSystem) -> tuple[np.ndarray, ...]:
 
 def drive_loop(system: DriveSystem, k: float, k1: float) -> ct.StateSpace:
     """The closed loop from the program (q_P, q_P') to (q, q', psi), block by block: the
-    blocks of :func:`_drive_opened` closed by the PD regulator e = -k*psi - k1*psi'.
+    blocks of :func:`_drive_opened` closed by the PD regulator e = -k*psi - k1*psi'."""
+    return ct.ss(*_closed(system, k, k1))
+
+
+def _closed(system: DriveSystem, k: float, k1: float) -> Realisation:
+    """(A, B, C, D) of :func:`drive_loop`, for the optimality check's many probe points
+    (a python-control model of each cost a sixth of the check).
 
     psi and psi' come from states (no feedthrough from e), so closing the loop is
     A + B_e G C_psi with G = [-k, -k1].
@@ -123,7 +130,7 @@ def drive_loop(system: DriveSystem, k: float, k1: float) -> ct.StateSpace:
     A, B, C, D = _drive_opened(system)
     G = np.array([[-k, -k1]])
     B_e, C_psi, D_psi = B[:, 2:], C[2:], D[2:, :2]
-    return ct.ss(A + B_e @ G @ C_psi, B[:, :2] + B_e @ G @ D_psi, C[:3], D[:3, :2])
+    return A + B_e @ G @ C_psi, B[:, :2] + B_e @ G @ D_psi, C[:3], D[:3, :2]
 
 
 def _program_response(loop: ct.StateSpace | Realisation, w: np.ndarray) -> np.ndarray:
@@ -284,21 +291,18 @@ def drive_optimality(
     sizes = np.array([abs(x0[0]) or scales["k"], abs(x0[1] + scales["k1"]) or scales["k1"]])
 
     # each function of the gains builds their loop once, not at every frequency it probes
-    def loop(x: np.ndarray) -> ct.StateSpace:
-        return drive_loop(system, float(x[0]), float(x[1]))
-
-    def poles_of(here: ct.StateSpace) -> np.ndarray:
-        return np.linalg.eigvals(np.asarray(here.A, dtype=float))
+    def loop(x: np.ndarray) -> Realisation:
+        return _closed(system, float(x[0]), float(x[1]))
 
     def poles_at(x: np.ndarray) -> np.ndarray:
-        return poles_of(loop(x))
+        return np.linalg.eigvals(loop(x)[0])
 
     def program(x: np.ndarray) -> Callable[[float], float]:
-        here = matrices(loop(x))
+        here = balanced(*loop(x))
         return lambda w: float(np.abs(_program_response(here, np.array([w]))[0]))
 
     def error(x: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
-        here = matrices(loop(x))
+        here = balanced(*loop(x))
 
         def at(w: np.ndarray) -> np.ndarray:
             h = frequency_response(here, 1j * w)
@@ -332,8 +336,10 @@ def drive_optimality(
 
     def peak(x: np.ndarray) -> float:
         here = loop(x)
-        realised = matrices(here)
-        return measured_peak(lambda w: _program_response(realised, w), poles_of(here))[0]
+        realised = balanced(*here)
+        return measured_peak(lambda w: _program_response(realised, w), np.linalg.eigvals(here[0]))[
+            0
+        ]
 
     # a probe point may use no more of M_d than the gains do
     M_limit = max(claims.M_d, peak(x0)) * (1 + 1e-12)
@@ -343,7 +349,7 @@ def drive_optimality(
 
     poles = poles_at(x0)
     peaks = refined_peaks(
-        functools.partial(_program_response, matrices(loop(x0))),
+        functools.partial(_program_response, balanced(*loop(x0))),
         frequency_grid(poles, GRID_POINTS),
         1.05,
     )
