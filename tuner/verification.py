@@ -106,7 +106,7 @@ def frequency_response(loop: ct.StateSpace | Realisation, s: np.ndarray) -> np.n
     A, B, C, D = loop if isinstance(loop, tuple) else matrices(loop)
     s = np.atleast_1d(s)
     pencil = s[:, None, None] * np.eye(len(A)) - A
-    return np.asarray(C @ np.linalg.solve(pencil, np.broadcast_to(B, (len(s), *B.shape))) + D)
+    return np.asarray(C @ np.linalg.solve(pencil, B[None]) + D)
 
 
 def powers_applied(phi: np.ndarray, x0: np.ndarray, n: int) -> np.ndarray:
