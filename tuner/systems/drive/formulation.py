@@ -56,8 +56,10 @@ class DriveFormulation:
         hi: tuple[float, float],
         omega: tuple[float, float] = (1.0, 1.0),
         margin: float | None = None,
+        max_iter: int | None = None,
     ) -> None:
         self.sc, self.kind = sc, kind
+        self.max_iter = max_iter  # IPOPT's iterations per solve, when capped
         self.eta_required = eta * sc.tau
         self.margin = stability_margins(eta * sc.tau)[0] if margin is None else margin
         self.eta = eta * sc.tau + self.margin
@@ -67,6 +69,13 @@ class DriveFormulation:
         self.hi = np.array(hi, dtype=float)
 
     def with_margin(self, margin: float) -> DriveFormulation:
+        return self._with(margin, self.max_iter)
+
+    def capped(self, max_iter: int) -> DriveFormulation:
+        """The same NLP whose solves give up after ``max_iter`` IPOPT iterations."""
+        return self._with(self.margin, max_iter)
+
+    def _with(self, margin: float, max_iter: int | None) -> DriveFormulation:
         return DriveFormulation(
             self.sc,
             self.kind,
@@ -76,6 +85,7 @@ class DriveFormulation:
             tuple(self.hi),
             (self.w_lo / self.sc.tau, self.w_hi / self.sc.tau),
             margin,
+            max_iter,
         )
 
     @property
@@ -83,7 +93,7 @@ class DriveFormulation:
         return self.kind != "efficiency"
 
     def key(self, sizes: tuple[int, ...]) -> Hashable:
-        return ("drive", self.kind, self.sc.pi > 0, sizes)
+        return ("drive", self.kind, self.sc.pi > 0, sizes, self.max_iter)
 
     @property
     def n_base(self) -> int:
@@ -122,7 +132,8 @@ class DriveFormulation:
             f = -x[2]
         else:
             f = x[2]
-        return NlpSpec(x, p, f, ca.vertcat(*g), np.array(lbg), np.array(ubg))
+        options = {} if self.max_iter is None else {"ipopt.max_iter": self.max_iter}
+        return NlpSpec(x, p, f, ca.vertcat(*g), np.array(lbg), np.array(ubg), options)
 
     def params(self, sets: tuple[list[float], ...]) -> np.ndarray:
         w_m, w_e, _ = sets

@@ -62,6 +62,12 @@ SCAN_GAP = math.log(2.0)
 # --bounds, each with one passing point)
 WIDE = 10
 
+# IPOPT iterations a solve for a start that fails the scan's test on a thin feasible set,
+# once another start has ended admissible. On 120 random drives (bench.drive_optimality's
+# ranges, default and random boxes) such starts never ended more than 1e-7 better, those
+# that did took 25-140 iterations, and those heading for infeasibility up to 400
+CAPPED_ITERATIONS = 40
+
 
 @dataclass(frozen=True)
 class _Start:
@@ -122,20 +128,27 @@ class _DriveTuning:
         )
 
     def solve_all(
-        self, form: DriveFormulation, starts: list[_Start], adaptive: bool = False
+        self,
+        form: DriveFormulation,
+        starts: list[_Start],
+        adaptive: bool = False,
+        capped: bool = False,
     ) -> list[_Candidate]:
         """Local solves from the starts in turn.
 
-        ``adaptive``: once a start has ended at a point that meets every constraint, only
-        the points that pass the scan's test and that it rates nearly as good (within
-        ``SCAN_GAP``) are solved, since one may lie in a better basin.
+        Once a start has ended at a point that meets every constraint: with ``adaptive``,
+        only the points that pass the scan's test and that it rates nearly as good (within
+        ``SCAN_GAP``) are solved, since one may lie in a better basin; with ``capped``, the
+        points that fail the scan's test are solved with at most ``CAPPED_ITERATIONS``
+        IPOPT iterations a solve.
         """
         out: list[_Candidate] = []
         best = math.inf
         for start in starts:
             if adaptive and math.isfinite(best) and start.value >= best + SCAN_GAP:
                 break
-            candidate = self.solve_one(form, start.x)
+            cap = capped and math.isfinite(best) and not math.isfinite(start.value)
+            candidate = self.solve_one(form.capped(CAPPED_ITERATIONS) if cap else form, start.x)
             if candidate is None:
                 return out
             out.append(candidate)
@@ -208,9 +221,10 @@ class _DriveTuning:
         if not hopeless:
             starts, wide = self.starts(form)
             # unless the request asks for a number of starts, on a wide feasible set they
-            # stop once the scan rates the rest clearly worse than an admissible end
-            adaptive = wide and "starts" not in self.request.options.model_fields_set
-            candidates = self.solve_all(form, starts, adaptive)
+            # stop once the scan rates the rest clearly worse than an admissible end, and on
+            # a thin one those that fail the scan's test are cut short after an admissible end
+            chosen = "starts" in self.request.options.model_fields_set
+            candidates = self.solve_all(form, starts, wide and not chosen, not wide and not chosen)
         good = [c for c in candidates if self.meets_constraints(c.evaluation)]
         if not good:
             verdict = self.diagnose()
