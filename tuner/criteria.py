@@ -117,17 +117,60 @@ def eval_jw(p: Sequence[Any], w: Any) -> tuple[Any, Any]:
     return re, im
 
 
+# Polynomials in x = w^2 below are in ascending powers, multiplied and differentiated with
+# plain numpy: numpy.polynomial's checks of its arguments were most of the exact peak search,
+# which the exchange and the drive's diagnosis run thousands of times (same bits)
+
+
+def _trimmed(c: np.ndarray) -> np.ndarray:
+    """Without its high-order zeros (at least one coefficient), as numpy.polynomial keeps
+    its operands: the lengths decide the order of np.convolve's sums, so its bits."""
+    n = len(c)
+    while n > 1 and c[n - 1] == 0:
+        n -= 1
+    return c[:n]
+
+
+def _product(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return _trimmed(np.convolve(_trimmed(a), _trimmed(b)))
+
+
+def _sum(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    a, b = _trimmed(a), _trimmed(b)
+    out = np.zeros(max(len(a), len(b)))
+    out[: len(a)] += a
+    out[: len(b)] += b
+    return _trimmed(out)
+
+
+def _derivative(c: np.ndarray) -> np.ndarray:
+    return c[1:] * np.arange(1, len(c)) if len(c) > 1 else np.zeros(1)
+
+
+def _value(c: np.ndarray, x: float) -> np.float64:
+    """c(x) by Horner's rule (a numpy float: a ratio of two divides by zero as numpy does)."""
+    y = 0.0
+    for a in c[::-1]:
+        y = y * x + float(a)
+    return np.float64(y)
+
+
 def squared_magnitude(p: Numeric) -> np.ndarray:
     """|p(jw)|^2 as a polynomial in x = w^2, coefficients in ascending powers of x."""
     asc = np.asarray(p, dtype=float)[::-1]
     even = np.array([asc[k] * (-1) ** (k // 2) for k in range(0, len(asc), 2)])
     odd = np.array([asc[k] * (-1) ** (k // 2) for k in range(1, len(asc), 2)] or [0.0])
-    return np.asarray(P.polyadd(P.polymul(even, even), P.polymulx(P.polymul(odd, odd))))
+    return _sum(_product(even, even), np.concatenate([[0.0], _product(odd, odd)]))
+
+
+def _stationary(n2: np.ndarray, d2: np.ndarray) -> np.ndarray:
+    """The numerator of d/dx (n2/d2): its real roots are where n2/d2 is stationary."""
+    return _sum(_product(_derivative(n2), d2), -_product(n2, _derivative(d2)))
 
 
 def _real_roots_in(poly: np.ndarray, lo: float, hi: float, rtol: float) -> list[float]:
     """Real roots in [lo, hi] of a polynomial in ascending coefficients."""
-    trimmed = P.polytrim(poly)
+    trimmed = _trimmed(poly)
     if len(trimmed) < 2:
         return []
     roots = P.polyroots(trimmed)
@@ -157,13 +200,11 @@ def peak_gain(
     on_axis = _real_roots_in(d2, x_lo, x_hi, 1e-12)
     if on_axis:
         return math.inf, math.sqrt(max(on_axis[0], 0.0))
-    stationary = P.polysub(P.polymul(P.polyder(n2), d2), P.polymul(n2, P.polyder(d2)))
     candidates = [x_lo, *([x_hi] if math.isfinite(x_hi) else [])]
-    candidates += _real_roots_in(stationary, x_lo, x_hi, 1e-9)
-    values = [float(P.polyval(x, n2) / P.polyval(x, d2)) for x in candidates]
+    candidates += _real_roots_in(_stationary(n2, d2), x_lo, x_hi, 1e-9)
+    values = [float(_value(n2, x) / _value(d2, x)) for x in candidates]
     i = int(np.argmax(values))
     best, where = values[i], candidates[i]
-    n2, d2 = P.polytrim(n2), P.polytrim(d2)
     if not math.isfinite(x_hi) and len(n2) == len(d2) and n2[-1] / d2[-1] > best:
         best, where = float(n2[-1] / d2[-1]), math.inf  # the limit w -> inf
     return math.sqrt(best), math.sqrt(where)
@@ -173,14 +214,13 @@ def local_maxima(num: Numeric, den: Numeric) -> list[tuple[float, float]]:
     """Every interior local maximum (w, |num(jw)/den(jw)|) over w > 0, exactly located."""
     n2 = squared_magnitude(num)
     d2 = squared_magnitude(den)
-    stationary = P.polysub(P.polymul(P.polyder(n2), d2), P.polymul(n2, P.polyder(d2)))
     out = []
-    for x in _real_roots_in(stationary, 0.0, math.inf, 1e-9):
-        if x <= 0 or P.polyval(x, d2) <= 0:  # a pole on the imaginary axis is no resonance
+    for x in _real_roots_in(_stationary(n2, d2), 0.0, math.inf, 1e-9):
+        if x <= 0 or _value(d2, x) <= 0:  # a pole on the imaginary axis is no resonance
             continue
 
         def gain2(v: float) -> float:
-            return float(P.polyval(v, n2) / P.polyval(v, d2))
+            return float(_value(n2, v) / _value(d2, v))
 
         here = gain2(x)
         if here > gain2(x * (1 - 1e-5)) and here > gain2(x * (1 + 1e-5)):
