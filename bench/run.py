@@ -561,8 +561,11 @@ def concurrency(bodies: list[dict[str, Any]]) -> dict[str, Any]:
                     for body in bodies:
                         assert c.post("/v1/tune", json=body).status_code == 200
 
-            with ThreadPoolExecutor(2) as pool:  # warm: every process has built its NLPs
-                list(pool.map(client, range(2)))
+            # warm: every process has built its NLPs (which process gets a request is the
+            # pool's choice, so the problems go round three times)
+            for _ in range(3):
+                with ThreadPoolExecutor(2) as pool:
+                    list(pool.map(client, range(2)))
             for clients in (1, 2):
                 health: list[float] = []
                 done = threading.Event()
@@ -594,7 +597,7 @@ def throughput(bodies: list[dict[str, Any]], dask: bool) -> dict[str, float]:
 
     def run(app_factory: Any) -> float:
         with tempfile.TemporaryDirectory() as d, serving(app_factory(Path(d))) as url:
-            finish(url, bodies[:8])  # workers started and their solver caches warm
+            finish(url, bodies)  # workers started and their solver caches warm
             t = time.perf_counter()
             finish(url, bodies)
             return len(bodies) / (time.perf_counter() - t)
@@ -657,7 +660,7 @@ def main() -> None:
         str(l): latency([tracking(l)] * 3)["median_s"] for l in (10, 30, 100, 300)
     }
     results["http"] = http(drives[: max(8, n // 2)], workers=2)
-    results["concurrency"] = concurrency(drives[: max(8, n // 2)])
+    results["concurrency"] = concurrency(drives)
     results["throughput"] = throughput(small * (5 if args.quick else 10), dask=True)
     results["throughput_default_options"] = throughput(drives * 2, dask=False)
     OUT.write_text(json.dumps(results, indent=2) + "\n")
