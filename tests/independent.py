@@ -309,11 +309,16 @@ def unstable_object_grid(
     None) or three-loop control at every (k_nd, k_n) of the grid, from the article's W2 and
     W3 written out by hand, a state-space model and scipy's Lyapunov solver; and whether
     each point has every pole left of -degree and max |W(jw)|/|W(0)| <= M_d on a dense
-    grid. obj = (a0, a1, a2, k_oy, k_oc); T_f = 0."""
+    grid. obj = (a0, a1, a2, k_oy, k_oc); T_f = 0. Time is in the object's unit a0^(1/3),
+    where the coefficients stay near 1 (in seconds the Lyapunov solve of a stiff loop
+    could return a negative ISE)."""
     from scipy.linalg import solve_continuous_lyapunov
     from scipy.signal import tf2ss
 
     a0, a1, a2, k_oy, k_oc = obj
+    t0 = a0 ** (1.0 / 3.0)
+    a0, a1, a2, T_nd, k_dif = 1.0, a1 / t0**2, a2 / t0, T_nd / t0, k_dif / t0
+    T_u, degree = (None if T_u is None else T_u / t0), degree * t0
     ise = np.full((len(k_nds), len(k_ns)), np.inf)
     ok = np.zeros(ise.shape, dtype=bool)
     for i, k_nd in enumerate(k_nds):
@@ -330,9 +335,37 @@ def unstable_object_grid(
             e_num = np.polysub(w0 * den, num)[:-1]
             A, B, C, _ = tf2ss(e_num, w0 * den)
             P = solve_continuous_lyapunov(A, -B @ B.T)
-            ise[i, j] = float((C @ P @ C.T).item())
+            ise[i, j] = float((C @ P @ C.T).item()) * t0
             r = np.abs(roots)
             w = np.logspace(math.log10(r.min()) - 2, math.log10(r.max()) + 2, 4000)
             M = np.max(np.abs(np.polyval(num, 1j * w) / np.polyval(den, 1j * w))) / abs(w0)
             ok[i, j] = -np.max(roots.real) > degree and M <= M_d
     return ise, ok
+
+
+def unstable_object_itae(
+    obj: tuple[float, float, float, float, float], gains: dict[str, float]
+) -> float:
+    """ITAE of the normalised set-point error of the unstable object (T_f = 0), from the
+    article's W2 or W3 written out by hand and the partial fractions of E(s): e(t) is the
+    sum of r_i e^{p_i t}, and t·|e| is integrated by the trapezoidal rule on a geometric grid
+    of 4e6 points from 1e-6 of the fastest time constant to 60 of the slowest."""
+    a0, a1, a2, k_oy, k_oc = obj
+    k_nd, k_n, T_nd, k_dif = (gains[n] for n in ("k_nd", "k_n", "T_nd", "k_dif"))
+    t0 = a0 ** (1.0 / 3.0)  # in the object's time unit, where the coefficients are near 1
+    T_nd, k_dif = T_nd / t0, k_dif / t0
+    k_p1, k_p2 = k_nd * k_oy * k_dif * k_oc, k_n * k_nd * k_oy * k_oc
+    d2 = np.array([1.0, a1 / t0**2 + k_p1 * T_nd, a2 / t0 + k_p1 + k_p2 * T_nd, k_p2 - 1])
+    num = k_p2 * np.array([T_nd, 1.0])
+    T_u = gains.get("T_u")
+    den = d2 if T_u is None else np.polyadd(np.polymul(d2, [T_u / t0, 0.0]), num)
+    w0 = num[-1] / den[-1]
+    e_num, e_den = np.polysub(w0 * den, num)[:-1], w0 * den
+    p = np.roots(e_den)
+    r = np.polyval(e_num, p) / np.polyval(np.polyder(e_den), p)
+    rates = np.abs(p.real)
+    t = np.r_[0.0, np.geomspace(1e-6 / rates.max(), 60.0 / rates.min(), 4_000_000)]
+    e = np.zeros(len(t))
+    for pi, ri in zip(p, r, strict=True):
+        e += np.real(ri * np.exp(pi * t))
+    return float(np.trapezoid(t * np.abs(e), t)) * t0**2

@@ -14,7 +14,7 @@ import pytest
 from hypothesis import assume, given, settings
 from numpy.testing import assert_allclose
 
-from tests.independent import LEVITATED
+from tests.independent import LEVITATED, unstable_object_itae
 from tuner.criteria import peak_gain
 from tuner.systems.unstable.formulation import optimise, optimise_itae
 from tuner.systems.unstable.loops import (
@@ -27,7 +27,13 @@ from tuner.systems.unstable.loops import (
     t_u_boundary,
 )
 from tuner.systems.unstable.paper import PaperDesign, paper_design
-from tuner.systems.unstable.verification import UnstableClaims, unstable_loops, verify_unstable
+from tuner.systems.unstable.verification import (
+    UnstableClaims,
+    _blocks,
+    _Wiring,
+    unstable_loops,
+    verify_unstable,
+)
 
 # m = 2 kg, k_x = 2e5 N/m, L = 0.01 H, R = 2 Ohm (seeds.md): a0 = mL/(k_x R), a1 = m/k_x, a2 = -L/R
 BEARING = Object(a0=2 * 0.01 / (2e5 * 2), a1=2 / 2e5, a2=-0.01 / 2, k_oy=1 / 2e5, k_oc=1e4)
@@ -292,3 +298,46 @@ def test_control_effort_limit_holds_in_the_simulation() -> None:
     assert v.passed, v.checks
     assert v.control_peak is not None
     assert_allclose(v.control_peak, u_max, rtol=1e-3)  # active, and met
+
+
+def test_itae_of_a_near_cancelled_slow_pole_is_simulated_right() -> None:
+    """A three-loop design whose slow pole (-0.1176 1/s, beside poles near -6e4) a PD zero
+    nearly cancels: its residue of 3.5e-9 over the slow tail carries nearly all the ITAE.
+    The formulas' ITAE, the verification's simulated one and an independent integral of the
+    partial fractions agree (the simulation used to settle 4.5e-13 off x(inf), which the
+    weight t turned into +7 %)."""
+    obj = Object(6.15134379316238e-07, 0.0, 0.0, 0.001, 770.5679772421521)
+    gains = {
+        "k_nd": 29.99999999938981,
+        "k_n": 29.999999999396152,
+        "T_nd": 8.504654333470276,
+        "k_dif": 0.0003063738588821686,
+        "T_u": 2.0424899613783783e-05,
+    }
+    design = evaluate(obj, gains, with_itae=True)
+    reference = unstable_object_itae((obj.a0, obj.a1, obj.a2, obj.k_oy, obj.k_oc), gains)
+    assert design.itae == pytest.approx(reference, rel=1e-5)
+    loop = closed_loop(obj, *(gains[n] for n in ("k_nd", "k_n", "T_nd", "k_dif", "T_u")))
+    claims = UnstableClaims(
+        design.ise, design.M, design.stability_degree, loop.num[-1] / loop.den[-1], itae=design.itae
+    )
+    check = next(c for c in verify_unstable(obj, gains, claims).checks if "ITAE" in c.name)
+    assert check.passed and check.measured == pytest.approx(reference, rel=1e-4)
+
+
+@pytest.mark.parametrize("T_f", [0.0, 2e-4])
+@pytest.mark.parametrize("T_u", [None, 0.002])
+def test_the_rewired_loop_is_python_controls_interconnection(T_u: float | None, T_f: float) -> None:
+    """The optimality probe's loops, the blocks' new matrices on the wiring of one
+    interconnection, are python-control's interconnection at other gains."""
+    obj = replace(BEARING, T_f=T_f)
+    gains = {"k_nd": 32.0, "k_n": 16.0, "T_nd": 0.003, "k_dif": 0.03} | (
+        {} if T_u is None else {"T_u": T_u}
+    )
+    wiring = _Wiring.of(unstable_loops(obj, gains))
+    for factor in (0.5, 1.7):
+        other = {n: v * factor for n, v in gains.items()}
+        expected, rewired = unstable_loops(obj, other), wiring.loop(_blocks(obj, other))
+        for name in "ABCD":
+            want, got = np.asarray(getattr(expected, name)), np.asarray(getattr(rewired, name))
+            assert_allclose(got, want, rtol=1e-12, atol=1e-12 * max(np.max(np.abs(want)), 1))

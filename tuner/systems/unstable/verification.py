@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import control as ct
 import numpy as np
-from scipy.linalg import solve_continuous_lyapunov
+from scipy.linalg import block_diag, solve_continuous_lyapunov
 
 from tuner import timedomain as td
 from tuner.optimality import Problem, check_optimality
@@ -20,6 +20,7 @@ from tuner.timedomain import PIECE_STEPS, Motion, time_pieces
 from tuner.verification import (
     GRID_POINTS,
     SIMULATION_RTOL,
+    Realisation,
     degree_check,
     frequency_grid,
     frequency_response,
@@ -60,79 +61,125 @@ class UnstableClaims:
     margin: float = 0.0  # how far beyond eta the optimiser held the poles, 1/s
 
 
-def unstable_loops(obj: Object, gains: dict[str, float]) -> ct.InputOutputSystem:
-    """Fig. 1 (or Fig. 2 with T_u) interconnected from its blocks; outputs x and u (the PD
-    regulator's output), inputs x_set and, with two loops, its derivative x_set'.
+def _blocks(obj: Object, gains: dict[str, float]) -> list[Realisation]:
+    """The matrices of Fig. 1's blocks (and Fig. 2's integral regulator with T_u): the
+    object, the PD regulator and the integral regulator, as :func:`unstable_loops` names
+    and wires them.
 
     The object a0*x^(3) + a1*x'' + a2*x' - x = k_oy*u has x, x', x'' as outputs, so the PD
     regulator k_nd*(v + T_nd*v') on v = k_n*(x_set - k_oc*x) - k_dif*k_oc*x' is a static
-    block (with the filter: T_f*u' + u = k_nd*(v + T_nd*v')). With two loops the set point's
-    derivative is an input of its own, so an ideal PD needs no improper block: a step of
-    x_set comes with a unit impulse of x_set'. With three, T_u*q' = x_set - k_oc*x feeds
-    the two-loop system with q and q'.
+    block (with the filter: T_f*u' + u = k_nd*(v + T_nd*v')). With three loops,
+    T_u*q' = x_set - k_oc*x feeds the two-loop system with q and q'.
     """
     a0, a1, a2 = obj.a0, obj.a1, obj.a2
-    plant = ct.ss(
-        [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0 / a0, -a2 / a0, -a1 / a0]],
-        [[0.0], [0.0], [obj.k_oy / a0]],
+    plant = (
+        np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0 / a0, -a2 / a0, -a1 / a0]]),
+        np.array([[0.0], [0.0], [obj.k_oy / a0]]),
         np.eye(3),
         np.zeros((3, 1)),
-        inputs=["u"],
-        outputs=["x", "xd", "xdd"],
-        name="object",
     )
     k_nd, k_n, T_nd, k_dif = gains["k_nd"], gains["k_n"], gains["T_nd"], gains["k_dif"]
     # v and v' as rows over the regulator's inputs (r, rd, x, xd, xdd)
     v = np.array([k_n, 0.0, -k_n * obj.k_oc, -k_dif * obj.k_oc, 0.0])
     vd = np.array([0.0, k_n, 0.0, -k_n * obj.k_oc, -k_dif * obj.k_oc])
     row = k_nd * (v + T_nd * vd)
-    io = {"inputs": ["r", "rd", "x", "xd", "xdd"], "outputs": ["u"], "name": "pd"}
     if obj.T_f > 0:
-        pd = ct.ss([[-1.0 / obj.T_f]], [row / obj.T_f], [[1.0]], np.zeros((1, 5)), **io)
+        pd = (
+            np.array([[-1.0 / obj.T_f]]),
+            row[None, :] / obj.T_f,
+            np.ones((1, 1)),
+            np.zeros((1, 5)),
+        )
     else:
-        pd = ct.ss(np.zeros((0, 0)), np.zeros((0, 5)), np.zeros((1, 0)), [row], **io)
+        pd = (np.zeros((0, 0)), np.zeros((0, 5)), np.zeros((1, 0)), row[None, :])
     if "T_u" not in gains:
-        return ct.interconnect([plant, pd], inputs=["r", "rd"], outputs=["x", "u"])
+        return [plant, pd]
     T_u = gains["T_u"]
-    integral = ct.ss(
-        [[0.0]],
-        [[1.0 / T_u, -obj.k_oc / T_u]],
-        [[1.0], [0.0]],
-        [[0.0, 0.0], [1.0 / T_u, -obj.k_oc / T_u]],
-        inputs=["x_set", "x"],
-        outputs=["r", "rd"],
-        name="integral",
+    integral = (
+        np.zeros((1, 1)),
+        np.array([[1.0 / T_u, -obj.k_oc / T_u]]),
+        np.array([[1.0], [0.0]]),
+        np.array([[0.0, 0.0], [1.0 / T_u, -obj.k_oc / T_u]]),
     )
-    return ct.interconnect([plant, pd, integral], inputs=["x_set"], outputs=["x", "u"])
+    return [plant, pd, integral]
+
+
+_SIGNALS = (  # each block's name, inputs and outputs
+    ("object", ["u"], ["x", "xd", "xdd"]),
+    ("pd", ["r", "rd", "x", "xd", "xdd"], ["u"]),
+    ("integral", ["x_set", "x"], ["r", "rd"]),
+)
+
+
+def unstable_loops(obj: Object, gains: dict[str, float]) -> ct.LinearICSystem:
+    """Fig. 1 (or Fig. 2 with T_u) interconnected from its blocks by python-control;
+    outputs x and u (the PD regulator's output), inputs x_set and, with two loops, its
+    derivative x_set': with two loops the set point's derivative is an input of its own,
+    so an ideal PD needs no improper block (a step of x_set comes with a unit impulse of
+    x_set')."""
+    blocks = [
+        ct.ss(*m, inputs=inputs, outputs=outputs, name=name)
+        for m, (name, inputs, outputs) in zip(_blocks(obj, gains), _SIGNALS, strict=False)
+    ]
+    inputs = ["x_set"] if "T_u" in gains else ["r", "rd"]
+    return ct.interconnect(blocks, inputs=inputs, outputs=["x", "u"])
+
+
+@dataclass(frozen=True)
+class _Wiring:
+    """How python-control wired the blocks of a loop from :func:`unstable_loops`: the
+    blocks' inputs are K y + N r of their outputs y and the loop's inputs r, the loop's
+    outputs P [y; inputs]. The loop at other gains is then the same algebra on the blocks'
+    new matrices, without building the diagram again (its signals matched by name, its
+    linearisation by finite differences: ten times the time)."""
+
+    K: np.ndarray
+    N: np.ndarray
+    P: np.ndarray
+
+    @classmethod
+    def of(cls, loop: ct.LinearICSystem) -> _Wiring:
+        return cls(loop.connect_map, loop.input_map, loop.output_map)
+
+    def loop(self, blocks: list[Realisation]) -> ct.StateSpace:
+        A, B, C, D = (block_diag(*(m[i] for m in blocks)) for i in range(4))
+        n, n_y = len(A), len(C)
+        # y = C x + D u with u = K y + N r: y = (I - D K)^-1 (C x + D N r)
+        Y = np.linalg.solve(np.eye(n_y) - D @ self.K, np.hstack([C, D @ self.N]))
+        U = self.K @ Y + np.hstack([np.zeros((len(self.N), n)), self.N])
+        out = self.P @ np.vstack([Y, U])
+        return ct.ss(A + B @ U[:, :n], B @ U[:, n:], out[:, :n], out[:, n:])
 
 
 def _set_point_step(
     loop: ct.InputOutputSystem, poles: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """t, x(t) and u(t) for a unit step of x_set (None for u when it is an impulse), until
-    the slowest mode has decayed by e^-20: python-control's exact state transitions over
-    uniform pieces whose step grows as the fast modes die out. With two loops the impulse of
-    x_set' enters as the state it leaves behind.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """t, the normalised error 1 - x/x(inf), x(t) and u(t) for a unit step of x_set (None
+    for u when it is an impulse), until the slowest mode has decayed by e^-20:
+    python-control's exact state transitions over uniform pieces whose step grows as the
+    fast modes die out.
+
+    What is simulated is the state's deviation from its equilibrium (x(inf) solved from
+    A, B), a free motion that decays to 0 as the error does. A simulation of x itself
+    settles at a fixed point that the rounding of its transition matrices shifts by ~1e-13
+    of x(inf): weighted by t over a slow mode's horizon, that offset alone added 7 % to the
+    ITAE of a near-cancelled slow pole.
     """
-    # balanced (see matrices): the object's phase variables x, x', x'' span many decades,
-    # and their rounding would excite a slow mode that a zero nearly cancels
-    A, B, C, D = matrices(loop)
-    two_loops = B.shape[1] == 2
-    # x_set' is zero after its impulse, so it is no input of the simulation (its column,
-    # larger than x_set's by a time, would swamp the exponential of a slow object)
-    state = B[:, 1].copy() if two_loops else np.zeros(B.shape[0])
-    step_input = ct.ss(A, B[:, :1], C, D[:, :1])
+    motion = _set_point_motion(loop)
+    rows = [motion.error.c] + ([motion.u.c] if motion.u is not None else [])
+    free = ct.ss(motion.error.A, np.zeros((len(motion.error.A), 1)), np.vstack(rows), 0.0)
+    state = motion.error.b
     t_parts, y_parts = [], []
     for start, step in time_pieces(poles, 20.0 / float(-np.max(poles.real))):
         local = np.arange(PIECE_STEPS + 1) * step
-        U = np.ones((1, len(local)))
-        r = ct.forced_response(step_input, T=local, U=U, X0=state, return_x=True)
+        r = ct.forced_response(free, T=local, U=0.0, X0=state, return_x=True)
         t_parts.append(start + local[:-1])
-        y_parts.append(np.asarray(r.outputs)[:, :-1])
+        y_parts.append(np.asarray(r.outputs).reshape(len(rows), -1)[:, :-1])
         state = np.asarray(r.states)[:, -1]
     y = np.concatenate(y_parts, axis=1)
-    impulsive_u = two_loops and D[1, 1] != 0.0
-    return np.concatenate(t_parts), y[0], None if impulsive_u else y[1]
+    error = y[0]
+    u = motion.u_inf + y[1] if motion.u is not None else None
+    return np.concatenate(t_parts), error, motion.x_inf * (1.0 - error), u
 
 
 def verify_unstable(
@@ -169,9 +216,16 @@ def verify_unstable(
     step = None
     u_peak = None
     series: dict[str, dict[str, list[float]]] = {}
+    simulated = None
     if stable:
-        t, x, u = _set_point_step(loop, poles)
-        error = 1.0 - x / static
+        try:
+            simulated = _set_point_step(loop, poles)
+        except ArithmeticError as e:  # a fast mode rings on past any sampling
+            checks.append(
+                Check(name="simulated set-point step", passed=False, detail=f"not simulated: {e}")
+            )
+    if simulated is not None:
+        t, error, x, u = simulated
         checks.append(
             simulated_check(
                 "ISE of the normalised step error",
@@ -218,7 +272,7 @@ def verify_unstable(
             series["step"] = sampled(t, **columns)
             series["frequency"] = frequency_series(lambda w: response(w)[0], poles)
     optimality = None
-    if stable and claims.optimal_within is not None:
+    if simulated is not None and claims.optimal_within is not None:
         check, optimality = unstable_optimality(obj, gains, claims)
         checks.append(check)
     return Verification(
@@ -245,6 +299,7 @@ class _SetPointMotion:
     error: Motion
     u: Motion | None  # None: an impulse in u (ideal PD, two loops)
     u_inf: float
+    x_inf: float
 
 
 def _set_point_motion(loop: ct.StateSpace) -> _SetPointMotion:
@@ -256,7 +311,10 @@ def _set_point_motion(loop: ct.StateSpace) -> _SetPointMotion:
     impulsive = B.shape[1] == 2 and D[1, 1] != 0.0
     u_inf = float(C[1] @ x_ss + D[1, 0])
     return _SetPointMotion(
-        Motion(A, z0, -C[0] / x_inf), None if impulsive else Motion(A, z0, C[1]), u_inf
+        Motion(A, z0, -C[0] / x_inf),
+        None if impulsive else Motion(A, z0, C[1]),
+        u_inf,
+        x_inf,
     )
 
 
@@ -280,8 +338,10 @@ def unstable_optimality(
     x0 = np.array([gains[n] for n in names])
     t0 = obj.time_scale
 
+    wiring = _Wiring.of(unstable_loops(obj, gains))
+
     def loop(x: np.ndarray) -> ct.StateSpace:
-        return unstable_loops(obj, dict(zip(names, (float(v) for v in x), strict=True)))
+        return wiring.loop(_blocks(obj, dict(zip(names, (float(v) for v in x), strict=True))))
 
     def poles_at(x: np.ndarray) -> np.ndarray:
         return np.linalg.eigvals(np.asarray(loop(x).A, dtype=float))
