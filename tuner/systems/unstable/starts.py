@@ -22,47 +22,75 @@ from tuner.systems.unstable.loops import TIMED_GAINS, Limits, Object, t_u_bounda
 __all__ = ["stable_starts"]
 
 DAMPING = 0.7
-SPREADS = (2.0, 4.0, 8.0)  # w over its least reachable size (8 damping k_p2)^(1/3)
+# w over its least reachable size (8 damping k_p2)^(1/3): the first SPREADS of 2, 4, 8, ...
+# whose designs fit in the bounds
+SPREADS, MAX_SPREAD_POWER = 3, 24
+KP2_STEP, KP2_TRIES = 10.0, 16  # k_p2 - 1 tried from 0.9 of its bound down by this factor
 
 
 def stable_starts(obj: Object, loops: int, limits: Limits) -> dict[str, dict[str, float]]:
     """Gains of stable designs (for the ideal PD; with a filter they are only starts),
     named for the result's message, at k_p2 near the largest the bounds allow."""
-    s, t0 = obj.in_time_scale(), obj.time_scale
     ko = obj.k_oy * obj.k_oc
     k_p2_max = limits.hi["k_nd"] * limits.hi["k_n"] * ko
     starts: dict[str, dict[str, float]] = {}
     if k_p2_max <= 1:
         return starts
-    k_p2 = 1.0 + 0.9 * (k_p2_max - 1.0)
-    for spread in SPREADS:
-        # (and beyond the object's own coefficients, which the gains must outweigh)
-        w = spread * (8.0 * DAMPING * k_p2) ** (1.0 / 3.0) + math.sqrt(abs(s.a2)) + max(s.a1, 0)
-        sigma = (k_p2 - 1.0) / w**2
-        c2, c1 = sigma + 2 * DAMPING * w, w**2 + 2 * DAMPING * w * sigma
-        if c2 <= s.a1:  # k_p1 = (c2 - a1)/T_nd would not be positive
-            continue
-        for T in np.roots([k_p2, -(c1 - s.a2), c2 - s.a1]):
-            if abs(T.imag) > 0 or T.real <= 0:
-                continue
-            gains = _gains(obj, (c2 - s.a1) / float(T.real), k_p2, float(T.real), limits)
-            if loops == 3:
-                g = gains
-                try:  # (no real boundary: the integral loop is left at the time unit)
-                    T_u_gr = t_u_boundary(obj, g["k_nd"], g["k_n"], g["T_nd"], g["k_dif"])
-                except (ValueError, ZeroDivisionError):
-                    continue
-                gains["T_u"] = 4.0 * T_u_gr if T_u_gr > 0 else t0
-            kind = "slow" if T.real * sigma > 0.1 else "fast"
-            starts[f"a stable design with a {kind} PD zero (spread {spread:g})"] = gains
+    spreads = 0
+    for spread in 2.0 ** np.arange(1, MAX_SPREAD_POWER + 1):
+        # the largest k_p2 whose design the bounds on T_nd and k_dif admit (a k_p2 near its
+        # own bound can need a k_p1, a k_dif, far above k_dif's; a wider spread, a smaller
+        # k_p1 beside k_p2)
+        for k_p2 in 1.0 + 0.9 * (k_p2_max - 1.0) * KP2_STEP ** -np.arange(KP2_TRIES):
+            found = _designs(obj, loops, limits, float(spread), k_p2)
+            if found:
+                starts |= found
+                spreads += 1
+                break
+        if spreads == SPREADS:
+            break
     return starts
+
+
+def _designs(
+    obj: Object, loops: int, limits: Limits, spread: float, k_p2: float
+) -> dict[str, dict[str, float]]:
+    """The designs of a spread at k_p2 (one per real root T_nd) that lie in the bounds."""
+    s, t0 = obj.in_time_scale(), obj.time_scale
+    # (and beyond the object's own coefficients, which the gains must outweigh)
+    w = spread * (8.0 * DAMPING * k_p2) ** (1.0 / 3.0) + math.sqrt(abs(s.a2)) + max(s.a1, 0)
+    sigma = (k_p2 - 1.0) / w**2
+    c2, c1 = sigma + 2 * DAMPING * w, w**2 + 2 * DAMPING * w * sigma
+    designs: dict[str, dict[str, float]] = {}
+    if c2 <= s.a1:  # k_p1 = (c2 - a1)/T_nd would not be positive
+        return designs
+    for T in np.roots([k_p2, -(c1 - s.a2), c2 - s.a1]):
+        if abs(T.imag) > 0 or T.real <= 0:
+            continue
+        gains = _gains(obj, (c2 - s.a1) / float(T.real), k_p2, float(T.real), limits)
+        if loops == 3:
+            g = gains
+            try:  # (no real boundary: the integral loop is left at the time unit)
+                T_u_gr = t_u_boundary(obj, g["k_nd"], g["k_n"], g["T_nd"], g["k_dif"])
+            except (ValueError, ZeroDivisionError):
+                continue
+            gains["T_u"] = 4.0 * T_u_gr if T_u_gr > 0 else t0
+        if all(limits.lo[n] <= v <= limits.hi[n] for n, v in gains.items()):
+            kind = "slow" if T.real * sigma > 0.1 else "fast"
+            designs[f"a stable design with a {kind} PD zero (spread {spread:g})"] = gains
+    return designs
 
 
 def _gains(obj: Object, k_p1: float, k_p2: float, T: float, limits: Limits) -> dict[str, float]:
     """Physical gains for (k_p1, k_p2, T_nd) in the time scale: k_nd as near
-    sqrt(k_p2/(k_oy k_oc)) (the article's k_nd = k_n) as the bounds on k_n allow."""
+    sqrt(k_p2/(k_oy k_oc)) (the article's k_nd = k_n) as the bounds on k_n and k_dif allow."""
     t0, ko = obj.time_scale, obj.k_oy * obj.k_oc
-    lo = max(limits.lo["k_nd"], k_p2 / (ko * limits.hi["k_n"]))
+    k_dif_max = limits.hi["k_dif"] / t0
+    lo = max(
+        limits.lo["k_nd"],
+        k_p2 / (ko * limits.hi["k_n"]),
+        k_p1 / (ko * k_dif_max) if k_dif_max > 0 else math.inf,
+    )
     hi = min(
         limits.hi["k_nd"], k_p2 / (ko * limits.lo["k_n"]) if limits.lo["k_n"] > 0 else math.inf
     )
