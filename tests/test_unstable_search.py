@@ -1,68 +1,98 @@
 """The unstable object's own search over wide random objects: an "optimal" answer is
 verified and, for the ISE, no worse than a brute force over (k_nd, k_n) with the other gains
-held; an "infeasible" one names its cause.
+held; an "infeasible" one names its cause; and enough of them are answers for the test to
+have checked something.
 
 Issue 17 asks that every such tune at the default budget be "optimal" or "infeasible". It
-is not yet so ("failed" or "timeout" on some objects: no start reaching the limits, an
-optimality check missed, the ITAE descent out of time, the simulation disagreeing on the ITAE
-of a near-cancelled slow mode), and the test does not claim it: it checks the answers given."""
+is not yet so, and the test does not claim it: the three-loop ITAE descent runs out of time
+(more sign changes of e than its NLP follows, rounds of seconds each), and some objects with
+gain boxes up to 1e9 find no start (k_dif's default bound leaves k_p1 too small beside
+k_p2) or no converged solve."""
 
 from __future__ import annotations
 
+import collections
 import math
 from typing import Any
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+from hypothesis import Phase, given, settings
 from hypothesis import strategies as st
 
 import tuner
 from tests.api.test_robustness import bearing_like, gain_boxes
 from tests.independent import unstable_object_grid
 
+EXAMPLES = 10
+
 CAUSES = ("k_p2", "stability degree", "M >= 1", "|u(∞)|", "M <=")  # what an "infeasible" names
 
 
-@settings(
-    max_examples=10,
-    deadline=None,
-    derandomize=True,
-    suppress_health_check=[HealthCheck.too_slow],
-)
-@given(
-    bearing_like,
-    st.sampled_from(["ise", "itae"]),
-    st.floats(1.05, 3.0),
-    st.one_of(st.just(0.0), st.floats(-3.0, 0.0)),  # eta: 0, or 10^this / a0^(1/3)
-    gain_boxes,
-)
-def test_answers_are_verified_optima_or_named_infeasibilities(
+def _body(
     system: dict[str, Any], objective: str, M_d: float, eta_exponent: float, box: dict[str, Any]
-) -> None:
+) -> dict[str, Any]:
     t0 = system["a0"] ** (1.0 / 3.0)
     eta = 0.0 if eta_exponent == 0 else 10.0**eta_exponent / t0
-    body = {
+    return {
         "system": system,
         "objective": {"name": objective},
         "constraints": {"M_d": M_d, "eta": eta},
         "bounds": box,
         "options": {"series": False},
     }
-    try:
-        result = tuner.tune(body)
-    except ValueError as e:  # a request out of the validated ranges: its field is named
-        assert "system" in str(e) or "a1" in str(e), e
-        return
-    assert result.message
-    if result.status in ("failed", "timeout"):  # not yet never (the module's note)
-        return
-    assert result.status in ("optimal", "infeasible"), result.status
-    if result.status == "infeasible":
-        assert any(cause in result.message for cause in CAUSES), result.message
-        return
-    assert result.verification is not None and result.verification.passed, result.message
-    if objective == "ise" and result.gains is not None and result.objective is not None:
-        check_against_grid(system, result.gains, box, M_d, eta, result.objective.value)
+
+
+problems = st.builds(  # tune requests at the default time budget
+    _body,
+    bearing_like,
+    st.sampled_from(["ise", "itae"]),
+    st.floats(1.05, 3.0),
+    st.one_of(st.just(0.0), st.floats(-3.0, 0.0)),  # eta: 0, or 10^this / a0^(1/3)
+    gain_boxes,
+)
+
+
+def drawn(n: int) -> list[dict[str, Any]]:
+    """The first n problems hypothesis draws (derandomised: the same on every run)."""
+    out: list[dict[str, Any]] = []
+
+    @settings(max_examples=n, derandomize=True, database=None, phases=[Phase.generate])
+    @given(problems)
+    def collect(body: dict[str, Any]) -> None:
+        out.append(body)
+
+    collect()
+    return out
+
+
+def test_answers_are_verified_optima_or_named_infeasibilities() -> None:
+    answered: collections.Counter[tuple[str, str]] = collections.Counter()
+    for body in drawn(EXAMPLES):
+        try:
+            result = tuner.tune(body)
+        except ValueError as e:  # a request out of the validated ranges: its field is named
+            assert "system" in str(e) or "a1" in str(e), e
+            continue
+        assert result.message
+        answered[result.status, body["objective"]["name"]] += 1
+        if result.status in ("failed", "timeout"):  # not yet never (the module's note)
+            continue
+        assert result.status in ("optimal", "infeasible"), result.status
+        if result.status == "infeasible":
+            assert any(cause in result.message for cause in CAUSES), result.message
+            continue
+        assert result.verification is not None and result.verification.passed, result.message
+        value = result.objective.value if result.objective is not None else None
+        if body["objective"]["name"] == "ise" and result.gains is not None:
+            c = body["constraints"]
+            check_against_grid(
+                body["system"], result.gains, body["bounds"], c["M_d"], c["eta"], value
+            )
+    # the checks above ran on answers, not only on failures skipped: of these ten, five ISE
+    # optima (against the brute force) and three named infeasibilities (the ITAE example
+    # times out: the module's note)
+    assert answered["optimal", "ise"] >= 5, dict(answered)
+    assert answered["infeasible", "ise"] >= 3, dict(answered)
 
 
 def check_against_grid(
