@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import control as ct
 import numpy as np
-from scipy.linalg import block_diag, solve_continuous_lyapunov
+from scipy.linalg import solve_continuous_lyapunov
 
 from tuner import timedomain as td
 from tuner.optimality import Problem, check_optimality
@@ -125,6 +125,16 @@ def unstable_loops(obj: Object, gains: dict[str, float]) -> ct.LinearICSystem:
     return ct.interconnect(blocks, inputs=inputs, outputs=["x", "u"])
 
 
+def _diagonal(matrices: list[np.ndarray]) -> np.ndarray:
+    """The block-diagonal matrix of these (a tenth of scipy's block_diag's time)."""
+    out = np.zeros((sum(m.shape[0] for m in matrices), sum(m.shape[1] for m in matrices)))
+    row = column = 0
+    for m in matrices:
+        out[row : row + m.shape[0], column : column + m.shape[1]] = m
+        row, column = row + m.shape[0], column + m.shape[1]
+    return out
+
+
 @dataclass(frozen=True)
 class _Wiring:
     """How python-control wired the blocks of a loop from :func:`unstable_loops`: the
@@ -142,7 +152,7 @@ class _Wiring:
         return cls(loop.connect_map, loop.input_map, loop.output_map)
 
     def loop(self, blocks: list[Realisation]) -> ct.StateSpace:
-        A, B, C, D = (block_diag(*(m[i] for m in blocks)) for i in range(4))
+        A, B, C, D = (_diagonal([m[i] for m in blocks]) for i in range(4))
         n, n_y = len(A), len(C)
         # y = C x + D u with u = K y + N r: y = (I - D K)^-1 (C x + D N r)
         Y = np.linalg.solve(np.eye(n_y) - D @ self.K, np.hstack([C, D @ self.N]))
@@ -339,9 +349,14 @@ def unstable_optimality(
     t0 = obj.time_scale
 
     wiring = _Wiring.of(unstable_loops(obj, gains))
+    loops: dict[bytes, ct.StateSpace] = {}  # the probe asks for the loop of a point often
 
     def loop(x: np.ndarray) -> ct.StateSpace:
-        return wiring.loop(_blocks(obj, dict(zip(names, (float(v) for v in x), strict=True))))
+        key = np.asarray(x, dtype=float).tobytes()
+        if key not in loops:
+            here = dict(zip(names, (float(v) for v in x), strict=True))
+            loops[key] = wiring.loop(_blocks(obj, here))
+        return loops[key]
 
     def poles_at(x: np.ndarray) -> np.ndarray:
         return np.linalg.eigvals(np.asarray(loop(x).A, dtype=float))
