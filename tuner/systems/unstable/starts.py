@@ -24,8 +24,8 @@ __all__ = ["stable_starts"]
 DAMPING = 0.7
 # w over its least reachable size (8 damping k_p2)^(1/3): the first SPREADS of 2, 4, 8, ...
 # whose designs fit in the bounds
-SPREADS, MAX_SPREAD_POWER = 3, 24
-KP2_STEP, KP2_TRIES = 10.0, 16  # k_p2 - 1 tried from 0.9 of its bound down by this factor
+SPREADS, MAX_SPREAD_POWER = 3, 12
+KP2_STEP, KP2_TRIES = 2.0, 64  # k_p2 - 1 tried from 0.9 of its bound down by this factor
 
 
 def stable_starts(obj: Object, loops: int, limits: Limits) -> dict[str, dict[str, float]]:
@@ -42,7 +42,7 @@ def stable_starts(obj: Object, loops: int, limits: Limits) -> dict[str, dict[str
         # own bound can need a k_p1, a k_dif, far above k_dif's; a wider spread, a smaller
         # k_p1 beside k_p2)
         for k_p2 in 1.0 + 0.9 * (k_p2_max - 1.0) * KP2_STEP ** -np.arange(KP2_TRIES):
-            found = _designs(obj, loops, limits, float(spread), k_p2)
+            found = _designs(obj, loops, limits, float(spread), float(k_p2))
             if found:
                 starts |= found
                 spreads += 1
@@ -74,7 +74,9 @@ def _designs(
                 T_u_gr = t_u_boundary(obj, g["k_nd"], g["k_n"], g["T_nd"], g["k_dif"])
             except (ValueError, ZeroDivisionError):
                 continue
-            gains["T_u"] = 4.0 * T_u_gr if T_u_gr > 0 else t0
+            # (above T_u.gr it is stable: raised to its lower bound if need be)
+            T_u = 4.0 * T_u_gr if T_u_gr > 0 else t0
+            gains["T_u"] = min(max(T_u, limits.lo["T_u"]), limits.hi["T_u"])
         if all(limits.lo[n] <= v <= limits.hi[n] for n, v in gains.items()):
             kind = "slow" if T.real * sigma > 0.1 else "fast"
             designs[f"a stable design with a {kind} PD zero (spread {spread:g})"] = gains
