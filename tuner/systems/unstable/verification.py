@@ -354,7 +354,7 @@ def unstable_optimality(
     def loop(x: np.ndarray) -> ct.StateSpace:
         key = np.asarray(x, dtype=float).tobytes()
         if key not in loops:
-            here = dict(zip(names, (float(v) for v in x), strict=True))
+            here: dict[str, float] = dict(zip(names, (float(v) for v in x), strict=True))
             loops[key] = wiring.loop(_blocks(obj, here))
         return loops[key]
 
