@@ -341,3 +341,34 @@ def test_the_rewired_loop_is_python_controls_interconnection(T_u: float | None, 
         for name in "ABCD":
             want, got = np.asarray(getattr(expected, name)), np.asarray(getattr(rewired, name))
             assert_allclose(got, want, rtol=1e-12, atol=1e-12 * max(np.max(np.abs(want)), 1))
+
+
+def test_a_narrow_resonance_is_in_the_measured_peak() -> None:
+    """A three-loop design with a pole pair at 1.35e8 rad/s damped by 3.2e-3 (from a random
+    object of the search): its resonance, 0.6 % wide, fell between the verification's grid
+    points (0.7 % apart over twelve decades), which measured M = 1 against the formulas'
+    1.0148. The article's W3 written out by hand on a fine grid around the pair agrees with
+    both now."""
+    obj = Object(1e-9, 0.0, 0.0, 1.4543567061911512e-05, 10.0)
+    gains = {
+        "k_nd": 236176461.12155417,
+        "k_n": 5321.445327947481,
+        "T_nd": 0.09974676793407451,
+        "k_dif": 5.095067704478925e-07,
+        "T_u": 1.1374250954454192e-06,
+    }
+    k_nd, k_n, T_nd, k_dif, T_u = gains.values()
+    k_p1, k_p2 = k_nd * obj.k_oy * k_dif * obj.k_oc, k_n * k_nd * obj.k_oy * obj.k_oc
+    d2 = [obj.a0, obj.a1 + k_p1 * T_nd, obj.a2 + k_p1 + k_p2 * T_nd, k_p2 - 1]
+    d3 = np.polyadd(np.polymul(d2, [T_u, 0.0]), k_p2 * np.array([T_nd, 1.0]))
+    w = np.linspace(1.34e8, 1.36e8, 200_001)
+    by_hand = np.max(np.abs(np.polyval([T_nd, 1.0], 1j * w) / np.polyval(d3, 1j * w)))
+    by_hand /= 1.0 / d3[-1]
+    design = evaluate(obj, gains)
+    assert design.M == pytest.approx(by_hand, rel=1e-6)
+    loop = closed_loop(obj, k_nd, k_n, T_nd, k_dif, T_u)
+    claims = UnstableClaims(
+        design.ise, design.M, design.stability_degree, loop.num[-1] / loop.den[-1]
+    )
+    check = next(c for c in verify_unstable(obj, gains, claims).checks if c.name.startswith("osc"))
+    assert check.passed and check.measured == pytest.approx(by_hand, rel=1e-6)

@@ -151,8 +151,10 @@ def refined_peaks(
 def measured_peak(
     response: Callable[[np.ndarray], np.ndarray], poles: np.ndarray
 ) -> tuple[float, float]:
-    """M = max |H(jw)|/|H(0)|: a dense log grid around the poles, then a local refinement."""
-    w = frequency_grid(poles, GRID_POINTS)
+    """M = max |H(jw)|/|H(0)|: a dense log grid around the poles, then a local refinement.
+    The grid holds the poles' own frequencies |Im p| too: the resonance of a pair damped by
+    3e-3 is narrower than the grid's step over twelve decades."""
+    w = np.union1d(frequency_grid(poles, GRID_POINTS), np.abs(poles.imag[poles.imag > 0]))
     best, where = refined_peaks(response, w)[0]
     dc = abs(response(np.array([1e-6 * w[0]]))[0])  # 1e-9 of the slowest pole
     return best / dc, where
