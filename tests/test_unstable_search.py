@@ -5,9 +5,9 @@ have checked something.
 
 Issue 17 asks that every such tune at the default budget be "optimal" or "infeasible". It
 is not yet so, and the test does not claim it: the three-loop ITAE descent runs out of time
-(more sign changes of e than its NLP follows, rounds of seconds each), and some objects with
-gain boxes up to 1e9 find no start (k_dif's default bound leaves k_p1 too small beside
-k_p2) or no converged solve."""
+(more sign changes of e than its NLP follows, rounds of seconds each), and on some
+three-loop objects with gain boxes up to 1e9 (k_nd near 1e9 and k_n near 1, as k_dif's
+default bound demands) no local solve converges from the starts that meet the limits."""
 
 from __future__ import annotations
 
