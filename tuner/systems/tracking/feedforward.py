@@ -5,31 +5,32 @@ so the tracking error is e0 - c1*y1 - c2*y2 (y1, y2 the responses to the differe
 reference), the step response is s0 + c1*s1 + c2*s2, and Phi^k = (1 + c1*d + c2*d^2)*Phi on
 the unit circle (d = 1 - e^{-j theta}). Minimising the ISE (a quadratic) or the largest error
 (an epigraph) under a step-overshoot limit (linear rows) and M <= M_d (convex quadratic rows)
-is a convex problem in (c1, c2): IPOPT solves it exactly, with an exchange of the rows — a
-fixed number of slots holds the rows that bind, the rest are checked after each solve.
+is a convex problem in (c1, c2), solved exactly by an interior-point method (`convex`) on the
+rows an exchange has chosen: the rows that bind join, the rest are checked after each solve.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from functools import partial
 from typing import Literal
 
-import casadi as ca
 import numpy as np
 
-from tuner.solver import NlpSpec, solve
+from tuner.systems.tracking import convex
 from tuner.systems.tracking import plant as tr
 
 __all__ = ["FilterProblem", "build_problem", "optimal_filter"]
 
-SLOTS = 16  # least rows of each kind in the NLP (more when more bind)
 ADD_PER_ROUND = 4
 ROUNDS = 40
 VIOLATION_TOL = 1e-9
-NEAR_OPTIMAL = ("Solved_To_Acceptable_Level", "Search_Direction_Becomes_Too_Small")
 NEAR = 1e-2  # a row within 1 % of its limit is carried to the next K
+KINDS = ("step", "peak", "circle")
+# |scaled c1|, |scaled c2| <= BOX: the few rows of an early round may leave a largest error's
+# optimum unbounded; the unit circle's rows bound c far inside it (the article's filters are
+# (1, 0) and (1, (tau + T + q1 - r1)/T) in these units)
+BOX = 1e6
 
 
 @dataclass(frozen=True)
@@ -38,7 +39,7 @@ class FilterProblem:
     so that the article's filters are (1, 0) and (1, (tau + T + q1 - r1)/T), for the
     reference that moves by 1 in a period (a step of 1, a ramp of 1/T, a parabola of
     1/T^2): the loop is linear, so the optimal filter does not depend on the reference's
-    size, and the NLP's tolerances are then relative to it."""
+    size, and the solver's tolerances are then relative to it."""
 
     measure: Literal["ise", "max"]
     size: float  # the reference's size in those units: the errors below are per unit of it
@@ -77,7 +78,7 @@ def build_problem(
     overshoot_max: float | None,
 ) -> FilterProblem:
     # K*T is dimensionless (as are c1, c2): a scale of 1/(K*T^2) would carry a time unit
-    # into the NLP's variable, and its tolerances would then depend on T
+    # into the solver's variables, and its tolerances would then depend on T
     scale = (1.0 / (K * plant.T), 1.0 / (K * plant.T))
     t_k, t = tr.sample_times(plant, horizon)
 
@@ -116,48 +117,21 @@ def build_problem(
     )
 
 
-def _build(measure: str, slots: int) -> NlpSpec:
-    x = ca.SX.sym("x", 3)  # scaled c1, c2 and the epigraph variable of "max"
-    c = x[:2]
-    quad = ca.SX.sym("quad", 6)  # H11, H12, H22, g1, g2, constant
-    step = ca.SX.sym("step", slots, 3)  # a . c <= b
-    peak = ca.SX.sym("peak", slots, 3)  # |b - a . c| <= t
-    circle = ca.SX.sym("circle", slots, 5)  # phi2 |1 + c1 d + c2 d^2|^2 <= M_d^2 (d: re, im)
-    m_d2 = ca.SX.sym("m_d2")
-    if measure == "ise":
-        f = (
-            quad[0] * c[0] ** 2
-            + 2 * quad[1] * c[0] * c[1]
-            + quad[2] * c[1] ** 2
-            - 2 * (quad[3] * c[0] + quad[4] * c[1])
-            + quad[5]
-        ) / quad[5]
-    else:
-        f = x[2]
-    rows = []
-    for i in range(slots):
-        rows.append((step[i, 0] * c[0] + step[i, 1] * c[1] - step[i, 2], -ca.inf, 0.0))
-        residual = peak[i, 2] - peak[i, 0] * c[0] - peak[i, 1] * c[1]
-        rows += [(residual - x[2], -ca.inf, 0.0), (-residual - x[2], -ca.inf, 0.0)]
-        re = 1.0 + c[0] * circle[i, 0] + c[1] * circle[i, 2]
-        im = c[0] * circle[i, 1] + c[1] * circle[i, 3]
-        rows.append((circle[i, 4] * (re**2 + im**2) - m_d2, -ca.inf, 0.0))
-    g, lbg, ubg = zip(*rows, strict=True)
-    p = ca.vertcat(quad, ca.vec(step), ca.vec(peak), ca.vec(circle), m_d2)
-    return NlpSpec(x, p, f, ca.vertcat(*g), np.array(lbg), np.array(ubg))
-
-
 def _row_data(problem: FilterProblem) -> dict[str, np.ndarray]:
-    """Every row of each kind as NLP data (width 3 or 5): the same in every round."""
+    """Every row of each kind as the solver's data (width 3 or 5): the same in every round."""
     out = {}
     if problem.step is not None:
         s = problem.step
         out["step"] = np.column_stack([s[1], s[2], problem.step_limit - s[0]])
     if problem.measure == "max":
         out["peak"] = np.column_stack([problem.y[0], problem.y[1], problem.e0])
-    d = problem.d
-    out["circle"] = np.column_stack([d[0].real, d[0].imag, d[1].real, d[1].imag, problem.phi2])
+    out["circle"] = _circle_rows(problem)
     return out
+
+
+def _circle_rows(problem: FilterProblem) -> np.ndarray:
+    d = problem.d
+    return np.column_stack([d[0].real, d[0].imag, d[1].real, d[1].imag, problem.phi2])
 
 
 def _worst(v: np.ndarray, tol: float) -> list[int]:
@@ -185,8 +159,56 @@ def _violations(
     return out
 
 
-# rows that bind nothing: 0·c <= 1, |0 - 0·c| <= t, 0·|1 + ...|^2 <= M_d^2
-FILLERS = {"step": [0.0, 0.0, 1.0], "peak": [0.0, 0.0, 0.0], "circle": [0.0, 0.0, 0.0, 0.0, 0.0]}
+def _on_rows(
+    problem: FilterProblem,
+    data: dict[str, np.ndarray],
+    chosen: dict[str, list[int]],
+    quad: np.ndarray,
+    epigraph: bool,
+) -> np.ndarray | None:
+    """The optimum on the chosen rows — (scaled c1, c2), and t for the largest error — or
+    None when no filter meets them (proved: their least common violation is positive)."""
+    n = 3 if epigraph else 2
+    if epigraph:
+        P, q = np.zeros((3, 3)), np.array([0.0, 0.0, 1.0])
+    else:  # the ISE per unit of the unfiltered one's
+        P = 2.0 / quad[5] * np.array([[quad[0], quad[1]], [quad[1], quad[2]]])
+        q = -2.0 / quad[5] * quad[3:5]
+    box = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    step = data["step"][chosen["step"]] if chosen["step"] else np.zeros((0, 3))
+    peak = data["peak"][chosen["peak"]] if chosen["peak"] else np.zeros((0, 3))
+    ones = np.ones((len(peak), 1))
+    G = np.vstack(  # the box, the steps' a.c <= b and |e0 - y.c| <= t
+        [_padded(box, n), _padded(step[:, :2], n)]
+        + ([np.c_[-peak[:, :2], -ones], np.c_[peak[:, :2], -ones]] if epigraph else [])
+    )
+    h = np.r_[np.full(4, BOX), step[:, 2], -peak[:, 2], peak[:, 2]]
+    circle = data["circle"][chosen["circle"]]
+    A = np.stack([circle[:, [0, 2]], circle[:, [1, 3]]], axis=1)  # (re, im) x (c1, c2)
+    ellipses = (A, circle[:, 4], problem.M_d**2)
+    x = convex.solve(P, q, G, h, *ellipses)
+    if x is not None:
+        return x
+    # the least common violation tau of the step and circle rows (the largest error's rows
+    # hold for some t whatever c): tau > 0 proves them inconsistent, else solve from there
+    least = convex.solve(
+        np.zeros((3, 3)),
+        np.array([0.0, 0.0, 1.0]),
+        np.vstack([_padded(box, 3), np.c_[step[:, :2], -np.ones(len(step))], [0.0, 0.0, -1.0]]),
+        np.r_[np.full(4, BOX), step[:, 2], 1.0],  # tau >= -1: bounded below
+        *ellipses,
+        L=np.tile([0.0, 0.0, -1.0], (len(circle), 1)),
+    )
+    if least is None or least[2] > VIOLATION_TOL:
+        return None
+    c = least[:2]
+    start = np.r_[c, np.max(np.abs(peak[:, 2] - peak[:, :2] @ c), initial=0.0)][:n]
+    return convex.solve(P, q, G, h, *ellipses, x0=start)
+
+
+def _padded(a: np.ndarray, n: int) -> np.ndarray:
+    """The columns of a, then zeros up to n."""
+    return np.hstack([a, np.zeros((len(a), n - a.shape[1]))])
 
 
 @dataclass(frozen=True)
@@ -223,7 +245,7 @@ def optimal_filter(problem: FilterProblem, warm: Warm = Warm()) -> Filter:
         ]
     )
     # the peak rows per unit of the start's largest error: t is then ~1 whatever the
-    # reference's size and the loop's gain, and IPOPT's tolerances relative to it
+    # reference's size and the loop's gain, and the solver's tolerances relative to it
     t0 = max(float(np.max(np.abs(problem.e0 - problem.y.T @ c))), 1e-300)
     t = 1.0
     data = _row_data(problem)
@@ -231,7 +253,7 @@ def optimal_filter(problem: FilterProblem, warm: Warm = Warm()) -> Filter:
         data["peak"] = data["peak"] / t0
     base = problem.phi2.size  # the circle rows beyond it are this K's own peaks
     carried = dict(warm.rows)
-    chosen = {kind: list(carried.get(kind, ())) if kind in data else [] for kind in FILLERS}
+    chosen = {kind: list(carried.get(kind, ())) if kind in data else [] for kind in KINDS}
     solved = False
     M = math.inf
     for _ in range(ROUNDS):
@@ -253,35 +275,12 @@ def optimal_filter(problem: FilterProblem, warm: Warm = Warm()) -> Filter:
             if M <= problem.M_d * (1 + VIOLATION_TOL):
                 break
             problem = problem.with_circle_point(w_M * problem.plant.T)
-            data["circle"] = _row_data(problem)["circle"]
+            data["circle"] = _circle_rows(problem)
             chosen["circle"].append(problem.phi2.size - 1)
-        slots = max(SLOTS, 2 ** math.ceil(math.log2(max(len(v) for v in chosen.values()) or 1)))
-        blocks = []
-        for kind, filler in FILLERS.items():
-            picked = np.tile(filler, (slots, 1))
-            if chosen[kind]:
-                picked[: len(chosen[kind])] = data[kind][chosen[kind]]
-            blocks.append(np.ravel(picked, order="F"))
-        p = np.concatenate([quad, *blocks, [problem.M_d**2]])
-        x, stats = solve(
-            ("feedforward", problem.measure, slots),
-            partial(_build, problem.measure, slots),
-            np.r_[c, t],
-            p,
-            np.full(3, -ca.inf),
-            np.full(3, ca.inf),
-        )
-        if not stats.get("success", False):
-            # at a tiny step IPOPT may stop short of its tolerance on a convex problem:
-            # the point stands if it keeps every row it was given
-            held = stats.get("return_status") in NEAR_OPTIMAL and all(
-                np.all(v[chosen[kind]] <= VIOLATION_TOL * (1.0 + np.abs(v).max()))
-                for kind, v in _violations(problem, data, x[:2], float(x[2])).items()
-                if chosen[kind]
-            )
-            if not held:
-                return Filter(None, math.inf, math.inf, warm)
-        c, t = x[:2], float(x[2])
+        x = _on_rows(problem, data, chosen, quad, problem.measure == "max")
+        if x is None:
+            return Filter(None, math.inf, math.inf, warm)  # no filter meets these rows
+        c, t = x[:2], float(x[2]) if len(x) > 2 else t
         solved = True
     else:
         return Filter(None, math.inf, math.inf, warm)  # the exchange did not settle

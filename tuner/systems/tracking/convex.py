@@ -1,0 +1,112 @@
+"""A small convex program, solved exactly by a primal-dual interior-point method.
+
+    minimise 1/2 x'Px + q'x  subject to  G x <= h  and  phi2_k |e1 + A_k c|^2 - M2 + L_k x <= 0
+
+for x of 2 or 3 variables, c = x[:2] (e1 = (1, 0), A_k a real 2 x 2 matrix): the optimised
+feed-forward filter's problem at one K, on the rows its exchange has chosen (a few dozen). For
+so few variables and rows a dense Newton step is a handful of array operations, so Mehrotra's
+predictor-corrector on the slack form (which starts anywhere) converges in 10-20 steps,
+with none of an NLP solver's set-up per call.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["solve"]
+
+ITERATIONS = 80
+TOL = 1e-11  # residuals, relative to the data, and the complementarity: the data are O(1)
+TO_BOUNDARY = 0.99  # the fraction of the step to the boundary of s, lambda >= 0 taken
+
+
+def solve(
+    P: np.ndarray,
+    q: np.ndarray,
+    G: np.ndarray,
+    h: np.ndarray,
+    A: np.ndarray,
+    phi2: np.ndarray,
+    M2: float,
+    L: np.ndarray | None = None,
+    x0: np.ndarray | None = None,
+) -> np.ndarray | None:
+    """The minimiser x (from x0, else 0; at least one row), or None if the method does not
+    converge (an empty feasible set, say: the caller tells it apart)."""
+    n, m_lin, m = len(q), len(h), len(h) + len(phi2)
+    L = np.zeros((len(phi2), n)) if L is None else L
+    curvature = 2.0 * np.einsum("k,kij,kil->kjl", phi2, A, A)  # each ellipse row's, in c
+
+    def rows(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        u = A @ x[:2] + np.array([1.0, 0.0])
+        J = np.empty((m, n))
+        J[:m_lin] = G
+        J[m_lin:] = L
+        J[m_lin:, :2] += 2.0 * phi2[:, None] * np.einsum("kij,ki->kj", A, u)
+        g = np.concatenate([G @ x - h, phi2 * np.einsum("ki,ki->k", u, u) - M2 + L @ x])
+        return g, J
+
+    x = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float)
+    g, J = rows(x)
+    s = np.maximum(-g, 1.0)
+    lam = 1.0 / s  # s*lam = 1: a far row (a loose box, say) starts as central as a near one
+    dual_scale = 1.0 + float(np.max(np.abs(q)))
+    primal_scale = 1.0 + np.r_[np.abs(h), np.full(len(phi2), M2)]  # each row's
+    for _ in range(ITERATIONS):
+        r_d = P @ x + q + J.T @ lam
+        r_p = g + s
+        mu = float(s @ lam) / m
+        if (
+            np.max(np.abs(r_d)) <= TOL * dual_scale
+            and np.all(np.abs(r_p) <= TOL * primal_scale)
+            and mu <= TOL
+        ):
+            return x
+        H = P + 0.0
+        H[:2, :2] += np.einsum("k,kjl->jl", lam[m_lin:], curvature)
+        matrix = H + J.T @ ((lam / s)[:, None] * J)
+
+        with np.errstate(all="ignore"):  # a diverging run ends below, on its non-finite x
+            try:
+                dx, ds, dl = _direction(matrix, J, r_d, r_p, s, lam, s * lam)  # predictor
+                a = _to_boundary(s, lam, ds, dl, 1.0)
+                sigma = (float((s + a * ds) @ (lam + a * dl)) / m / mu) ** 3
+                r_c = s * lam + ds * dl - sigma * mu  # the corrector
+                dx, ds, dl = _direction(matrix, J, r_d, r_p, s, lam, r_c)
+            except np.linalg.LinAlgError:
+                return None
+            a = _to_boundary(s, lam, ds, dl, TO_BOUNDARY)
+            x, s, lam = x + a * dx, s + a * ds, lam + a * dl
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(lam))):
+            return None
+        g, J = rows(x)
+    return None
+
+
+def _direction(
+    matrix: np.ndarray,
+    J: np.ndarray,
+    r_d: np.ndarray,
+    r_p: np.ndarray,
+    s: np.ndarray,
+    lam: np.ndarray,
+    r_c: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The Newton step (dx, ds, dlambda) of the KKT conditions for the residuals r_d
+    (stationarity), r_p (g + s = 0) and r_c (s*lambda = the target), ds and dlambda
+    eliminated: (H + J' diag(lambda/s) J) dx = -r_d - J' (lambda*r_p - r_c)/s."""
+    dx = np.linalg.solve(matrix, -r_d - J.T @ ((lam * r_p - r_c) / s))
+    ds = -r_p - J @ dx
+    return dx, ds, (-r_c - lam * ds) / s
+
+
+def _to_boundary(
+    s: np.ndarray, lam: np.ndarray, ds: np.ndarray, dl: np.ndarray, fraction: float
+) -> float:
+    """The step in (0, 1] along (ds, dl): ``fraction`` of the way to where s or lam reaches 0."""
+    step = 1.0
+    for v, dv in ((s, ds), (lam, dl)):
+        falling = dv < 0
+        if falling.any():
+            step = min(step, fraction * float(np.min(-v[falling] / dv[falling])))
+    return step
