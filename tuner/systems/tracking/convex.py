@@ -62,11 +62,10 @@ def solve(
             and mu <= TOL
         ):
             return x
-        H = P + 0.0
-        H[:2, :2] += np.einsum("k,kjl->jl", lam[m_lin:], curvature)
-        matrix = H + J.T @ ((lam / s)[:, None] * J)
-
         with np.errstate(all="ignore"):  # a diverging run ends below, on its non-finite x
+            H = P + 0.0
+            H[:2, :2] += np.einsum("k,kjl->jl", lam[m_lin:], curvature)
+            matrix = H + J.T @ ((lam / s)[:, None] * J)
             try:
                 dx, ds, dl = _direction(matrix, J, r_d, r_p, s, lam, s * lam)  # predictor
                 a = _to_boundary(s, lam, ds, dl, 1.0)

@@ -80,32 +80,32 @@ def build_problem(
     # K*T is dimensionless (as are c1, c2): a scale of 1/(K*T^2) would carry a time unit
     # into the solver's variables, and its tolerances would then depend on T
     scale = (1.0 / (K * plant.T), 1.0 / (K * plant.T))
-    t_k, t = tr.sample_times(plant, horizon)
-
-    def responses(r_k: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        d1, d2 = tr.differences(r_k)
-        return (
-            tr.loop_output(plant, K, r_k),
-            tr.loop_output(plant, K, scale[0] * d1),
-            tr.loop_output(plant, K, scale[1] * d2),
-        )
-
     unit = plant.T ** -{"step": 0, "ramp": 1, "parabola": 2}[kind]
-    y0, y1, y2 = responses(tr.reference(kind, unit, t_k))
+    t, r, r_k, d1, d2 = tr.reference_samples(plant, kind, unit, horizon)  # every K's
+    y0 = tr.loop_output(plant, K, r_k)
+    y = np.empty((2, len(t)))
+    y[0] = tr.loop_output(plant, K, scale[0] * d1)
+    y[1] = tr.loop_output(plant, K, scale[1] * d2)
     step = None
     if overshoot_max is not None:
-        step = np.vstack(responses(np.ones_like(t_k)))
-    weights = np.full(len(t), t[1] - t[0])
-    weights[[0, -1]] *= 0.5
+        # the loop is time-invariant from rest: the responses to the step's differences (an
+        # impulse and a doublet) are its own response differenced over the periods
+        step = np.empty((3, len(t)))
+        s0 = step[0].reshape(-1, tr.SUBSTEPS)
+        s0[:] = tr.loop_output(plant, K, np.ones_like(r_k)).reshape(-1, tr.SUBSTEPS)
+        s1, s2 = step[1].reshape(s0.shape), step[2].reshape(s0.shape)
+        s1[:] = np.diff(s0, axis=0, prepend=0.0)
+        s2[:] = scale[1] * np.diff(s1, axis=0, prepend=0.0)
+        s1 *= scale[0]
     theta, W1 = tr.open_loop_on_circle(plant)
     W = K * W1
     d = 1.0 - np.exp(-1j * theta)
     return FilterProblem(
         measure=measure,
         size=abs(size) / unit,
-        weights=weights,
-        e0=tr.reference(kind, unit, t) - y0,
-        y=np.vstack([y1, y2]),
+        weights=_weights(t),
+        e0=r - y0,
+        y=y,
         step=step,
         step_limit=1.0 + (overshoot_max or 0.0) / 100.0,
         d=np.vstack([scale[0] * d, scale[1] * d**2]),
@@ -115,6 +115,13 @@ def build_problem(
         plant=plant,
         K=K,
     )
+
+
+def _weights(t: np.ndarray) -> np.ndarray:
+    """The trapezoidal weights of the uniform grid t."""
+    weights = np.full(len(t), t[1] - t[0])
+    weights[[0, -1]] *= 0.5
+    return weights
 
 
 def _row_data(problem: FilterProblem) -> dict[str, np.ndarray]:

@@ -44,6 +44,7 @@ __all__ = [
     "paper_values",
     "periods",
     "reference",
+    "reference_samples",
     "sample_times",
     "simulate",
     "unit_circle",
@@ -315,7 +316,7 @@ def differences(r_k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 # the same references for every K of a search (its objective's and the step); up to 64 MB
 # each at the longest horizon, so only the last two
 @functools.lru_cache(maxsize=2)
-def _reference_samples(
+def reference_samples(
     plant: Plant, kind: str, size: float, horizon: float
 ) -> tuple[np.ndarray, ...]:
     """(t, r(t)) on the fine grid, and r_k with its differences at the samples (read-only)."""
@@ -331,7 +332,7 @@ def simulate(
     plant: Plant, K: float, c: tuple[float, float], kind: str, size: float, horizon: float
 ) -> Response:
     """The response to a reference through v = (1 + phi) r."""
-    t, r, r_k, d1, d2 = _reference_samples(plant, kind, size, horizon)
+    t, r, r_k, d1, d2 = reference_samples(plant, kind, size, horizon)
     return Response(t, r, loop_output(plant, K, r_k + c[0] * d1 + c[1] * d2))
 
 
