@@ -18,6 +18,7 @@ __all__ = ["solve"]
 ITERATIONS = 80
 TOL = 1e-11  # residuals, relative to the data, and the complementarity: the data are O(1)
 TO_BOUNDARY = 0.99  # the fraction of the step to the boundary of s, lambda >= 0 taken
+BACKTRACKS = 30  # halvings of a step that does not reduce the KKT residual
 
 
 def solve(
@@ -30,6 +31,7 @@ def solve(
     M2: float,
     L: np.ndarray | None = None,
     x0: np.ndarray | None = None,
+    backtrack: bool = False,
 ) -> np.ndarray | None:
     """The minimiser x (from x0, else 0; at least one row), or None if the method does not
     converge (an empty feasible set, say: the caller tells it apart)."""
@@ -57,7 +59,9 @@ def solve(
         r_p = g + s
         mu = float(s @ lam) / m
         if (
-            np.max(np.abs(r_d)) <= TOL * dual_scale
+            # the dual residual relative to the terms it sums: near a degenerate optimum
+            # (two rows binding together) their cancellation limits it to ~1e-10 of them
+            np.max(np.abs(r_d)) <= TOL * (dual_scale + float(np.max(np.abs(J).T @ lam)))
             and np.all(np.abs(r_p) <= TOL * primal_scale)
             and mu <= TOL
         ):
@@ -74,12 +78,27 @@ def solve(
                 dx, ds, dl = _direction(matrix, J, r_d, r_p, s, lam, r_c)
             except np.linalg.LinAlgError:
                 return None
+            # the full step can cycle where the ellipse rows curve (``backtrack``: halve it
+            # until the KKT residual for the step's own centring target falls), but the
+            # backtracking can stall where the full steps converge: the caller tries both
+            target = sigma * mu
+            before = _norm(r_d, r_p, s * lam - target)
             a = _to_boundary(s, lam, ds, dl, TO_BOUNDARY)
-            x, s, lam = x + a * dx, s + a * ds, lam + a * dl
+            for _ in range(BACKTRACKS if backtrack else 1):
+                x_a, s_a, lam_a = x + a * dx, s + a * ds, lam + a * dl
+                g, J = rows(x_a)
+                after = _norm(P @ x_a + q + J.T @ lam_a, g + s_a, s_a * lam_a - target)
+                if after <= (1.0 - 1e-4 * a) * before:
+                    break
+                a *= 0.5
+            x, s, lam = x_a, s_a, lam_a
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(lam))):
             return None
-        g, J = rows(x)
     return None
+
+
+def _norm(*residuals: np.ndarray) -> float:
+    return float(np.sqrt(sum(float(r @ r) for r in residuals)))
 
 
 def _direction(

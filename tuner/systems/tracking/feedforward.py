@@ -31,6 +31,7 @@ KINDS = ("step", "peak", "circle")
 # optimum unbounded; the unit circle's rows bound c far inside it (the article's filters are
 # (1, 0) and (1, (tau + T + q1 - r1)/T) in these units)
 BOX = 1e6
+PROXIMAL = 1e-6  # the weight of |c - c_start|^2/2 in a first round that stalls
 
 
 @dataclass(frozen=True)
@@ -172,6 +173,8 @@ def _on_rows(
     chosen: dict[str, list[int]],
     quad: np.ndarray,
     epigraph: bool,
+    start_c: np.ndarray,
+    first: bool,
 ) -> np.ndarray | None:
     """The optimum on the chosen rows — (scaled c1, c2), and t for the largest error — or
     None when no filter meets them (proved: their least common violation is positive)."""
@@ -193,9 +196,19 @@ def _on_rows(
     circle = data["circle"][chosen["circle"]]
     A = np.stack([circle[:, [0, 2]], circle[:, [1, 3]]], axis=1)  # (re, im) x (c1, c2)
     ellipses = (A, circle[:, 4], problem.M_d**2)
-    x = convex.solve(P, q, G, h, *ellipses)
-    if x is not None:
-        return x
+    for backtrack in (False, True):
+        x = convex.solve(P, q, G, h, *ellipses, backtrack=backtrack)
+        if x is not None:
+            return x
+    if first:
+        # a first round's largest error may bind at a single row, optimal along a whole line
+        # of c (to the box), where the method stalls: any point of it starts the exchange,
+        # so a proximal term picks the one nearest the start
+        x = convex.solve(
+            P + PROXIMAL * np.diag([1.0, 1.0, 0.0][:n]), q - PROXIMAL * start_c[:n], G, h, *ellipses
+        )
+        if x is not None:
+            return x
     # the least common violation tau of the step and circle rows (the largest error's rows
     # hold for some t whatever c): tau > 0 proves them inconsistent, else solve from there
     least = convex.solve(
@@ -210,7 +223,7 @@ def _on_rows(
         return None
     c = least[:2]
     start = np.r_[c, np.max(np.abs(peak[:, 2] - peak[:, :2] @ c), initial=0.0)][:n]
-    return convex.solve(P, q, G, h, *ellipses, x0=start)
+    return convex.solve(P, q, G, h, *ellipses, x0=start, backtrack=True)
 
 
 def _padded(a: np.ndarray, n: int) -> np.ndarray:
@@ -284,7 +297,9 @@ def optimal_filter(problem: FilterProblem, warm: Warm = Warm()) -> Filter:
             problem = problem.with_circle_point(w_M * problem.plant.T)
             data["circle"] = _circle_rows(problem)
             chosen["circle"].append(problem.phi2.size - 1)
-        x = _on_rows(problem, data, chosen, quad, problem.measure == "max")
+        x = _on_rows(
+            problem, data, chosen, quad, problem.measure == "max", np.r_[c, 0.0], not solved
+        )
         if x is None:
             return Filter(None, math.inf, math.inf, warm)  # no filter meets these rows
         c, t = x[:2], float(x[2]) if len(x) > 2 else t
