@@ -177,7 +177,8 @@ def _on_rows(
     first: bool,
 ) -> np.ndarray | None:
     """The optimum on the chosen rows — (scaled c1, c2), and t for the largest error — or
-    None when no filter meets them (proved: their least common violation is positive)."""
+    None when no filter meets them (proved: their least common violation is positive).
+    ``first``: the exchange's first round, from (scaled) ``start_c``."""
     n = 3 if epigraph else 2
     if epigraph:
         P, q = np.zeros((3, 3)), np.array([0.0, 0.0, 1.0])
@@ -196,21 +197,11 @@ def _on_rows(
     circle = data["circle"][chosen["circle"]]
     A = np.stack([circle[:, [0, 2]], circle[:, [1, 3]]], axis=1)  # (re, im) x (c1, c2)
     ellipses = (A, circle[:, 4], problem.M_d**2)
-    for backtrack in (False, True):
-        x = convex.solve(P, q, G, h, *ellipses, backtrack=backtrack)
-        if x is not None:
-            return x
-    if first:
-        # a first round's largest error may bind at a single row, optimal along a whole line
-        # of c (to the box), where the method stalls: any point of it starts the exchange,
-        # so a proximal term picks the one nearest the start
-        x = convex.solve(
-            P + PROXIMAL * np.diag([1.0, 1.0, 0.0][:n]), q - PROXIMAL * start_c[:n], G, h, *ellipses
-        )
-        if x is not None:
-            return x
+    x = convex.solve(P, q, G, h, *ellipses)
+    if x is not None:
+        return x
     # the least common violation tau of the step and circle rows (the largest error's rows
-    # hold for some t whatever c): tau > 0 proves them inconsistent, else solve from there
+    # hold for some t whatever c): tau > 0 proves them inconsistent
     least = convex.solve(
         np.zeros((3, 3)),
         np.array([0.0, 0.0, 1.0]),
@@ -221,9 +212,22 @@ def _on_rows(
     )
     if least is None or least[2] > VIOLATION_TOL:
         return None
+    # feasible: the full steps cycled (where the ellipse rows curve), so backtrack, from the
+    # origin and from that feasible point
     c = least[:2]
-    start = np.r_[c, np.max(np.abs(peak[:, 2] - peak[:, :2] @ c), initial=0.0)][:n]
-    return convex.solve(P, q, G, h, *ellipses, x0=start, backtrack=True)
+    feasible = np.r_[c, np.max(np.abs(peak[:, 2] - peak[:, :2] @ c), initial=0.0)][:n]
+    for x0 in (None, feasible):
+        x = convex.solve(P, q, G, h, *ellipses, x0=x0, backtrack=True)
+        if x is not None:
+            return x
+    if not first:
+        return None
+    # a first round's largest error may bind at a single row, optimal along a whole line of
+    # c (to the box), where the method stalls: any point of it starts the exchange, so a
+    # proximal term picks the one nearest the start
+    return convex.solve(
+        P + PROXIMAL * np.diag([1.0, 1.0, 0.0][:n]), q - PROXIMAL * start_c[:n], G, h, *ellipses
+    )
 
 
 def _padded(a: np.ndarray, n: int) -> np.ndarray:
