@@ -3,8 +3,10 @@
 where the horizon is short enough, no K of an independent dense scan beats the tuned design.
 
 The tunes get a 60 s budget: the test is about the answers, not the speed (which is bench/'s:
-at the default 10 s the optimised feed-forward can still run out of time on a slow or loaded
-machine — issue 17 is open on it)."""
+at the default 10 s the optimised feed-forward can still run out of time — issue 17 is open on
+it; one of these examples, l = 1 and T = 1.9e-4 s over 100 000 periods, takes ~40 s on a
+shared machine, ~6 s of search and the rest the verification's simulations, which step a
+block of l periods at a time)."""
 
 from __future__ import annotations
 
