@@ -123,8 +123,8 @@ def test_a_streamed_body_over_the_limit_is_413(tmp_path: Path) -> None:
 def test_the_synchronous_deadline(tmp_path: Path) -> None:
     """Half the deadline for the search (then "timeout", pointing to the jobs API); no
     answer at all within the deadline: 504, with what to do instead."""
-    slow = {  # the optimised filter under an overshoot limit: a search of ~10 s
-        "system": TRACKING | {"feedforward": "optimised"},
+    slow = {  # the optimised filter under an overshoot limit, l = 300: a search of ~10 s
+        "system": TRACKING | {"feedforward": "optimised", "l": 300},
         "objective": {
             "name": "tracking_error",
             "reference": {"type": "parabola", "acceleration": 30},
