@@ -42,6 +42,8 @@ DELAYED = {
     "e^-s/(s-1)": (Plant((1.0,), (1.0, -1.0), 1.0), Controller(1.3, 0.1, 0.6, 0.05)),
     "e^-s/2/(s-1)": (Plant((1.0,), (1.0, -1.0), 0.5), Controller(kp=1.5, ki=0.2)),
 }
+# a stiff loop: a derivative filter twenty times faster than the delay (L = 0.021, Tf = 0.001)
+STIFF = (Plant((3.07,), (1.0, -1.0), 0.021), Controller(0.6, 0.6, 0.06, 0.001))
 RATIONAL = {
     "1/(s+1)^4 PI": (Plant((1.0,), (1.0, 4.0, 6.0, 4.0, 1.0)), Controller(kp=0.3, ki=0.2)),
     "1/(s+1)^4 PID": (Plant((1.0,), (1.0, 4.0, 6.0, 4.0, 1.0)), Controller(1.0, 0.4, 1.0, 0.1)),
@@ -286,6 +288,42 @@ def test_delay_loops_against_the_method_of_steps(
         assert_allclose(J["ie"], 1.0 / c.ki, rtol=1e-4)
 
 
+def test_a_graded_grid_resolves_a_stiff_loop_as_the_method_of_steps_does() -> None:
+    """The set point's derivative kick (Tf = L/21) on eight delays at L/64, the rest at L/4:
+    the criteria as the method of steps gives them, where L/4 throughout is 10 % off."""
+    plant, c = STIFF
+    g = sim.Grid(plant.delay / 4, 4 * 96, 4, 32, 16)
+    e_at, exact = method_of_steps(plant, c, "setpoint", g.horizon)
+    r = sim.response_on(plant, c, "setpoint", g)
+    keep = breakpoint_free(r, plant.delay)
+    reference = np.array([e_at(t) for t in r.t[keep]])
+    assert_allclose(r.e[keep], reference, atol=1e-5 * float(np.max(np.abs(reference))))
+    J = sim.objectives(r.t, r.e, r.de)
+    uniform = sim.response(plant, c, "setpoint", g.horizon, g.step)
+    coarse = sim.objectives(uniform.t, uniform.e, uniform.de)
+    for k in ("iae", "ise", "itae"):
+        assert_allclose(J[k], exact[k], rtol=1e-5)
+        assert abs(coarse[k] / exact[k] - 1) > 1e-2
+
+
+@pytest.mark.parametrize("input", INPUTS)
+def test_the_grid_of_a_stiff_loop_refines_its_first_delays(input: str) -> None:
+    """Uniform steps fine enough for the kick would be 2^17 over the horizon; the graded
+    grid takes a few percent of that, and its criteria are those of that fine grid."""
+    plant, c = STIFF
+    g = sim.grid(plant, c, input, 25.0)
+    step = plant.delay / 128
+    assert g.count < 0.1 * g.horizon / step
+    if input == "setpoint":
+        assert g.head and g.refine > 1
+    r = sim.response_on(plant, c, input, g)
+    J = sim.objectives(r.t, r.e, r.de)
+    fine = sim.response(plant, c, input, g.horizon, step)
+    reference = sim.objectives(fine.t, fine.e, fine.de)
+    for k in ("iae", "ise", "itae"):
+        assert_allclose(J[k], reference[k], rtol=1e-4)
+
+
 def test_fourth_order_in_the_step() -> None:
     plant, c = DELAYED["e^-s/(s+1)^2"]
     values = []
@@ -334,6 +372,14 @@ STRUCTURES = [
         Controller(0.4, 0.8),
         sim.Grid(1 / 32, 384, 16),
     ),
+    ("stiff PID, graded", *STIFF, sim.Grid(0.021 / 4, 1024, 4, 64, 8)),
+    ("e^-s/(s+1)^2 PID, graded", *DELAYED["e^-s/(s+1)^2"], sim.Grid(1 / 8, 240, 8, 16, 4)),
+    (
+        "(s+2)/(s+1)e^-s/2, graded",
+        Plant((1.0, 2.0), (1.0, 1.0), 0.5),
+        Controller(0.4, 0.8),
+        sim.Grid(1 / 32, 384, 16, 32, 2),
+    ),
     ("1/(s+1)^4 PID", *RATIONAL["1/(s+1)^4 PID"], sim.Grid(0.05, 600, 0)),
     ("(s+2)/(s+1) PID", *RATIONAL["(s+2)/(s+1) PID"], sim.Grid(0.05, 300, 0)),
 ]
@@ -344,7 +390,7 @@ STRUCTURES = [
 def test_the_casadi_function_is_the_numeric_simulation(
     name: str, plant: Plant, c: Controller, g: sim.Grid, input: str
 ) -> None:
-    r = sim.response(plant, c, input, g.horizon, g.step)
+    r = sim.response_on(plant, c, input, g)
     J = sim.objectives(r.t, r.e, r.de)
     tail = float(np.max(np.abs(r.e[r.t >= 0.9 * g.horizon])))
     scale = float(np.max(np.abs(r.e)))

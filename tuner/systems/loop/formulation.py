@@ -207,7 +207,9 @@ class LoopFormulation:
             self.tuned,
             self.objective,
             self.input,
-            None if self.grid is None else (self.grid.steps, self.grid.delay_steps),
+            None
+            if self.grid is None
+            else (self.grid.steps, self.grid.delay_steps, self.grid.head, self.grid.refine),
             len(self.roots),
             tuple(len(self.peaks.get(k, [])) for k in KINDS),
             len(self.phase_crossings),
@@ -289,6 +291,8 @@ class LoopFormulation:
                     self.objective,  # type: ignore[arg-type]
                     self.grid.steps,
                     self.grid.delay_steps,
+                    self.grid.head,
+                    self.grid.refine,
                 )
             )
             gains = ca.vertcat(*vector)

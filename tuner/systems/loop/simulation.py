@@ -62,7 +62,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Literal, NamedTuple
 
 import casadi as ca
@@ -88,6 +88,7 @@ __all__ = [
     "objective_function",
     "objectives",
     "response",
+    "response_on",
 ]
 
 Input = Literal["load", "setpoint"]
@@ -130,6 +131,10 @@ GROWING = 10.0  # unstable: the last tenth peaks this many times above the first
 MAX_DOUBLINGS = 10
 MAX_HALVINGS = 8
 MAX_STEPS = 2**19
+# a delay loop whose uniform grid would need more steps than this is refined where the
+# objectives move (a graded grid: a stiff loop's fast transients follow the first delays)
+GRADED_STEPS = 2**13
+MAX_REFINEMENTS = 24
 
 
 class Response(NamedTuple):
@@ -146,16 +151,26 @@ class Response(NamedTuple):
 
 @dataclass(frozen=True)
 class Grid:
-    """A uniform time grid: ``steps`` steps of ``step``, the delay ``delay_steps`` of them
-    (0: no delay); with a delay, ``steps`` is a multiple of ``delay_steps``."""
+    """A time grid: ``steps`` steps of ``step``, the delay ``delay_steps`` of them (0: no
+    delay); with a delay, ``steps`` is a multiple of ``delay_steps``. The first ``head`` of
+    them (whole delays, at most half the steps; only with a delay) are each cut into
+    ``refine`` steps: a stiff loop's fast transients (a derivative filter's, a fast pole's)
+    follow the breakpoints of the first delays, and die out after a few."""
 
     step: float
     steps: int
     delay_steps: int
+    head: int = 0
+    refine: int = 1
 
     @property
     def horizon(self) -> float:
         return self.step * self.steps
+
+    @property
+    def count(self) -> int:
+        """The steps simulated."""
+        return self.steps + self.head * (self.refine - 1)
 
 
 @dataclass(frozen=True)
@@ -170,12 +185,23 @@ class Structure:
     objective: ObjectiveName
     steps: int
     delay_steps: int
+    head: int = 0
+    refine: int = 1
 
     @classmethod
     def of(
         cls, plant: Plant, form: Form, input: Input, objective: ObjectiveName, on: Grid
     ) -> Structure:
-        return cls(len(plant.den) - 1, form, input, objective, on.steps, on.delay_steps)
+        return cls(
+            len(plant.den) - 1,
+            form,
+            input,
+            objective,
+            on.steps,
+            on.delay_steps,
+            on.head,
+            on.refine,
+        )
 
 
 def form_of(controller: AnyController) -> Form:
@@ -438,10 +464,32 @@ def objectives(t: np.ndarray, e: np.ndarray, de: np.ndarray | None = None) -> di
     return out
 
 
+def _rescaled(form: Form, order: int, ratio: float) -> np.ndarray:
+    """The factors that take the loop's states from a step h to a step ratio·h. Time runs
+    in units of the step, so state i of a controllable canonical form of order n scales as
+    h^(i - n) (it is the i-th derivative in that time of the solution of D(d/dτ)ξ = w, D
+    monic), the integrator's (of e) as 1/h, the filter's (of e) not at all."""
+    powers = list(range(-order, 0))
+    if form.startswith("tf"):
+        powers += range(-int(form[2:]), 0)
+    else:
+        powers += [-1] * ("i" in form) + [0] * ("d" in form)
+    return float(ratio) ** np.array(powers, dtype=float)
+
+
 def _run(
-    plant: Plant, controller: AnyController, input: Input, step: float, steps: int
-) -> tuple[np.ndarray, np.ndarray, int]:
-    """(e, h·e', u, h·u') at the start and at the end of every step, and the delay's steps."""
+    plant: Plant,
+    controller: AnyController,
+    input: Input,
+    step: float,
+    steps: int,
+    history: np.ndarray | None = None,
+    x0: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
+    """(e, h·e', u, h·u') at the start and at the end of every step, the delay's steps and
+    the loop's state at the end. From rest by default; with a delay, a continuation from the
+    state x0 with ``history`` the plant input (w, h·w' at both ends) of the first delay's
+    steps (rows)."""
     _check(plant, controller)
     form = form_of(controller)
     m = _delay_steps(plant.delay, step)
@@ -464,24 +512,29 @@ def _run(
         x_inf = np.linalg.solve(np.eye(nx) - Phi, offset)
         states = x_inf - powers_applied(Phi, x_inf, steps + 1).T
         values = outputs(states, None)
-        return values[:-1], values[1:], m
+        return values[:-1], values[1:], m, states[-1]
 
     Phi, Gam, offset = E[:nx, :nx], E[:nx, nx : nx + 4] @ HERMITE, E[:nx, nx + 4]
     load = np.array([1.0, 0.0, 1.0, 0.0]) if input == "load" else np.zeros(4)
+    if history is None:  # nothing reaches the plant before t = L
+        history = np.zeros((m, 4))
+    if x0 is None:
+        x0 = np.zeros(nx)
     if m <= AUGMENTED:
-        X, W = _augmented(Phi, Gam, offset, Oe, Ou, load, m, steps)
-        return outputs(X[:-1], W[:, :2]), outputs(X[1:], W[:, 2:]), m
+        X, W = _augmented(Phi, Gam, offset, Oe, Ou, load, m, steps, history, x0)
+        return outputs(X[:-1], W[:, :2]), outputs(X[1:], W[:, 2:]), m, X[-1]
     # Within one delay the plant input is known (the controller's output one delay earlier):
     # the steps of a block of at most m are x_(j+1) = Φ x_j + Γ w_j + offset, summed at once
     block = min(m, BLOCK)
     powers = _powers(Phi, block + 1)  # Φ^0 ... Φ^block
     start, end = np.empty((steps, 4)), np.empty((steps, 4))
-    x = np.zeros(nx)
+    x = x0
     for k0 in range(0, steps, block):
         k1 = min(k0 + block, steps)
         n = k1 - k0
+        late = np.arange(k0, k1) >= m  # the first delay's plant input is the history
         w = np.zeros((n, 4))
-        late = np.arange(k0, k1) >= m  # before t = L the plant input is 0
+        w[~late] = history[k0 : min(k1, m)]
         if late.any():
             earlier = np.arange(k0, k1)[late] - m
             w[late] = np.hstack([start[earlier, 2:], end[earlier, 2:]]) + load
@@ -493,7 +546,7 @@ def _run(
         start[k0:k1] = outputs(X[:-1], w[:, :2])
         end[k0:k1] = outputs(X[1:], w[:, 2:])
         x = X[-1]
-    return start, end, m
+    return start, end, m, x
 
 
 def _augmented(
@@ -505,13 +558,15 @@ def _augmented(
     load: np.ndarray,
     m: int,
     steps: int,
+    history: np.ndarray,
+    x0: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """A short delay (m steps) as states: (x_k for k = 0 .. steps, w_k for each step).
 
     The step records q_j = (u, h·u' at the start of step j, the same at its end) + load are
-    linear in (x_j, w_j), and w_k = q_(k-m) (0 before t = L); with the last m records in
-    the state, z = (x, q_(k-1), ..., q_(k-m), 1) follows z_(k+1) = A z_k, which sampled
-    powers of A give in about 2·sqrt(steps) matrix products."""
+    linear in (x_j, w_j), and w_k = q_(k-m) (the history for k < m); with the last m
+    records in the state, z = (x, q_(k-1), ..., q_(k-m), 1) follows z_(k+1) = A z_k, which
+    sampled powers of A give in about 2·sqrt(steps) matrix products."""
     nx = len(Phi)
     # the outputs (e, h·e', u, h·u') = Mx·x + Mw·(w, h·w') + Mc
     Oe_x, Oe_w, Oe_c = Oe[:, :nx], Oe[:, nx : nx + 2], Oe[:, nx + 2]
@@ -529,8 +584,7 @@ def _augmented(
     for j in range(1, m):  # the records shift by one slot a step
         A[nx + 4 * j : nx + 4 * (j + 1), nx + 4 * (j - 1) : nx + 4 * j] = np.eye(4)
     A[-1, -1] = 1.0
-    z = np.zeros(dim)
-    z[-1] = 1.0
+    z = np.r_[x0, history[::-1].ravel(), 1.0]  # slot j holds q_(-j) = w_(m-j)
     X, W = np.empty((steps + 1, nx)), np.empty((steps + 1, 4))
     for k0 in range(0, steps + 1, CHUNK_STEPS):  # a chunk at a time: dim × CHUNK_STEPS
         n = min(CHUNK_STEPS, steps + 1 - k0)
@@ -575,10 +629,38 @@ def response(
         (t, e, u, de): the error, the controller output and de/dt at the samples.
     """
     if step is None:
-        step = grid(plant, controller, input, horizon).step
+        on = grid(plant, controller, input, horizon)
+        if on.head:
+            return response_on(plant, controller, input, on)
+        step = on.step
     steps = math.ceil(horizon / step - 1e-9)
-    start, end, m = _run(plant, controller, input, step, steps)
-    t = step * np.arange(steps + 1)
+    start, end, m, _ = _run(plant, controller, input, step, steps)
+    return _samples(start, end, m, step, 0.0)
+
+
+def response_on(plant: Plant, controller: AnyController, input: Input, on: Grid) -> Response:
+    """The step response on a grid: its refined head, then the rest continued from there."""
+    if not on.head:
+        return response(plant, controller, input, on.horizon, on.step)
+    R, m = on.refine, on.delay_steps
+    start, end, _, x = _run(plant, controller, input, on.step / R, on.head * R)
+    # the plant input over the first delay after the head: the controller's output over the
+    # head's last delay, at the ends of its steps of the rest (slopes per step of the rest)
+    first = (on.head - m + np.arange(m)) * R
+    load = np.array([1.0, 0.0, 1.0, 0.0]) if input == "load" else np.zeros(4)
+    records = np.hstack([start[first, 2:], end[first + R - 1, 2:]])
+    history = records * np.array([1.0, R, 1.0, R]) + load
+    x = x * _rescaled(form_of(controller), len(plant.den) - 1, R)
+    rest = _run(plant, controller, input, on.step, on.steps - on.head, history, x)
+    head = _samples(start, end, m * R, on.step / R, 0.0)
+    tail = _samples(rest[0], rest[1], m, on.step, on.head * on.step)
+    return Response(*(np.concatenate(pair) for pair in zip(head, tail, strict=True)))
+
+
+def _samples(start: np.ndarray, end: np.ndarray, m: int, step: float, t0: float) -> Response:
+    """The samples of steps of ``step`` from t0 (their records from :func:`_run`)."""
+    steps = len(start)
+    t = t0 + step * np.arange(steps + 1)
     values = np.vstack([start, end[-1:]])
     if m:  # at a breakpoint, the value before it too
         jumps = np.arange(m, steps, m)
@@ -682,10 +764,40 @@ def grid(
         return Grid(length / steps, steps, 0)
 
     def simulate(g: Grid) -> Response:
-        if g.steps > MAX_STEPS:
+        if g.count > MAX_STEPS:
             raise ValueError(f"the loop needs more than {MAX_STEPS} steps")
         with np.errstate(over="ignore", invalid="ignore"):
-            return response(plant, controller, input, g.horizon, g.step)
+            return response_on(plant, controller, input, g)
+
+    def criteria(g: Grid) -> dict[str, float]:
+        r = simulate(g)
+        return objectives(r.t, r.e, r.de)
+
+    def moved(coarse: dict[str, float], fine: dict[str, float]) -> float:
+        """The largest change of the objectives ``accurate``, relative."""
+        scale = {"iae": fine["iae"], "ise": fine["ise"], "itae": fine["itae"], "ie": fine["iae"]}
+        return max(abs(coarse[k] - fine[k]) / scale[k] for k in accurate)
+
+    def graded(g: Grid, coarse: dict[str, float]) -> Grid:
+        """The grid refined where the objectives move most for the steps it adds: the
+        head's step halved (a head of two delays to begin with: a transient in the first is
+        felt by the plant in the second), the head doubled, or the
+        rest's step halved (the head's kept), until none of them moves the objectives by
+        more than rtol."""
+        for _ in range(MAX_REFINEMENTS):
+            m = g.delay_steps
+            options = [replace(g, head=g.head or 2 * m, refine=2 * g.refine)]
+            if g.head and 4 * g.head <= g.steps:
+                options.append(replace(g, head=2 * g.head))
+            finer = g.refine > 2
+            options.append(
+                Grid(g.step / 2, 2 * g.steps, 2 * m, 2 * g.head * finer, max(g.refine // 2, 1))
+            )
+            found = [(moved(coarse, J), o, J) for o in options for J in [criteria(o)]]
+            if max(change for change, _, _ in found) <= rtol:
+                return g
+            _, g, coarse = max(found, key=lambda f: f[0] / (f[1].count - g.count))
+        raise ValueError(f"the objectives did not converge to rtol = {rtol} on a graded grid")
 
     length = horizon if horizon is not None else 10.0 * plant.time_unit
     final = _final_error(plant, controller, input)
@@ -706,10 +818,10 @@ def grid(
     coarse = objectives(r.t, r.e, r.de)
     for _ in range(MAX_HALVINGS):
         fine_grid = on(length, g.step / 2)
-        r = simulate(fine_grid)
-        fine = objectives(r.t, r.e, r.de)
-        scale = {"iae": fine["iae"], "ise": fine["ise"], "itae": fine["itae"], "ie": fine["iae"]}
-        if all(abs(coarse[k] - fine[k]) <= rtol * scale[k] for k in accurate):
+        if L > 0 and fine_grid.steps > GRADED_STEPS:
+            return graded(g, coarse)
+        fine = criteria(fine_grid)
+        if moved(coarse, fine) <= rtol:
             return g
         g, coarse = fine_grid, fine
     raise ValueError(f"the objectives did not converge to rtol = {rtol} by step {g.step:g}")
@@ -775,6 +887,8 @@ def objective_function(structure: Structure) -> ca.Function:
     n, m, N = s.order, s.delay_steps, s.steps
     if m and N % m:
         raise ValueError(f"{N} steps are not a whole number of delays of {m} steps")
+    if s.head and (not m or s.head % m or 2 * s.head > N):
+        raise ValueError(f"a head of {s.head} steps: not whole delays within half of {N}")
     gains = ca.SX.sym("gains", _gain_count(s.form))
     num, den, h = ca.SX.sym("num", n + 1), ca.SX.sym("den", n + 1), ca.SX.sym("step")
     G, Oe, Ou = _step_matrices(s.form, s.input, m > 0, gains, num, den, h)
@@ -790,8 +904,8 @@ def objective_function(structure: Structure) -> ca.Function:
     # have its sparsity, so that Oe's and Ou's structural zeros cost nothing
     params = [ca.SX.sym(f"p{i}", v.sparsity()) for i, v in enumerate(data)]
     Phi, Gam, off, Oe_, Ou_, h_ = params
-    x, w, e0, k = ca.SX.sym("x", nx), ca.SX.sym("w", 4), ca.SX.sym("e0", 2), ca.SX.sym("k")
-    tail_from = math.ceil((1 - TAIL) * N)  # the steps whose end lies in the last tenth
+    x, w = ca.SX.sym("x", nx), ca.SX.sym("w", 4)
+    load = ca.DM([1.0, 0.0, 1.0, 0.0] if s.input == "load" else [0.0] * 4)
 
     def ends(x: ca.SX, w: ca.SX) -> list[ca.SX]:
         """(e, h·e') and (u, h·u') from the states and the plant input (w, h·w')."""
@@ -799,39 +913,54 @@ def objective_function(structure: Structure) -> ca.Function:
         return [e, Ou_ @ ca.vertcat(e, x, 1.0)]
 
     start = ca.Function("start", [x, w, *params], ends(x, w[:2]))
-    x1 = Phi @ x + Gam @ w + off
-    e1, u1 = ends(x1, w[2:])
-    piece = _pieces(k * h_, h_, e0[0], e0[1], e1[0], e1[1])[s.objective]
-    in_tail = ca.if_else(k + 1 >= tail_from, ca.fabs(e1[0]), 0.0)
-    step = ca.Function("step", [x, w, e0, k, *params], [x1, e1, u1, piece, in_tail])
 
-    # a chunk of steps, unrolled. Carried: the states, the objective's integral, the tail's
-    # largest |e|, the last e and (with a delay) the controller's output over the last delay
-    size = _chunk(N, m)
-    acc, index, U = ca.SX.sym("acc", nx + 3), ca.SX.sym("chunk"), ca.SX.sym("U", 4, m)
-    x, J, tail = acc[:nx], acc[nx], acc[nx + 1]
-    load = ca.DM([1.0, 0.0, 1.0, 0.0] if s.input == "load" else [0.0] * 4)
-    history = [U[:, j] for j in range(m)]
-    w = ca.SX.zeros(4)
-    for j in range(size):
-        k = index * size + j
-        if m:  # the controller's output one delay earlier (0 before t = 0), and the load
-            w = history[-m] + load * (k >= m)
-        if j % (m or size) == 0:  # the chunk's first step, or one after a breakpoint
-            e0, u0 = start(x, w, *params)
-        x, e1, u1, piece, in_tail = step(x, w, e0, k, *params)
-        J += piece
-        tail = ca.fmax(tail, in_tail)
-        history.append(ca.vertcat(u0, u1))
-        e0, u0 = e1, u1
-    carried = [ca.vertcat(x, J, tail, e1[0]), ca.horzcat(*history[len(history) - m :])]
-    chunk = ca.Function("chunk", [acc, U, index, *params], carried)
-    loop = chunk.mapaccum("loop", N // size, 2)
+    def stage(m: int, steps: int, tail_from: float) -> tuple[ca.Function, int]:
+        """The steps of one step length (m to a delay), mapped a chunk at a time, and the
+        chunk's size. Carried: the states, the objective's integral, the tail's largest |e|,
+        the last e and (with a delay) the controller's output over the last delay; the
+        chunks' first step numbers an input (the time of a step is its number times h)."""
+        x, w, e0, k = ca.SX.sym("x", nx), ca.SX.sym("w", 4), ca.SX.sym("e0", 2), ca.SX.sym("k")
+        x1 = Phi @ x + Gam @ w + off
+        e1, u1 = ends(x1, w[2:])
+        piece = _pieces(k * h_, h_, e0[0], e0[1], e1[0], e1[1])[s.objective]
+        in_tail = ca.if_else(k + 1 >= tail_from, ca.fabs(e1[0]), 0.0)
+        step = ca.Function("step", [x, w, e0, k, *params], [x1, e1, u1, piece, in_tail])
+        size = _chunk(steps, m)
+        acc, first, U = ca.SX.sym("acc", nx + 3), ca.SX.sym("first"), ca.SX.sym("U", 4, m)
+        x, J, tail = acc[:nx], acc[nx], acc[nx + 1]
+        history = [U[:, j] for j in range(m)]
+        w = ca.SX.zeros(4)
+        for j in range(size):
+            k = first + j
+            if m:  # the controller's output one delay earlier (0 before t = 0), and the load
+                w = history[-m] + load * (k >= m)
+            if j % (m or size) == 0:  # the chunk's first step, or one after a breakpoint
+                e0, u0 = start(x, w, *params)
+            x, e1, u1, piece, in_tail = step(x, w, e0, k, *params)
+            J += piece
+            tail = ca.fmax(tail, in_tail)
+            history.append(ca.vertcat(u0, u1))
+            e0, u0 = e1, u1
+        carried = [ca.vertcat(x, J, tail, e1[0]), ca.horzcat(*history[len(history) - m :])]
+        chunk = ca.Function("chunk", [acc, U, first, *params], carried)
+        return chunk.mapaccum("loop", steps // size, 2), size
 
     inputs = [ca.MX.sym("gains", gains.shape), ca.MX.sym("num", n + 1), ca.MX.sym("den", n + 1)]
     inputs.append(ca.MX.sym("step"))
-    chunks = ca.DM(range(N // size)).T
-    final = loop(ca.DM.zeros(nx + 3), ca.DM.zeros(4, m), chunks, *prepare(*inputs))[0][:, -1]
+    acc, U = ca.MX(ca.DM.zeros(nx + 3)), ca.MX(ca.DM.zeros(4, m))
+    head, R = s.head, s.refine
+    if head:  # the head on steps of h/R, then the rest from its end (states rescaled)
+        fine, size = stage(m * R, head * R, math.inf)
+        chunks = ca.DM(range(0, head * R, size)).T
+        acc, U = fine(acc, ca.DM.zeros(4, m * R), chunks, *prepare(*inputs[:3], inputs[3] / R))
+        acc, U = acc[:, -1], U[:, -m * R :]
+        scale = ca.DM(_rescaled(s.form, n, R))
+        acc = ca.vertcat(scale * acc[:nx], acc[nx:])
+        firsts, lasts = [i * R for i in range(m)], [i * R + R - 1 for i in range(m)]
+        U = ca.vertcat(U[0, firsts], R * U[1, firsts], U[2, lasts], R * U[3, lasts])
+    rest, size = stage(m, N - head, math.ceil((1 - TAIL) * N))
+    chunks = ca.DM(range(head, N, size)).T
+    final = rest(acc, U, chunks, *prepare(*inputs))[0][:, -1]
     value = ca.fabs(final[nx]) if s.objective == "ie" else final[nx]
     return ca.Function(
         f"loop_{s.objective}",

@@ -244,12 +244,11 @@ def _objective_value(
     if objective.name == "ie":
         return 1.0 / abs(float(model.integral_gain(model.fixed_values() | gains)))
     assert grid is not None
-    r = sim.response(
+    r = sim.response_on(
         system.plant.plant(),
         system.controller_of(gains),
         _input(objective),  # type: ignore[arg-type]
-        grid.horizon,
-        grid.step,
+        grid,
     )
     return sim.objectives(r.t, r.e, r.de)[objective.name]
 
@@ -584,9 +583,7 @@ class _Tuning:
             gain_margin=self.c.gain_margin_min,
             phase_margin=self.c.phase_margin_min,
         )
-        scaled_grid = (
-            None if grid is None else sim.Grid(grid.step / s.unit, grid.steps, grid.delay_steps)
-        )
+        scaled_grid = None if grid is None else replace(grid, step=grid.step / s.unit)
         form = LoopFormulation(
             s,
             sys.controller,
@@ -665,7 +662,7 @@ class _Tuning:
                 return design
             if not out.converged and gains == start:  # the solve got nowhere
                 return design
-            if end_grid.steps > NLP_MAX_STEPS:  # the solve's own grid stands
+            if end_grid.count > NLP_MAX_STEPS:  # the solve's own grid stands
                 return design
             if out.converged:
                 on_grid = self.objective_on(gains, grid)
