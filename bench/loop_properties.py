@@ -13,7 +13,7 @@ import statistics
 import time
 from typing import Any
 
-from hypothesis import Phase, given, settings
+from hypothesis import HealthCheck, Phase, given, settings
 
 import tuner
 from tests.test_loop_properties import loops
@@ -23,7 +23,14 @@ def examples(n: int) -> list[dict[str, Any]]:
     """The first n problems hypothesis draws from the strategy (derandomised)."""
     out: list[dict[str, Any]] = []
 
-    @settings(max_examples=n, derandomize=True, database=None, phases=[Phase.generate])
+    # (the drawing is what it is: a loaded machine must not fail it as slow)
+    @settings(
+        max_examples=n,
+        derandomize=True,
+        database=None,
+        phases=[Phase.generate],
+        suppress_health_check=[HealthCheck.too_slow],
+    )
     @given(loops())
     def collect(request: dict[str, Any]) -> None:
         out.append(request)

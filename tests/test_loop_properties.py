@@ -6,8 +6,11 @@ step that a brute force on an independent simulation (tests/independent.py) does
 
 Every problem of the strategy should be a verified optimum or an infeasible with a proven
 cause; `bench/loop_properties.py` counts the answers. It is not yet a test because it does
-not hold yet: a PID (Tf 0.001) on 3.07·e^{-0.021s}/(s-1), set point, Ms 1.444, times out
-before any solve (the start's uniform-step objective grid of a stiff loop; issue 17).
+not hold yet at the default budget. The stiff loops (a PID's Tf twenty times below a short
+delay on an unstable plant, e.g. Tf 0.001 on 3.07·e^{-0.021s}/(s-1), set point, Ms 1.444)
+no longer time out before any solve: their objective grids are graded (simulation.grid), and
+that request is a verified optimum in about 20 s, beyond the default 10 s. Of the first 40
+problems, on a loaded machine: 33 optimal, 5 timeouts, 2 failed verifications (issue 17).
 """
 
 from __future__ import annotations

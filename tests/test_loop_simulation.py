@@ -273,7 +273,7 @@ def test_delay_loops_against_the_method_of_steps(
 ) -> None:
     plant, c = DELAYED[name]
     g, e_at, exact = references[name, input]
-    r = sim.response(plant, c, input, g.horizon, g.step)
+    r = sim.response_on(plant, c, input, g)
     assert g.delay_steps * g.step == pytest.approx(plant.delay, rel=1e-12)
     keep = breakpoint_free(r, plant.delay)
     reference = np.array([e_at(t) for t in r.t[keep]])
@@ -372,6 +372,8 @@ STRUCTURES = [
         Controller(0.4, 0.8),
         sim.Grid(1 / 32, 384, 16),
     ),
+    ("1/(s+1)^4 PID", *RATIONAL["1/(s+1)^4 PID"], sim.Grid(0.05, 600, 0)),
+    ("(s+2)/(s+1) PID", *RATIONAL["(s+2)/(s+1) PID"], sim.Grid(0.05, 300, 0)),
     ("stiff PID, graded", *STIFF, sim.Grid(0.021 / 4, 1024, 4, 64, 8)),
     ("e^-s/(s+1)^2 PID, graded", *DELAYED["e^-s/(s+1)^2"], sim.Grid(1 / 8, 240, 8, 16, 4)),
     (
@@ -380,8 +382,6 @@ STRUCTURES = [
         Controller(0.4, 0.8),
         sim.Grid(1 / 32, 384, 16, 32, 2),
     ),
-    ("1/(s+1)^4 PID", *RATIONAL["1/(s+1)^4 PID"], sim.Grid(0.05, 600, 0)),
-    ("(s+2)/(s+1) PID", *RATIONAL["(s+2)/(s+1) PID"], sim.Grid(0.05, 300, 0)),
 ]
 
 

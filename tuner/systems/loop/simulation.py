@@ -51,7 +51,12 @@ On the grids of :func:`grid` (rtol 1e-4) the four criteria of the benchmark loop
 with solve_ivp by the method of steps to better than 2e-5 (tests/test_loop_simulation.py);
 the CasADi function agrees with the numeric simulation to rounding (1e-11). The step has
 to resolve the loop's fastest time scales (the filter Tf, fast poles, a kick of the
-derivative): the grid is chosen for given gains, so an optimiser re-checks it at its
+derivative) where they are excited: after the breakpoints of the first delays (a jump
+passes the loop once a delay, smoothed each time). A stiff loop's grid is therefore graded:
+its first delays (the head) on a step refined by a power of 2, the rest on a step of up to
+one delay (the states rescaled from the one step's time unit to the other's, the plant
+input over the first delay after the head taken from the head's controller output at the
+rest's step ends). The grid is chosen for given gains, so an optimiser re-checks it at its
 optimum. The symbolic exponential needs |G|₁ <= 512, which such a step keeps. The plant
 needs a pole (deg D >= 1). With a delay and a direct feedthrough, a jump of u comes back
 multiplied by -C(∞)·P(∞) after each delay: the loop is only stable for |C(∞)·P(∞)| < 1.
@@ -783,7 +788,8 @@ def grid(
         head's step halved (a head of two delays to begin with: a transient in the first is
         felt by the plant in the second), the head doubled, or the
         rest's step halved (the head's kept), until none of them moves the objectives by
-        more than rtol."""
+        more than a quarter of rtol (the three errors add up, and the first steps of the
+        rest are not yet where a change is fifteen times the error)."""
         for _ in range(MAX_REFINEMENTS):
             m = g.delay_steps
             options = [replace(g, head=g.head or 2 * m, refine=2 * g.refine)]
@@ -794,7 +800,7 @@ def grid(
                 Grid(g.step / 2, 2 * g.steps, 2 * m, 2 * g.head * finer, max(g.refine // 2, 1))
             )
             found = [(moved(coarse, J), o, J) for o in options for J in [criteria(o)]]
-            if max(change for change, _, _ in found) <= rtol:
+            if max(change for change, _, _ in found) <= rtol / 4:
                 return g
             _, g, coarse = max(found, key=lambda f: f[0] / (f[1].count - g.count))
         raise ValueError(f"the objectives did not converge to rtol = {rtol} on a graded grid")
@@ -818,8 +824,9 @@ def grid(
     coarse = objectives(r.t, r.e, r.de)
     for _ in range(MAX_HALVINGS):
         fine_grid = on(length, g.step / 2)
-        if L > 0 and fine_grid.steps > GRADED_STEPS:
-            return graded(g, coarse)
+        if L > 0 and fine_grid.steps > GRADED_STEPS:  # from a step of one delay
+            coarsest = Grid(L, g.steps // g.delay_steps, 1)
+            return graded(coarsest, criteria(coarsest))
         fine = criteria(fine_grid)
         if moved(coarse, fine) <= rtol:
             return g
