@@ -10,7 +10,8 @@ not hold yet at the default budget. The stiff loops (a PID's Tf twenty times bel
 delay on an unstable plant, e.g. Tf 0.001 on 3.07·e^{-0.021s}/(s-1), set point, Ms 1.444)
 no longer time out before any solve: their objective grids are graded (simulation.grid), and
 that request is a verified optimum in about 20 s, beyond the default 10 s. Of the first 40
-problems, on a loaded machine: 33 optimal, 5 timeouts, 2 failed verifications (issue 17).
+problems, on a loaded machine: 32 optimal, 5 timeouts, 3 failed verifications (cut at the
+budget), where the uniform grids gave 31, 8 and 1 (issue 17).
 """
 
 from __future__ import annotations
