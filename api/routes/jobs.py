@@ -73,7 +73,9 @@ async def submit(
         return problem_response(
             422, "Invalid request", detail, [FieldError(path=where, message=detail, type="limit")]
         )
-    items = [r.model_dump_json() for r in requests]
+    # only the fields the caller set: a default left unset stays a default (the drive solves
+    # its starts adaptively unless `options.starts` is given)
+    items = [r.model_dump_json(exclude_unset=True) for r in requests]
     try:
         job_id, created = store.submit(
             items, body.model_dump(mode="json"), idempotency_key, owner=who

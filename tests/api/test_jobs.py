@@ -77,6 +77,25 @@ def test_a_sweep_runs_in_submission_order(service: tuple[str, Any]) -> None:
     assert page.json()["next_offset"] is None
 
 
+def test_an_item_is_tuned_as_the_same_request_alone(service: tuple[str, Any]) -> None:
+    """Defaults the caller left unset stay unset in the queue: this drive's feasible set is
+    wide, so its default starts stop early; with options.starts given they would all run."""
+    url, _ = service
+    body = {
+        "system": {"type": "drive", "tau": 0.005565, "tau_m": 0.1236, "r_over_s": 7.704},
+        "objective": {"name": "efficiency", "omega": 12.66},
+        "constraints": {"M_d": 1.55, "eta": 0.2264},
+        "options": {"series": False},
+    }
+    direct = httpx.post(f"{url}/v1/tune", json=body, timeout=60).json()
+    job = httpx.post(f"{url}/v1/jobs", json={"requests": [body]}).json()
+    wait_done(url, job["id"])
+    (item,) = all_items(url, job["id"])
+    assert direct["solver"]["starts"] < 6
+    assert item["result"]["solver"]["starts"] == direct["solver"]["starts"]
+    assert item["result"]["gains"] == pytest.approx(direct["gains"], rel=1e-12)
+
+
 def test_idempotency_key(service: tuple[str, Any]) -> None:
     url, _ = service
     body = {"requests": [DRIVE]}
