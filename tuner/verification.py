@@ -16,7 +16,6 @@ from collections.abc import Callable
 
 import control as ct
 import numpy as np
-from numpy.typing import ArrayLike
 from scipy.linalg import matrix_balance
 from scipy.optimize import minimize_scalar
 
@@ -75,7 +74,7 @@ def matrices(loop: ct.StateSpace) -> Realisation:
     return balanced(loop.A, loop.B, loop.C, loop.D)
 
 
-def balanced(A: ArrayLike, B: ArrayLike, C: ArrayLike, D: ArrayLike) -> Realisation:
+def balanced(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray) -> Realisation:
     """(A, B, C, D) as float arrays in a diagonally balanced realisation: a loop assembled
     in seconds mixes entries of 1 (q' = q̇, or the object's phase variables x, x', x'')
     with rates up to 1/unit^3, and unbalanced those sizes, not the dynamics, would decide
