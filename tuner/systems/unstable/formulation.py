@@ -334,6 +334,7 @@ def _error_pieces(n_num: int, n_den: int) -> ca.Function:
 
 @dataclass(frozen=True)
 class ExchangeTotals:
+    solved: int  # starts solved from
     converged: int  # starts whose solves and exchange converged
     agreed: int  # of those, the ones that ended at the returned ISE (1e-5)
     rounds: int
@@ -349,10 +350,13 @@ def optimise(
 ) -> tuple[Design | None, ExchangeTotals]:
     """The least-ISE design that meets every limit (or None), and the solver's totals.
 
-    ``starts`` maps a description of each start (for the result's message) to its gains.
-    The starts inside the limits count as candidates too, so the result is never worse than
-    the best of them (the article's design, when it is a start); ``converged`` says whether
-    the returned design is the end of a converged local solve, ``origin`` where it is from.
+    ``starts`` maps a description of each start (for the result's message) to its gains,
+    solved in turn until two converged solves end at the same ISE (to 1e-5): on the 30
+    problems of bench.run and bench.unstable_properties' ISE objects the later starts never
+    ended better. The starts inside the limits count as candidates too, so the result is
+    never worse than the best of them (the article's design, when it is a start);
+    ``converged`` says whether the returned design is the end of a converged local solve,
+    ``origin`` where it is from.
     """
     form = UnstableFormulation(obj, loops, limits)
     effort = limits.u_max is not None
@@ -373,8 +377,11 @@ def optimise(
             best = replace(design, converged=converged, origin=origin)
 
     ends: list[float] = []  # the ISE where each converged solve ended
-    rounds = iterations = 0
+    rounds = iterations = solved = 0
     for name, start in starts.items():
+        if any(_same_ise(a, b) for i, a in enumerate(ends) for b in ends[:i]):
+            break
+        solved += 1
         consider(evaluate(obj, start, with_effort=effort), False, name)
         out = exchange(form, form.initial_x(start), deadline)
         rounds, iterations = rounds + out.rounds, iterations + out.iterations
@@ -383,8 +390,12 @@ def optimise(
         consider(end, out.converged, f"where a local solve from {name} stopped{stopped}")
         if out.converged:
             ends.append(end.ise)
-    agreed = sum(best is not None and abs(e - best.ise) <= 1e-5 * best.ise for e in ends)
-    return best, ExchangeTotals(len(ends), agreed, rounds, iterations)
+    agreed = sum(best is not None and _same_ise(e, best.ise) for e in ends)
+    return best, ExchangeTotals(solved, len(ends), agreed, rounds, iterations)
+
+
+def _same_ise(a: float, b: float) -> bool:
+    return abs(a - b) <= 1e-5 * b
 
 
 def optimise_itae(

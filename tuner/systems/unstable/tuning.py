@@ -291,7 +291,7 @@ def tune(request: TuneRequest) -> TuneResult:
     if request.options.start is not None:
         starts = {"the given start (options.start)": dict(request.options.start), **starts}
     reason = _infeasibility(system, c, limits)
-    best, totals = None, ExchangeTotals(0, 0, 0, 0)
+    best, totals = None, ExchangeTotals(0, 0, 0, 0, 0)
     if not reason:
         best, totals = optimise(obj, system.loops, limits, starts, deadline)
     if not reason and paper is not None and (best is None or not best.converged):
@@ -316,7 +316,7 @@ def tune(request: TuneRequest) -> TuneResult:
         iterations += sum(n for _, n in descents)
         best = min((d for d, _ in descents), key=lambda d: d.itae)
     stats = dict(
-        starts=len(starts),
+        starts=totals.solved,
         starts_converged=totals.converged,
         starts_agreed=totals.agreed,
         exchange_rounds=totals.rounds,
