@@ -8,14 +8,11 @@ budget: how many answers are optimal, infeasible, failed or timed out, and the t
 from __future__ import annotations
 
 import argparse
-import collections
-import statistics
-import time
 from typing import Any
 
 from hypothesis import HealthCheck, Phase, given, settings
 
-import tuner
+from bench.statuses import tally
 from tests.test_loop_properties import loops
 
 
@@ -39,29 +36,19 @@ def examples(n: int) -> list[dict[str, Any]]:
     return out
 
 
+def describe(request: dict[str, Any]) -> str:
+    system = request["system"]
+    return (
+        f"{system['plant']} {system['controller']} {request['objective']['input']} "
+        f"Ms {request['constraints']['Ms']:.3g}"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--examples", type=int, default=12, help="how many problems")
     args = parser.parse_args()
-    counts: collections.Counter[str] = collections.Counter()
-    times = []
-    for request in examples(args.examples):
-        start = time.perf_counter()
-        result = tuner.tune(tuner.TuneRequest.model_validate(request))
-        times.append(time.perf_counter() - start)
-        counts[result.status] += 1
-        system = request["system"]
-        print(
-            f"{result.status:10} {times[-1]:6.2f} s  {system['plant']} "
-            f"{system['controller']} {request['objective']['input']} "
-            f"Ms {request['constraints']['Ms']:.3g}"
-            + ("" if result.status == "optimal" else f": {result.message}"),
-            flush=True,
-        )
-    print(
-        f"{dict(counts)}; cold tunes at the default budget: median "
-        f"{statistics.median(times):.2f} s, max {max(times):.2f} s"
-    )
+    tally(examples(args.examples), describe, "cold tunes")
 
 
 if __name__ == "__main__":
