@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import pytest
 from hypothesis import HealthCheck, Phase, given, note, settings
 from hypothesis import strategies as st
 
@@ -53,6 +54,9 @@ def articles_filters(system: dict[str, Any]) -> dict[str, Any]:
     return table if kind == "optimised" else {kind: table[kind]}
 
 
+# a pole of a real root below zero is ln|z|/T + jπ/T: a NaN from a real logarithm would pass
+# unnoticed into the optimality check's pole pieces (it did, on one of these systems)
+@pytest.mark.filterwarnings("error:invalid value encountered in log:RuntimeWarning")
 @settings(
     max_examples=24,
     deadline=None,

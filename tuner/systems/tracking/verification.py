@@ -179,6 +179,9 @@ def tracking_optimality(
     num, den = np.asarray(G.num[0][0], dtype=float), np.asarray(G.den[0][0], dtype=float)
 
     def in_s(z: np.ndarray) -> np.ndarray:
+        # complex even when every root is real (np.roots then returns reals): a negative
+        # real z is the pole ln|z|/T + jπ/T, not the NaN of a real logarithm
+        z = np.asarray(z, dtype=complex)
         return np.asarray(np.log(z[np.abs(z) > 0]) / plant.T)
 
     @functools.lru_cache(maxsize=64)  # every pole piece asks at the same probe points
