@@ -173,7 +173,8 @@ def tuner_starts(body: dict[str, Any]) -> list[tuple[float, float]]:
     assert isinstance(request.system, DriveSystem)
     tuning = _DriveTuning(request, request.system)
     form = tuning.formulation(tuning.kind)
-    return [tuple(float(v) for v in form.ab(s.x)) for s in tuning.starts(form)[0]]  # type: ignore[misc]
+    points = tuning.starts(form)[0]
+    return [tuple(float(v) for v in form.ab(form.initial_x(*p.ab))) for p in points]  # type: ignore[misc]
 
 
 def slsqp_drive(
@@ -334,8 +335,8 @@ def baselines(bodies: list[dict[str, Any]]) -> dict[str, Any]:
         "plain_K_E_ratio_median": statistics.median(r["plain_over_tuner_K_E"] for r in plain)
         if plain
         else None,
-        "slsqp_median_s": statistics.median(r["slsqp_s"] for r in rows),
-        "grid_median_s": statistics.median(r["grid_s"] for r in rows),
+        "slsqp_median_s": median("slsqp_s"),
+        "grid_median_s": median("grid_s"),
         "slsqp_time_ratio_median": statistics.median(r["slsqp_s"] / r["tuner_s"] for r in rows),
         "grid_time_ratio_median": statistics.median(r["grid_s"] / r["tuner_s"] for r in rows),
         "slsqp_feasible": len(ok),

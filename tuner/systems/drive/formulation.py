@@ -343,6 +343,8 @@ class DriveFormulation:
 
 @dataclass(frozen=True)
 class ScanPoint:
+    """A start of the local solves: a scan point, or one given (value -inf: solved first)."""
+
     ab: tuple[float, float]  # (tau*alpha, beta)
     value: float  # the log of the scan's objective where the point passes its test, else inf
 

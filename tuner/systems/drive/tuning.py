@@ -23,7 +23,7 @@ from tuner.criteria import (
 )
 from tuner.reports import FEASIBILITY_RTOL, after_verification, constraint_reports
 from tuner.solver import ExchangeOutcome, exchange, stability_margins
-from tuner.systems.drive.formulation import DriveFormulation, Evaluation
+from tuner.systems.drive.formulation import DriveFormulation, Evaluation, ScanPoint
 from tuner.systems.drive.loop import (
     default_bounds,
     degree_ceiling,
@@ -67,12 +67,6 @@ WIDE = 10
 # ranges, default and random boxes) such starts never ended more than 1e-7 better, those
 # that did took 25-140 iterations, and those heading for infeasibility up to 400
 CAPPED_ITERATIONS = 40
-
-
-@dataclass(frozen=True)
-class _Start:
-    x: np.ndarray  # the NLP point
-    value: float  # its log objective where it passes the scan's test, else inf
 
 
 @dataclass
@@ -130,7 +124,7 @@ class _DriveTuning:
     def solve_all(
         self,
         form: DriveFormulation,
-        starts: list[_Start],
+        starts: list[ScanPoint],
         adaptive: bool = False,
         capped: bool = False,
     ) -> list[_Candidate]:
@@ -148,7 +142,8 @@ class _DriveTuning:
             if adaptive and math.isfinite(best) and start.value >= best + SCAN_GAP:
                 break
             cap = capped and math.isfinite(best) and not math.isfinite(start.value)
-            candidate = self.solve_one(form.capped(CAPPED_ITERATIONS) if cap else form, start.x)
+            x0 = form.initial_x(*start.ab)
+            candidate = self.solve_one(form.capped(CAPPED_ITERATIONS) if cap else form, x0)
             if candidate is None:
                 return out
             out.append(candidate)
@@ -188,23 +183,21 @@ class _DriveTuning:
     def meets_constraints(self, ev: Evaluation) -> bool:
         return ev.max_real < -self.eta * self.sc.tau and ev.M <= self.M_d * (1 + FEASIBILITY_RTOL)
 
-    def starts(self, form: DriveFormulation) -> tuple[list[_Start], bool]:
+    def starts(self, form: DriveFormulation) -> tuple[list[ScanPoint], bool]:
         """The request's own start (options.start), then the scan's points and the
         triple-pole point, those that pass the scan's test first, best first; and whether
         the feasible set is wide on the scan (``WIDE`` grid points pass)."""
         n = self.request.options.starts
         scan, passing = form.scan_starts(n)
         triple = triple_pole_start(self.sc, self.lo, self.hi)
-        points = [_Start(form.initial_x(*p.ab), p.value) for p in scan]
+        points = list(scan)
         value = form.rating(*triple)
         if math.isfinite(value) or not any(math.isfinite(p.value) for p in scan):
-            x = form.initial_x(*triple)
-            points = [_Start(x, value), *points[: n - 1]]
+            points = [ScanPoint(triple, value), *points[: n - 1]]
         points.sort(key=lambda p: p.value)  # stable: with no value, the triple-pole first
         given = self.request.options.start
         if given is not None:
-            x = form.initial_x(*self.sc.gains_to_x(given["k"], given["k1"]))
-            points = [_Start(x, -math.inf), *points]
+            points = [ScanPoint(self.sc.gains_to_x(given["k"], given["k1"]), -math.inf), *points]
         return points, passing >= WIDE
 
     def run(self) -> TuneResult:
@@ -229,10 +222,10 @@ class _DriveTuning:
         if not good:
             verdict = self.diagnose()
             if verdict.feasible is not None:  # a feasible point exists: solve again from it
-                x0 = form.initial_x(*verdict.feasible[:2])
+                feasible = ScanPoint(tuple(verdict.feasible[:2]), -math.inf)
                 good = [
                     c
-                    for c in self.solve_all(form, [_Start(x0, -math.inf)])
+                    for c in self.solve_all(form, [feasible])
                     if self.meets_constraints(c.evaluation)
                 ]
             if not good:

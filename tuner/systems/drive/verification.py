@@ -337,9 +337,8 @@ def drive_optimality(
     def peak(x: np.ndarray) -> float:
         here = loop(x)
         realised = balanced(*here)
-        return measured_peak(lambda w: _program_response(realised, w), np.linalg.eigvals(here[0]))[
-            0
-        ]
+        M, _ = measured_peak(lambda w: _program_response(realised, w), np.linalg.eigvals(here[0]))
+        return M
 
     # a probe point may use no more of M_d than the gains do
     M_limit = max(claims.M_d, peak(x0)) * (1 + 1e-12)
