@@ -28,6 +28,7 @@ from scipy.linalg import expm
 from scipy.optimize import brentq
 
 from tuner.criteria import companion
+from tuner.systems.tracking.roots import delay_roots
 
 __all__ = [
     "Plant",
@@ -178,7 +179,7 @@ def critical_gain(plant: Plant) -> tuple[float, float]:
 def closed_loop_poles(plant: Plant, K: float) -> np.ndarray:
     """Roots of z^l*D(z) + K*N(z)."""
     N, D = plant.pulse_transfer()
-    return np.roots(np.polyadd(np.polymul(D, np.r_[1.0, np.zeros(plant.l)]), K * N))
+    return delay_roots(D, N, plant.l, K)
 
 
 @functools.lru_cache(maxsize=16)  # ~1 MB a plant at l = 1000: a few, not every plant seen

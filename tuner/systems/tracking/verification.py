@@ -18,6 +18,7 @@ from scipy.optimize import minimize_scalar
 from tuner.optimality import Piece, Problem, check_optimality
 from tuner.systems.tracking.models import Reference
 from tuner.systems.tracking.plant import Plant, feedforward, periods
+from tuner.systems.tracking.roots import delay_roots
 from tuner.verification import (
     M_RTOL,
     OBJECTIVE_PIECE_RTOL,
@@ -179,14 +180,13 @@ def tracking_optimality(
     num, den = np.asarray(G.num[0][0], dtype=float), np.asarray(G.den[0][0], dtype=float)
 
     def in_s(z: np.ndarray) -> np.ndarray:
-        # complex even when every root is real (np.roots then returns reals): a negative
-        # real z is the pole ln|z|/T + jπ/T, not the NaN of a real logarithm
-        z = np.asarray(z, dtype=complex)
+        # z is complex (delay_roots'): a negative real z is the pole ln|z|/T + jπ/T, not
+        # the NaN of a real logarithm
         return np.asarray(np.log(z[np.abs(z) > 0]) / plant.T)
 
     @functools.lru_cache(maxsize=64)  # every pole piece asks at the same probe points
     def roots(gain: float) -> np.ndarray:
-        return np.roots(np.polyadd(np.polymul(den, np.r_[1.0, np.zeros(plant.l)]), gain * num))
+        return delay_roots(den, num, plant.l, gain)
 
     def poles_at(x: np.ndarray) -> np.ndarray:
         """The closed-loop poles as s = ln(z)/T (the filter adds poles at 0 only)."""
@@ -309,7 +309,7 @@ def verify_tracking(
     num, den = np.asarray(G.num[0][0], dtype=float), np.asarray(G.den[0][0], dtype=float)
 
     def poles_at(gain: float) -> np.ndarray:
-        return np.roots(np.polyadd(np.polymul(den, np.r_[1.0, np.zeros(plant.l)]), gain * num))
+        return delay_roots(den, num, plant.l, gain)
 
     # at K_cr a pole is on the unit circle and none outside: |z|max = 1 to 1e-8 (the roots
     # come to ~1e-14; a change of K by 1e-4 moves that pole by 6e-8 or more at l <= 1000)
