@@ -13,9 +13,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import signal
 
-from tests.examples import TRACKING
+from tests.examples import RAMP_ERROR, TRACKING
 from tuner.models import AnalyzeRequest, TuneRequest
 from tuner.systems.tracking import plant as tr
+from tuner.systems.tracking import tuning as tracking_tuning
 from tuner.systems.tracking.models import MAX_SAMPLES, DigitalTrackingSystem
 from tuner.systems.tracking.tuning import default_horizon
 from tuner.tuning import analyze, tune
@@ -306,3 +307,22 @@ def test_the_block_recursion_equals_the_whole_one(l: int, monkeypatch: pytest.Mo
     monkeypatch.setattr(tr, "BLOCKS_FROM", 0)
     blocks = tr.loop_output(plant, 0.1, v)
     assert np.max(np.abs(blocks - whole)) <= 1e-11 * np.max(np.abs(whole))
+
+
+@pytest.mark.parametrize("feedforward", ["velocity", "optimised"])
+def test_the_evaluator_bounds_every_gain(feedforward: str) -> None:
+    """The robust solve and the rescue of a stopped-short tune clip every gain to the
+    evaluator's box: c1 and c2 of the optimised filter are in it, free (a KeyError in both
+    before, a 500 through the API)."""
+    request = TuneRequest.model_validate(
+        {
+            "system": {**TRACKING, "feedforward": feedforward},
+            "objective": RAMP_ERROR,
+            "constraints": {"M_d": 1.5},
+        }
+    )
+    assert isinstance(request.system, DigitalTrackingSystem)
+    bounds = tracking_tuning.evaluator(request, {"K": 1.0, "c1": 0.0, "c2": 0.0}).bounds
+    names = ("K", "c1", "c2") if feedforward == "optimised" else ("K",)
+    assert tuple(bounds) == names
+    assert all(bounds[n] == (-math.inf, math.inf) for n in names[1:])

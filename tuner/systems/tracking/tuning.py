@@ -594,7 +594,9 @@ def evaluator(request: TuneRequest, near: dict[str, float]) -> Evaluator:
     spec = cast(TrackingObjective, request.objective)
     horizon = spec.horizon or default_horizon(system)
     K_cr, _ = tr.critical_gain(plant)
-    bounds = {"K": (0.0, K_cr), **request.bounds}
+    free = {"c1": (-math.inf, math.inf), "c2": (-math.inf, math.inf)}  # the optimised filter's
+    bounds = {"K": (0.0, K_cr), **(free if system.feedforward == "optimised" else {})}
+    bounds |= request.bounds
     name = f"tracking_error ({spec.measure})"
 
     def evaluate_at(gains: dict[str, float]) -> Evaluation:
