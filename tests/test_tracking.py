@@ -12,6 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import signal
+from scipy.optimize import minimize
 
 from tests.examples import RAMP_ERROR, TRACKING
 from tuner.models import AnalyzeRequest, TuneRequest
@@ -326,3 +327,32 @@ def test_the_evaluator_bounds_every_gain(feedforward: str) -> None:
     names = ("K", "c1", "c2") if feedforward == "optimised" else ("K",)
     assert tuple(bounds) == names
     assert all(bounds[n] == (-math.inf, math.inf) for n in names[1:])
+
+
+def test_an_optimised_filter_that_cannot_meet_M_d_is_infeasible_with_its_cause() -> None:
+    """Near K_cr no (c1, c2) brings M down to M_d (a Nelder-Mead over c from five starts
+    agrees at the box's ends): "infeasible", naming M_d, not the "M >= inf" it said before
+    (the least M of a K without a filter was never measured)."""
+    system = {"type": "digital_tracking", "T": 1.0, "l": 7, "T1": 0.177, "T2": 0.0}
+    plant = tracking_tuning.plant_of(DigitalTrackingSystem.model_validate(system))
+    K_cr = tr.critical_gain(plant)[0]
+    box = (0.97 * K_cr, K_cr)
+    for K in (box[0], 0.999 * K_cr):
+
+        def M(c: np.ndarray, K: float = K) -> float:
+            return tr.oscillation_index(plant, K, (c[0] / K, c[1] / K))[0]
+
+        starts = ([0, 0], [1, 0], [1, 8], [-1, 0], [0, -4])
+        least = min(minimize(M, s, method="Nelder-Mead").fun for s in starts)
+        assert least > 2.85 * 1.2, (K, least)
+    r = tune(
+        {
+            "system": {**system, "feedforward": "optimised"},
+            "objective": RAMP_ERROR,
+            "constraints": {"M_d": 2.85},
+            "bounds": {"K": list(box)},
+            "options": {"series": False, "max_wall_time": 60.0},  # the answer's test, not speed
+        }
+    )
+    assert r.status == "infeasible", r.message
+    assert "M <= M_d = 2.85" in r.message and "inf" not in r.message.replace("infeasible", "")

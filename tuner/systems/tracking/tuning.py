@@ -398,15 +398,20 @@ def tune(request: TuneRequest) -> TuneResult:
         if best is None and verdict != "timeout":
             span = f"for every K in [{K_lo:.6g}, {K_hi:.6g}]"
             M_d = m_d_of(c)
-            if search.least_M > M_d:
+            if math.isfinite(search.least_M) and search.least_M > M_d:
                 reason = f"M >= {search.least_M:.4g} > M_d = {M_d:.4g} {span}"
             elif math.isfinite(search.least_overshoot):
                 reason = (
                     f"the step overshoot is >= {search.least_overshoot:.4g} % > "
                     f"{c.overshoot_max:g} % {span} (or never together with M <= M_d)"
                 )
-            else:
-                reason = f"no filter meets M <= M_d and the overshoot limit {span}"
+            else:  # the optimised filter: at no K a (c1, c2) of M <= M_d (M is c's)
+                overshoot = c.overshoot_max
+                reason = (
+                    f"no filter (c1, c2) meets M <= M_d = {M_d:.4g}"
+                    + (f" and the step overshoot <= {overshoot:g} %" if overshoot else "")
+                    + f" {span}"
+                )
     search.deadline = math.inf  # the budget is the search's: the article's design and the
     # reports after it are a few evaluations, always computed
     M_d = m_d_of(c)
