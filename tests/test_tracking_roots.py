@@ -25,8 +25,9 @@ def newton_corrections(c: np.ndarray, z: np.ndarray) -> np.ndarray:
 
 
 def random_plants(seed: int, count: int) -> list[tuple[Plant, float]]:
-    """Tracking plants over the property tests' ranges (lags from stiff to slow, so that the
-    plant's poles crowd z = 1), each with a K from 1e-6 K_cr to 3 K_cr."""
+    """Tracking plants over the property tests' ranges, l >= 100 (below, delay_roots is
+    np.roots): lags from stiff to slow, so that the plant's poles crowd z = 1, each with a K
+    from 1e-6 K_cr to 3 K_cr."""
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(count):
@@ -35,7 +36,7 @@ def random_plants(seed: int, count: int) -> list[tuple[Plant, float]]:
             if rng.random() < 0.7:
                 Q = np.polymul(Q, [lag, 1.0])
         plant = Plant(
-            R=(1.0,), Q=tuple(Q), T=10 ** rng.uniform(-4, 0), l=int(rng.choice([65, 100, 250]))
+            R=(1.0,), Q=tuple(Q), T=10 ** rng.uniform(-4, 0), l=int(rng.choice([100, 150, 250]))
         )
         out.append((plant, critical_gain(plant)[0] * 10 ** rng.uniform(-6, 0.5)))
     return out
@@ -61,12 +62,12 @@ def test_every_root_is_found_at_least_as_accurately_as_by_the_companion_matrix(
 
 
 def test_a_root_in_the_cluster_at_one_keeps_the_loop_stable() -> None:
-    """Two slow lags at T = 3.3e-4 s put three poles within 3e-4 of z = 1; at K = 1.9e-6 K_cr
-    the largest closed-loop |z| is inside by ~1e-9, and the double-precision iteration alone
-    left it 1.6e-7 outside (the extended-precision polish brings it in)."""
-    plant = Plant(R=(1.0,), Q=tuple(np.polymul([6.0, 1.0], [0.93, 1.0])), T=3.3e-4, l=65)
+    """Two slow lags at T = 3.3e-4 s put three poles within 3e-4 of z = 1; at l = 150 and
+    K = 1e-4 K_cr the largest closed-loop |z| is inside by 4e-8, and the double-precision
+    iteration alone left it 1.3e-7 outside (the extended-precision polish brings it in)."""
+    plant = Plant(R=(1.0,), Q=tuple(np.polymul([6.0, 1.0], [0.93, 1.0])), T=3.3e-4, l=150)
     N, D = plant.pulse_transfer()
-    K = 1.9e-6 * critical_gain(plant)[0]
+    K = 1e-4 * critical_gain(plant)[0]
     z = delay_roots(D, N, plant.l, K)
     top = int(np.argmax(np.abs(z)))
     assert newton_corrections(dense(D, N, plant.l, K), z)[top] < 1e-9

@@ -16,11 +16,12 @@ import numpy as np
 
 __all__ = ["delay_roots"]
 
-DIRECT_DEGREE = 64  # up to this degree np.roots is as fast: used as it is
+DIRECT_DEGREE = 100  # up to this degree np.roots is faster (1 ms at 65, 16 at 100): used
 SWEEPS = 100  # Aberth sweeps before another start (a few tens are the rule)
 # the starts' angles (rad): a start can send a root across a crowd of others into a region
 # where z^l underflows; turned, the same circles do not (then np.roots)
 START_TURNS = (0.7, 1.9, 3.1)
+POLISH_STEPS = 8
 EPS = np.finfo(float).eps
 
 
@@ -69,14 +70,17 @@ def _aberth(d: np.ndarray, n_: np.ndarray, l: int, turn: float) -> np.ndarray | 
 
 
 def _polished(d: np.ndarray, n_: np.ndarray, l: int, z: np.ndarray) -> np.ndarray:
-    """z after two Newton steps in extended precision: a root in a cluster near z = 1 (slow
-    plant poles, a small K) is settled to p's double rounding ~1e-6 away from where it is."""
-    wide = np.clongdouble
-    d, n_, z_ = d.astype(np.longdouble), n_.astype(np.longdouble), z.astype(wide)
-    for _ in range(2):
-        p, dp, _size = _scaled_values(d, n_, l, z_)
-        z_ = z_ - p / dp
-    return z_.astype(complex)
+    """z after Newton steps in extended precision until they are below double rounding (at
+    most POLISH_STEPS): a root in a cluster near z = 1 (slow plant poles, a small K) is
+    settled to p's double rounding up to ~1e-5 away from where it is."""
+    d, n_, wide = d.astype(np.longdouble), n_.astype(np.longdouble), z.astype(np.clongdouble)
+    for _ in range(POLISH_STEPS):
+        p, dp, _size = _scaled_values(d, n_, l, wide)
+        step = p / dp
+        wide = wide - step
+        if np.all(np.abs(step) <= EPS * np.abs(wide)):
+            break
+    return wide.astype(complex)
 
 
 def _starts(d: np.ndarray, n_: np.ndarray, l: int, turn: float) -> np.ndarray:
