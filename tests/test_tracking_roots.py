@@ -75,9 +75,11 @@ def test_a_root_in_the_cluster_at_one_keeps_the_loop_stable() -> None:
 
 
 def test_roots_at_zero_and_a_long_delay() -> None:
-    """N without a constant term: a root at z = 0, the rest from the same iteration; and
-    l = 1000, where the companion matrix is a 1001 x 1001 eigenproblem."""
+    """K = 0; N without a constant term: a root at z = 0, the rest from the same iteration;
+    and l = 1000, where the companion matrix is a 1002 x 1002 eigenproblem."""
     D, N = np.array([1.0, -1.5, 0.56]), np.array([0.3, 0.0])
+    z = delay_roots(D, N, 100, 0.0)  # K = 0: z^100 and D's roots 0.7 and 0.8
+    assert np.sum(z == 0) == 100 and np.allclose(np.sort(z[z != 0].real), [0.7, 0.8])
     z = delay_roots(D, N, 100, 2.0)
     assert np.sum(z == 0) == 1
     c = dense(D, N, 100, 2.0)

@@ -44,6 +44,8 @@ def _dense(D: np.ndarray, N: np.ndarray, l: int, K: float) -> np.ndarray:
 
 def _aberth(d: np.ndarray, n_: np.ndarray, l: int, turn: float) -> np.ndarray | None:
     """Aberth-Ehrlich for monic z^l*d + n_ (deg n_ <= deg d); None if it does not settle."""
+    if not np.any(n_):  # K = 0: p = z^l*d
+        return np.concatenate([np.zeros(l, dtype=complex), np.roots(d).astype(complex)])
     trailing = len(n_) - len(np.trim_zeros(n_, "b"))
     if trailing:  # z^m divides p: m roots at 0 and the same form with l - m
         m = min(trailing, l)
@@ -71,8 +73,8 @@ def _aberth(d: np.ndarray, n_: np.ndarray, l: int, turn: float) -> np.ndarray | 
 
 def _polished(d: np.ndarray, n_: np.ndarray, l: int, z: np.ndarray) -> np.ndarray:
     """z after Newton steps in extended precision until they are below double rounding (at
-    most POLISH_STEPS): a root in a cluster near z = 1 (slow plant poles, a small K) is
-    settled to p's double rounding up to ~1e-5 away from where it is."""
+    most POLISH_STEPS): the double-precision iteration stops a root in a cluster near z = 1
+    (slow plant poles, a small K) where p's rounding hides it, up to ~1e-5 from the root."""
     d, n_, wide = d.astype(np.longdouble), n_.astype(np.longdouble), z.astype(np.clongdouble)
     for _ in range(POLISH_STEPS):
         p, dp, _size = _scaled_values(d, n_, l, wide)
