@@ -312,7 +312,7 @@ def unstable_object_grid(
     grid. obj = (a0, a1, a2, k_oy, k_oc); T_f = 0. Time is in the object's unit a0^(1/3),
     where the coefficients stay near 1 (in seconds the Lyapunov solve of a stiff loop
     could return a negative ISE)."""
-    from scipy.linalg import solve_continuous_lyapunov
+    from scipy.linalg import matrix_balance, solve_continuous_lyapunov
     from scipy.signal import tf2ss
 
     a0, a1, a2, k_oy, k_oc = obj
@@ -334,6 +334,10 @@ def unstable_object_grid(
             # e = 1 - x/x(inf): E(s) = (w0 den - num)/(w0 s den), the constant cancelling
             e_num = np.polysub(w0 * den, num)[:-1]
             A, B, C, _ = tf2ss(e_num, w0 * den)
+            # balanced first: the companion form of a loop whose poles span 1e6 (gains near
+            # 1e9) gave the Lyapunov solve negative ISEs even in the object's time unit
+            A, (scale, _) = matrix_balance(A, permute=False, separate=True)
+            B, C = B / scale[:, None], C * scale[None, :]
             P = solve_continuous_lyapunov(A, -B @ B.T)
             ise[i, j] = float((C @ P @ C.T).item()) * t0
             r = np.abs(roots)

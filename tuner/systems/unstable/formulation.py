@@ -45,6 +45,8 @@ from tuner.systems.unstable.loops import (
     evaluate,
     gain_scales,
     ise,
+    loop_of,
+    rings_past_sampling,
 )
 
 EXCHANGE_TOL = 1e-7
@@ -176,7 +178,7 @@ class UnstableFormulation:
         loop = self._loop([ca.exp(x[i]) for i in range(n_g)], obj)
         rows = [
             (c, 0.0, ca.inf)
-            for c in lienard_chipart(poly_shift(loop.den, eta))
+            for c in lienard_chipart(self._frequency_scaled(poly_shift(loop.den, eta), x, eta))
             if ca.depends_on(c, x)
         ]
         w0 = loop.num[-1] / loop.den[-1]
@@ -199,6 +201,20 @@ class UnstableFormulation:
         g, lbg, ubg = zip(*rows, strict=True)
         p = ca.vertcat(head, w_m, t_u, slopes)
         return NlpSpec(x, p, ca.log(ise(loop)), ca.vertcat(*g), np.array(lbg), np.array(ubg))
+
+    def _frequency_scaled(self, shifted: list[Any], x: Any, eta: Any) -> list[Any]:
+        """The shifted characteristic polynomial monic, in units of a frequency rho of its
+        roots' size: the same Hurwitz conditions, but each near 1 where the gains make the
+        roots large (unscaled, a Hurwitz minor of the three-loop D3 at k_p2 ~ 1e11 is ~1e20
+        and IPOPT's steps in its slack as large).
+
+        rho = (k_p2/lead)^(1/n) + eta: the constant of D2 is k_p2 - 1, of D3 k_p2 (so the
+        geometric mean of the roots' moduli is near rho), and k_p2 is positive at every
+        point of the NLP, where k_p2 - 1 need not be."""
+        n, lead = len(shifted) - 1, shifted[0]
+        k_p2 = ca.exp(x[0] + x[1]) * self.scaled.k_oy * self.scaled.k_oc
+        rho = (k_p2 / lead) ** (1.0 / n) + eta
+        return [c / (lead * rho**k) for k, c in enumerate(shifted)]
 
     def _itae_nlp(self, x: Any, p: Any, rows: list[Any], loop: Loop) -> NlpSpec:
         """The ITAE NLP: the sign changes of e are variables held at its zeros, in order
@@ -386,12 +402,66 @@ def optimise(
         out = exchange(form, form.initial_x(start), deadline)
         rounds, iterations = rounds + out.rounds, iterations + out.iterations
         end = evaluate(obj, form.gains(out.x), with_effort=effort)
+        if out.converged:
+            end = _damped(obj, end, limits)
         stopped = "" if out.converged else " before it converged"
         consider(end, out.converged, f"where a local solve from {name} stopped{stopped}")
         if out.converged:
             ends.append(end.ise)
     agreed = sum(best is not None and _same_ise(e, best.ise) for e in ends)
     return best, ExchangeTotals(solved, len(ends), agreed, rounds, iterations)
+
+
+DAMPING_RTOL = 2e-5  # the ISE a damped end may give up (relative)
+DAMPING_STEPS = 40
+DAMPED_PIECES = td.MAX_PIECES // 8  # a damped end's response: 2.5e5 samples, verified in seconds
+# the gains that damp the inner loop's fast pair, and by what factor a step moves them
+DAMPING_MOVES = (("k_dif", 2.0), ("k_n", 0.5), ("T_nd", 2.0))
+
+
+def _damped(obj: Object, end: Design, limits: Limits) -> Design:
+    """A converged end whose step response rings past sampling, moved by steps until it
+    does not, if the ISE stays within DAMPING_RTOL of the end's; otherwise the end.
+
+    With gains near 1e9 the inner loop closes a fast pair p^2 + k_p1·T_nd·p + k_p2·T_nd
+    (damping ~ k_p1·sqrt(T_nd/k_p2)/2) whose weight in the ISE is ~1e-9: the ISE falls, by
+    that much, as the pair's damping falls towards 1e-6, so a solve ends where its ringing
+    outlasts any simulation (2e6 samples) and no verification can pass. Each step, until
+    it is sampled in DAMPED_PIECES (so verified in seconds), takes the
+    least-ISE of the moves that damp the pair (k_dif, the derivative feedback in k_p1, up;
+    k_n, so k_p2, down; T_nd up), within the limits."""
+    if not rings_past_sampling(obj, end.gains):
+        return end
+    effort = limits.u_max is not None
+    current = end
+    for _ in range(DAMPING_STEPS):
+        trials = []
+        for name, factor in DAMPING_MOVES:
+            value = min(max(current.gains[name] * factor, limits.lo[name]), limits.hi[name])
+            if value != current.gains[name]:
+                trials.append(evaluate(obj, current.gains | {name: value}, with_effort=effort))
+        trials = [t for t in trials if limits.met_by(t)]
+        if not trials:
+            break
+        current = min(trials, key=lambda t: t.ise)
+        if current.ise > end.ise * (1 + DAMPING_RTOL):
+            break
+        if not rings_past_sampling(obj, current.gains, DAMPED_PIECES):
+            note = (
+                f"moved from a local optimum whose fast pair (damping "
+                f"{_fast_damping(obj, end.gains):.2g}) rang past any simulation, to the "
+                f"damping {_fast_damping(obj, current.gains):.2g}: ISE "
+                f"{current.ise / end.ise - 1:+.2g} relative to it"
+            )
+            return replace(current, note=note)
+    return end
+
+
+def _fast_damping(obj: Object, gains: dict[str, float]) -> float:
+    """The damping ratio of the design's least damped pole."""
+    loop = loop_of(obj.in_time_scale(), obj.gains_in_time_scale(gains))
+    poles = np.roots(np.asarray(loop.den, dtype=float))
+    return float(np.min(-poles.real / np.abs(poles)))
 
 
 def _same_ise(a: float, b: float) -> bool:

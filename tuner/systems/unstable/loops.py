@@ -174,6 +174,19 @@ def control_peak(loop: Loop) -> float:
         return math.inf
 
 
+def rings_past_sampling(obj: Object, gains: dict[str, float], pieces: int = td.MAX_PIECES) -> bool:
+    """Whether a stable design's step response needs more than ``pieces`` of td.time_pieces'
+    pieces (by default: more than any sampling) over the ITAE's horizon, longer than the
+    verification's simulation: a lightly damped fast mode that rings on through the slow
+    tail."""
+    loop = loop_of(obj.in_time_scale(), obj.gains_in_time_scale(gains))
+    poles = np.roots(np.asarray(loop.den, dtype=float))
+    try:
+        return len(td.time_pieces(poles, 30.0 / float(-np.max(poles.real)))) > pieces
+    except ArithmeticError:
+        return True
+
+
 def t_u_boundary(obj: Object, k_nd: float, k_n: float, T_nd: float, k_dif: float) -> float:
     """T_u.gr of eqs 11-12: the smallest stable T_u of the three-loop system (eq. 10)."""
     k_p1 = k_nd * obj.k_oy * k_dif * obj.k_oc
@@ -202,6 +215,7 @@ class Design:
     itae: float = math.nan  # computed on request
     u_peak: float = math.nan  # computed on request
     origin: str = ""  # where the design comes from, for the result's message
+    note: str = ""  # what an optimal result's message adds about it
 
 
 @dataclass(frozen=True)

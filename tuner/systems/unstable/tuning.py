@@ -338,6 +338,8 @@ def tune(request: TuneRequest) -> TuneResult:
     verification, verify_time = _verified(obj, best, request, limits=True, optimal=optimal)
     reports = _reports(system, best, c, bounds, margin)
     status, message = "optimal", found_message("gains", reports)
+    if best.note:
+        message += f" ({best.note})"
     if not best.converged:
         timed_out = time.monotonic() >= deadline
         status = "timeout" if timed_out else "failed"
