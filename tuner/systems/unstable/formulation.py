@@ -178,7 +178,9 @@ class UnstableFormulation:
         loop = self._loop([ca.exp(x[i]) for i in range(n_g)], obj)
         rows = [
             (c, 0.0, ca.inf)
-            for c in lienard_chipart(self._frequency_scaled(poly_shift(loop.den, eta), x, eta))
+            for c in lienard_chipart(
+                _frequency_scaled(poly_shift(loop.den, eta), ca.exp(x[0] + x[1]) * k_oy * k_oc, eta)
+            )
             if ca.depends_on(c, x)
         ]
         w0 = loop.num[-1] / loop.den[-1]
@@ -201,20 +203,6 @@ class UnstableFormulation:
         g, lbg, ubg = zip(*rows, strict=True)
         p = ca.vertcat(head, w_m, t_u, slopes)
         return NlpSpec(x, p, ca.log(ise(loop)), ca.vertcat(*g), np.array(lbg), np.array(ubg))
-
-    def _frequency_scaled(self, shifted: list[Any], x: Any, eta: Any) -> list[Any]:
-        """The shifted characteristic polynomial monic, in units of a frequency rho of its
-        roots' size: the same Hurwitz conditions, but each near 1 where the gains make the
-        roots large (unscaled, a Hurwitz minor of the three-loop D3 at k_p2 ~ 1e11 is ~1e20
-        and IPOPT's steps in its slack as large).
-
-        rho = (k_p2/lead)^(1/n) + eta: the constant of D2 is k_p2 - 1, of D3 k_p2 (so the
-        geometric mean of the roots' moduli is near rho), and k_p2 is positive at every
-        point of the NLP, where k_p2 - 1 need not be."""
-        n, lead = len(shifted) - 1, shifted[0]
-        k_p2 = ca.exp(x[0] + x[1]) * self.scaled.k_oy * self.scaled.k_oc
-        rho = (k_p2 / lead) ** (1.0 / n) + eta
-        return [c / (lead * rho**k) for k, c in enumerate(shifted)]
 
     def _itae_nlp(self, x: Any, p: Any, rows: list[Any], loop: Loop) -> NlpSpec:
         """The ITAE NLP: the sign changes of e are variables held at its zeros, in order
@@ -332,6 +320,20 @@ class UnstableFormulation:
             u_peak, t = self._effort_peak(loop)
             t_worst = t if u_peak > self.limits.u_max * (1 + EXCHANGE_TOL) else None
         return (w if too_high else None, t_worst)
+
+
+def _frequency_scaled(shifted: list[Any], k_p2: Any, eta: Any) -> list[Any]:
+    """The shifted characteristic polynomial monic, in units of a frequency rho of its
+    roots' size: the same Hurwitz conditions, but each near 1 where the gains make the
+    roots large (unscaled, a Hurwitz minor of the three-loop D3 at k_p2 ~ 1e11 is ~1e20
+    and IPOPT's steps in its slack as large).
+
+    rho = (k_p2/lead)^(1/n) + eta: the constant of D2 is k_p2 - 1, of D3 k_p2 (so the
+    geometric mean of the roots' moduli is near rho), and k_p2 is positive at every point
+    of the NLP, where k_p2 - 1 need not be."""
+    n, lead = len(shifted) - 1, shifted[0]
+    rho = (k_p2 / lead) ** (1.0 / n) + eta
+    return [c / (lead * rho**k) for k, c in enumerate(shifted)]
 
 
 _PIECES: dict[tuple[int, int], ca.Function] = {}
