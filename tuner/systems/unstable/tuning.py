@@ -256,6 +256,30 @@ def _infeasibility(system: UnstableObjectSystem, c: UnstableConstraints, limits:
     return ""
 
 
+ITAE_SEED_DEGREES = (0.01, 0.03, 0.1)  # in 1/a0^(1/3)
+
+
+def _itae_seeds(
+    obj: Object, limits: Limits, candidates: dict[str, dict[str, float]]
+) -> list[Design]:
+    """The candidates that meet the limits, least exact ITAE first.
+
+    The ISE optimum is a poor first seed at eta = 0: its PD zero nearly cancels a slow pole
+    (T_nd at its bound of 1e3 time units), whose tail weighs little in the ISE and much in
+    the ITAE and rings through more sign changes of e than the ITAE NLP follows, so rounds
+    of seconds each were rejected until the budget ran out (on bench.unstable_properties'
+    three-loop ITAE objects the stable starts' ITAE was 2-4 times lower)."""
+    effort = limits.u_max is not None
+    seeds = []
+    for name, gains in candidates.items():
+        design = evaluate(obj, gains, with_effort=effort)
+        if limits.met_by(design):
+            design = evaluate(obj, gains, with_itae=True, with_effort=effort)
+            if math.isfinite(design.itae):
+                seeds.append(replace(design, origin=name))
+    return sorted(seeds, key=lambda d: d.itae)
+
+
 def tune(request: TuneRequest) -> TuneResult:
     """The least-ISE (or ITAE) gains within the limits, beside the article's design."""
     system = cast(UnstableObjectSystem, request.system)
@@ -305,16 +329,29 @@ def tune(request: TuneRequest) -> TuneResult:
             best = again
     iterations = totals.iterations
     if best is not None and request.objective.name == "itae":
-        # a local descent, from the ISE optimum and from the article's design
-        seeds = [replace(best, origin=f"the ISE optimum ({best.origin})")]
-        if paper is not None:
-            article = evaluate(obj, pg, with_effort=limits.u_max is not None)
-            seeds += (
-                [replace(article, origin="the article's design")] if limits.met_by(article) else []
+        candidates = {f"the ISE optimum ({best.origin})": best.gains, **starts}
+        for degree in ITAE_SEED_DEGREES:  # continuation in eta: slow poles kept off
+            eta = max(c.eta, degree / obj.time_scale)
+            faster, _ = optimise(
+                obj, system.loops, replace(limits, eta=eta), {"": best.gains} | starts, deadline
             )
-        descents = [optimise_itae(obj, system.loops, limits, d, deadline) for d in seeds]
-        iterations += sum(n for _, n in descents)
-        best = min((d for d, _ in descents), key=lambda d: d.itae)
+            if faster is not None and faster.converged:
+                candidates[f"the ISE optimum at eta = {eta:.3g}"] = faster.gains
+        if paper is not None:
+            candidates["the article's design"] = pg
+        # a descent from the least-ITAE seed, and when it does not converge one from the
+        # ISE optimum (the previous first seed, which found a lower ITAE where it cancels
+        # the object's own slow pole, a2 = -1 in seconds)
+        seeds = _itae_seeds(obj, limits, candidates)
+        ise_optimum = [d for d in seeds[1:] if d.gains == best.gains]
+        descents = [best]  # (no seed when every candidate's error rings past sampling)
+        for seed in seeds[:1] + ise_optimum:
+            descent, n = optimise_itae(obj, system.loops, limits, seed, deadline)
+            descents.append(descent)
+            iterations += n
+            if descent.converged:
+                break
+        best = min(descents[1:] or descents, key=lambda d: d.itae)
     stats = dict(
         starts=totals.solved,
         starts_converged=totals.converged,
