@@ -3,11 +3,11 @@ verified and, for the ISE, no worse than a brute force over (k_nd, k_n) with the
 held; an "infeasible" one names its cause; and enough of them are answers for the test to
 have checked something.
 
-Issue 17 asks that every such tune at the default budget be "optimal" or "infeasible". It
-is not yet so, and the test does not claim it: the three-loop ITAE descent runs out of time
-(more sign changes of e than its NLP follows, rounds of seconds each), and on some
-three-loop objects with gain boxes up to 1e9 (k_nd near 1e9 and k_n near 1, as k_dif's
-default bound demands) no local solve converges from the starts that meet the limits."""
+Issue 17 asks that every such tune at the default budget be "optimal" or "infeasible". For
+the ISE it is so on bench.unstable_properties' 30 problems, and the test asks that no ISE
+answer be "failed" (a "timeout" it lets pass: a loaded machine can take the budget). The
+three-loop ITAE descent still runs out of time (more sign changes of e than its NLP follows,
+rounds of seconds each), so ITAE answers may be "failed" or "timeout"."""
 
 from __future__ import annotations
 
@@ -76,6 +76,7 @@ def test_answers_are_verified_optima_or_named_infeasibilities() -> None:
         assert result.message
         answered[result.status, body["objective"]["name"]] += 1
         if result.status in ("failed", "timeout"):  # not yet never (the module's note)
+            assert result.status == "timeout" or body["objective"]["name"] == "itae", result.message
             continue
         assert result.status in ("optimal", "infeasible"), result.status
         if result.status == "infeasible":
@@ -88,9 +89,10 @@ def test_answers_are_verified_optima_or_named_infeasibilities() -> None:
             check_against_grid(
                 body["system"], result.gains, body["bounds"], c["M_d"], c["eta"], value
             )
-    # the checks above ran on answers, not only on failures skipped: of these ten, five ISE
-    # optima (against the brute force) and three named infeasibilities (the ITAE example
-    # times out: the module's note)
+    # the checks above ran on answers, not only on failures skipped: of these ten, six ISE
+    # optima (against the brute force; one, with gains up to 1e9, was "failed" before the
+    # Hurwitz rows were scaled) and three named infeasibilities (the ITAE example times out:
+    # the module's note)
     assert answered["optimal", "ise"] >= 5, dict(answered)
     assert answered["infeasible", "ise"] >= 3, dict(answered)
 

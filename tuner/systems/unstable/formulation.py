@@ -527,8 +527,8 @@ def optimise_itae(
             current = replace(
                 end,
                 converged=out.converged and exact and inside,
-                origin="where the ITAE descent from the ISE optimum or the article's design "
-                "stopped (time budget, or no further decrease)",
+                origin=f"where the ITAE descent from {start.origin} stopped (time budget, or "
+                "no further decrease)",
             )
             if current.converged:
                 break
