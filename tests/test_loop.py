@@ -10,6 +10,7 @@ import math
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from scipy.optimize import brentq, minimize_scalar
@@ -18,6 +19,7 @@ import tuner
 from api.app import app
 from tests.examples import AH_BATCH, MS, loop_request
 from tuner.systems.loop import blocks
+from tuner.systems.loop import frequency as fr
 from tuner.systems.loop.plant import Controller, Plant
 
 
@@ -208,3 +210,15 @@ def test_a_tuned_filter_does_at_least_as_well_as_a_fixed_one_inside_its_bounds()
     assert fixed.objective is not None and free.objective is not None
     assert fixed.objective.value is not None and free.objective.value is not None
     assert free.objective.value <= fixed.objective.value * (1 + 1e-6)
+
+
+def test_a_delay_loops_noise_gain_peak_is_found_between_its_ripples() -> None:
+    # e^{-4s}·0.6/(1 + s) under a PID with Tf = 0.05: |C·S| ripples with period 2π/4 in ω
+    # near 1/Tf, where the log grid's steps were a third of that and its best sample
+    # 0.5 % below the true peak (a bench.loop_properties tune failed its verification)
+    plant = Plant((0.6011956960136833,), (1.0, 1.0), 3.992047461825105)
+    c = Controller(kp=0.9011550651051946, ki=0.34841184223337135, kd=0.772374147890051, Tf=0.05)
+    w = np.linspace(1e-3, 400.0, 400_001)  # a brute force: 250 samples a ripple
+    brute = float(np.max(fr.closed_loop(plant, c, w)["CS"]))
+    value, where = fr.peaks(plant, c, "CS")[0]
+    assert brute <= value <= brute * (1 + 1e-6), (value, brute, where)

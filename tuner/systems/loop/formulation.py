@@ -491,4 +491,4 @@ def _limit_values(lim: Limits) -> tuple[float | None, ...]:
 
 def _crossings(p: Plant, c: AnyController) -> tuple[list[float], list[float]]:
     """(phase crossovers with Re L < 0, gain crossovers), each sorted worst first."""
-    return fr.crossovers(lambda w: fr.open_loop(p, c, w), fr.grid(1.0))
+    return fr.crossovers(lambda w: fr.open_loop(p, c, w), fr.grid(1.0, delay=p.delay))

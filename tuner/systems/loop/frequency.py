@@ -40,15 +40,26 @@ GRID_DECADES = (-4.0, 3.0)  # around 1/unit: where the loop's features can lie
 POINTS_PER_DECADE = 150
 TAIL_END = 6.0
 WORTH = 1.05  # phase crossovers located: sampled gain margin within this of the least
+RIPPLE_POINTS = 8  # a delay's ripple (period 2π/delay in ω) sampled this often
 
 
-def grid(unit: float, points_per_decade: int = POINTS_PER_DECADE) -> np.ndarray:
+def grid(unit: float, points_per_decade: int = POINTS_PER_DECADE, delay: float = 0.0) -> np.ndarray:
     """Log-spaced frequencies over GRID_DECADES around 1/unit, and a sparse tail to
-    TAIL_END: |C·S| of a derivative term climbs to its value at infinity there."""
+    TAIL_END: |C·S| of a derivative term climbs to its value at infinity there. With a
+    delay, the dense part is no coarser than RIPPLE_POINTS a period of its ripple: e^{-jωL}
+    makes |S|, |T|, |C·S| ripple with period 2π/L, and a log grid coarser than that aliases
+    them (|C·S| of e^{-4s}/(1 + s) under a PID peaked at 18.77 between samples that saw
+    18.67 at most)."""
     lo, hi = GRID_DECADES
-    dense = np.logspace(lo, hi, round((hi - lo) * points_per_decade) + 1)
-    tail = np.logspace(hi, TAIL_END, round((TAIL_END - hi) * 10) + 1)[1:]
-    return np.asarray(np.r_[dense, tail] / unit)
+    dense = np.logspace(lo, hi, round((hi - lo) * points_per_decade) + 1) / unit
+    tail = np.logspace(hi, TAIL_END, round((TAIL_END - hi) * 10) + 1)[1:] / unit
+    if delay > 0:
+        step = 2.0 * math.pi / delay / RIPPLE_POINTS
+        above = step / (10 ** (1.0 / points_per_decade) - 1.0)  # the log steps exceed it
+        if above < dense[-1]:
+            linear = np.r_[np.arange(above, dense[-1], step), dense[-1]]
+            dense = np.union1d(dense[dense < above], linear)
+    return np.asarray(np.r_[dense, tail])
 
 
 def open_loop(plant: Plant, controller: AnyController, w: np.ndarray) -> np.ndarray:
@@ -75,7 +86,7 @@ def peaks(
     def magnitude(w: np.ndarray) -> np.ndarray:
         return closed_loop(plant, controller, w)[name]
 
-    return refined_peaks(magnitude, grid(plant.time_unit), ratio)
+    return refined_peaks(magnitude, grid(plant.time_unit, delay=plant.delay), ratio)
 
 
 @dataclass(frozen=True)
@@ -139,7 +150,8 @@ def margins_of(L: Callable[[np.ndarray], np.ndarray], w: np.ndarray) -> Margins:
 
 def margins(plant: Plant, controller: AnyController) -> Margins:
     """The gain and phase margins of the loop."""
-    return margins_of(lambda w: open_loop(plant, controller, w), grid(plant.time_unit))
+    w = grid(plant.time_unit, delay=plant.delay)
+    return margins_of(lambda w: open_loop(plant, controller, w), w)
 
 
 # --- generic (CasADi) expressions -------------------------------------------------------------
