@@ -222,3 +222,17 @@ def test_a_delay_loops_noise_gain_peak_is_found_between_its_ripples() -> None:
     brute = float(np.max(fr.closed_loop(plant, c, w)["CS"]))
     value, where = fr.peaks(plant, c, "CS")[0]
     assert brute <= value <= brute * (1 + 1e-6), (value, brute, where)
+
+
+def test_a_delay_loops_sensitivity_peak_is_found_among_its_ripples() -> None:
+    # 2.16·e^{-15.8s}/(1 + s) under a PID with Tf = 0.05 at a former tune's gains (Ms 1.2
+    # claimed): dozens of ripples of |S| near 4 rad/s, each within 0.03 % of 1.2, the highest
+    # 1.20017; the samples ranked them by where the grid hit each one, so both the
+    # optimiser's and the verifier's peaks were a lower ripple (1.2000019), and the tune
+    # stood at a point beyond its Ms
+    plant = Plant((2.1590623505879543,), (1.0, 1.0), 15.848931924611133)
+    c = Controller(kp=0.05358225589827111, ki=0.008236014365038628, kd=0.07790170475610769, Tf=0.05)
+    w = np.linspace(1e-3, 20.0, 2_000_001)  # a brute force: 800 samples a ripple
+    brute = float(np.max(fr.closed_loop(plant, c, w)["S"]))
+    for value, _ in (fr.peaks(plant, c, "S")[0], blocks.peaks(blocks.blocks(plant, c), "S")[0]):
+        assert brute <= value <= brute * (1 + 1e-9), (value, brute)

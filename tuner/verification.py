@@ -130,13 +130,17 @@ def refined_peaks(
 
     Sampled maxima within NEAR_PEAKS of the largest are refined too (the MAX_REFINED
     largest): of two nearly equal peaks (the ripples of a delay loop) the grid may favour
-    the lower one."""
+    the lower one. They are ranked by the vertex of the parabola through each one's three
+    samples (in log w), not by the sample: of a delay loop's many ripples of nearly equal
+    height, the highest sample is the one the grid happens to hit nearest its top."""
     mag = np.abs(response(w))
     padded = np.r_[-np.inf, mag, -np.inf]
     peaks = np.flatnonzero((mag >= padded[:-2]) & (mag >= padded[2:]))
-    peaks = peaks[mag[peaks] * max(ratio, NEAR_PEAKS) >= mag.max()]
+    height = _vertex_heights(np.log(w), mag, peaks)
+    keep = height * max(ratio, NEAR_PEAKS) >= height.max()
+    peaks, height = peaks[keep], height[keep]
     out = []
-    for i in peaks[np.argsort(-mag[peaks])[:MAX_REFINED]]:
+    for i in peaks[np.argsort(-height)[:MAX_REFINED]]:
         lo, hi = math.log(w[max(i - 1, 0)]), math.log(w[min(i + 1, len(w) - 1)])
         best, where = float(mag[i]), float(w[i])
         if hi > lo:
@@ -151,6 +155,24 @@ def refined_peaks(
         out.append((best, where))
     largest = max(value for value, _ in out)
     return sorted(((v, x) for v, x in out if v * ratio >= largest), reverse=True)
+
+
+def _vertex_heights(x: np.ndarray, y: np.ndarray, peaks: np.ndarray) -> np.ndarray:
+    """The top of the parabola through the samples about each local maximum; the sample
+    itself at either end of the grid, where the three are not concave, or where they are
+    not about evenly spaced (a parabola over a long step and a short one overshoots)."""
+    inner = (peaks > 0) & (peaks < len(y) - 1)
+    i = peaks[inner]
+    x0, x1, x2, y0, y1, y2 = x[i - 1], x[i], x[i + 1], y[i - 1], y[i], y[i + 1]
+    left, right = (y1 - y0) / (x1 - x0), (y2 - y1) / (x2 - x1)
+    curvature = (right - left) / (x2 - x0)  # the parabola's leading coefficient
+    slope = left + curvature * (x1 - x0)  # its slope at the middle sample
+    with np.errstate(divide="ignore", invalid="ignore"):
+        even = np.maximum(x1 - x0, x2 - x1) <= 2 * np.minimum(x1 - x0, x2 - x1)
+        top = np.where(even & (curvature < 0), y1 - slope**2 / (4 * curvature), y1)
+    out = np.array(y[peaks], dtype=float)
+    out[inner] = top
+    return out
 
 
 def measured_peak(

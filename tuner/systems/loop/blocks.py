@@ -33,7 +33,7 @@ import control as ct
 import numpy as np
 from scipy.linalg import expm, toeplitz
 
-from tuner.systems.loop.frequency import Margins, margins_of
+from tuner.systems.loop.frequency import Margins, grid, margins_of
 from tuner.systems.loop.plant import AnyController, Controller, Plant
 from tuner.verification import matrices, powers_applied, refined_peaks
 
@@ -64,8 +64,7 @@ MAX_HALVINGS = 8
 FIRST_STEPS = 2000  # the first step: the horizon over this many
 BUFFERED = 32  # a delay of at most this many steps simulated with its samples as states
 BLOCK_MAX = 512  # longer ones: steps taken at once (at most one delay's worth)
-GRID_DECADES = (-4.0, 3.0)  # the dense grid, around 1/(the plant's time unit)
-POINTS_PER_DECADE = 300
+POINTS_PER_DECADE = 300  # the dense grid's
 CONTOUR_POINTS = 64
 
 
@@ -370,12 +369,10 @@ def frequency(b: Blocks, w: np.ndarray) -> dict[str, np.ndarray]:
 
 
 def dense_grid(b: Blocks) -> np.ndarray:
-    """GRID_DECADES around 1/(the plant's time unit), then ten a decade up to 1e6 of it
-    (where |C·S| of a derivative term reaches its value at infinity)."""
-    lo, hi = GRID_DECADES
-    dense = np.logspace(lo, hi, round((hi - lo) * POINTS_PER_DECADE) + 1)
-    tail = np.logspace(hi, 6.0, round((6.0 - hi) * 10) + 1)[1:]
-    return np.asarray(np.r_[dense, tail] / b.time_unit)
+    """frequency.grid's decades around 1/(the plant's time unit) at POINTS_PER_DECADE (twice
+    the optimiser's), no coarser than its samples of the delay's ripple, then ten a decade
+    up to 1e6 of it (where |C·S| of a derivative term reaches its value at infinity)."""
+    return grid(b.time_unit, POINTS_PER_DECADE, delay=b.delay)
 
 
 def magnitude(b: Blocks, kind: str) -> Callable[[np.ndarray], np.ndarray]:
