@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -20,6 +21,7 @@ from api.app import app
 from tests.examples import AH_BATCH, MS, loop_request
 from tuner.systems.loop import blocks
 from tuner.systems.loop import frequency as fr
+from tuner.systems.loop import tuning as loop_tuning
 from tuner.systems.loop.plant import Controller, Plant
 
 
@@ -236,3 +238,31 @@ def test_a_delay_loops_sensitivity_peak_is_found_among_its_ripples() -> None:
     brute = float(np.max(fr.closed_loop(plant, c, w)["S"]))
     for value, _ in (fr.peaks(plant, c, "S")[0], blocks.peaks(blocks.blocks(plant, c), "S")[0]):
         assert brute <= value <= brute * (1 + 1e-9), (value, brute)
+
+
+def test_a_failed_verification_after_the_budget_ran_out_is_a_timeout(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # the budget spent by the first start (its solve converged, no second one to agree with)
+    # and the verification of its end point failing: more time would have tried the other
+    # starts, so the answer is "timeout", not "failed" (what it was before)
+    real_solve, real_verify = loop_tuning._Tuning.solve_from, loop_tuning.verify_loop
+
+    def solve_spending_the_budget(self: Any, name: str, start: dict[str, float]) -> Any:
+        end = real_solve(self, name, start)
+        self.deadline = time.monotonic()
+        return end
+
+    def verify_failing(*args: Any, **kwargs: Any) -> Any:
+        v = real_verify(*args, **kwargs)
+        failed = v.checks[0].model_copy(update={"passed": False})
+        return v.model_copy(update={"passed": False, "checks": [failed, *v.checks[1:]]})
+
+    monkeypatch.setattr(loop_tuning._Tuning, "solve_from", solve_spending_the_budget)
+    monkeypatch.setattr(loop_tuning, "verify_loop", verify_failing)
+    plant = {"num": [1.0], "den": [1.0, 1.0], "delay": 1.0}
+    request = tuner.TuneRequest.model_validate(loop_request(plant, {"form": "pi"}, MS))
+    result = loop_tuning.tune(request)
+    assert result.status == "timeout", result.message
+    assert result.solver.starts == 1 and result.solver.starts_converged == 1
+    assert "the independent verification failed" in result.message, result.message

@@ -702,6 +702,9 @@ class _Tuning:
                     candidates.append(end)
             if len(self._agreeing(candidates)) >= 2:
                 break  # two local solves reached the same optimum
+        # the budget ran out before two converged solves agreed: whatever the best point
+        # found turns out to be, more time would have tried more starts
+        short_of_time = time.monotonic() >= self.deadline and len(self._agreeing(candidates)) < 2
         stats = dict(
             starts=tried,
             starts_converged=sum(d.converged for d in candidates),
@@ -745,6 +748,9 @@ class _Tuning:
                 "the best point found that meets every constraint"
             )
         status, message = after_verification(status, message, verification)
+        if status == "failed" and short_of_time:
+            status = "timeout"
+            message = f"the time budget ran out before two converged solves agreed: {message}"
         return TuneResult(
             success=status == "optimal",
             status=status,
