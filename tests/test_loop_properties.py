@@ -10,8 +10,11 @@ not hold yet at the default budget. The stiff loops (a PID's Tf twenty times bel
 delay on an unstable plant, e.g. Tf 0.001 on 3.07·e^{-0.021s}/(s-1), set point, Ms 1.444)
 no longer time out before any solve: their objective grids are graded (simulation.grid), and
 that request is a verified optimum in about 20 s, beyond the default 10 s. Of the first 40
-problems, on a loaded machine: 32 optimal, 5 timeouts, 3 failed verifications (cut at the
-budget), where the uniform grids gave 31, 8 and 1 (issue 17).
+problems, on a loaded machine: 38 optimal, the other two timeouts or (problem 8, when its
+rescue has no time left) failed (issue 17; 36 optimal, 3 failed, 1 timeout before the peaks
+among a delay's ripples were found: the README's note). The brute-force test below keeps a
+60 s budget: its answer is what it tests, and a loaded machine has taken 7 s over a PI tune
+with L = 100.
 """
 
 from __future__ import annotations
