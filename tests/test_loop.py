@@ -7,9 +7,11 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from scipy.optimize import brentq, minimize_scalar
@@ -18,6 +20,8 @@ import tuner
 from api.app import app
 from tests.examples import AH_BATCH, MS, loop_request
 from tuner.systems.loop import blocks
+from tuner.systems.loop import frequency as fr
+from tuner.systems.loop import tuning as loop_tuning
 from tuner.systems.loop.plant import Controller, Plant
 
 
@@ -208,3 +212,57 @@ def test_a_tuned_filter_does_at_least_as_well_as_a_fixed_one_inside_its_bounds()
     assert fixed.objective is not None and free.objective is not None
     assert fixed.objective.value is not None and free.objective.value is not None
     assert free.objective.value <= fixed.objective.value * (1 + 1e-6)
+
+
+def test_a_delay_loops_noise_gain_peak_is_found_between_its_ripples() -> None:
+    # e^{-4s}·0.6/(1 + s) under a PID with Tf = 0.05: |C·S| ripples with period 2π/4 in ω
+    # near 1/Tf, where the log grid's steps were a third of that and its best sample
+    # 0.5 % below the true peak (a bench.loop_properties tune failed its verification)
+    plant = Plant((0.6011956960136833,), (1.0, 1.0), 3.992047461825105)
+    c = Controller(kp=0.9011550651051946, ki=0.34841184223337135, kd=0.772374147890051, Tf=0.05)
+    w = np.linspace(1e-3, 400.0, 400_001)  # a brute force: 250 samples a ripple
+    brute = float(np.max(fr.closed_loop(plant, c, w)["CS"]))
+    value, where = fr.peaks(plant, c, "CS")[0]
+    assert brute <= value <= brute * (1 + 1e-6), (value, brute, where)
+
+
+def test_a_delay_loops_sensitivity_peak_is_found_among_its_ripples() -> None:
+    # 2.16·e^{-15.8s}/(1 + s) under a PID with Tf = 0.05 at a former tune's gains (Ms 1.2
+    # claimed): dozens of ripples of |S| near 4 rad/s, each within 0.03 % of 1.2, the highest
+    # 1.20017; the samples ranked them by where the grid hit each one, so both the
+    # optimiser's and the verifier's peaks were a lower ripple (1.2000019), and the tune
+    # stood at a point beyond its Ms
+    plant = Plant((2.1590623505879543,), (1.0, 1.0), 15.848931924611133)
+    c = Controller(kp=0.05358225589827111, ki=0.008236014365038628, kd=0.07790170475610769, Tf=0.05)
+    w = np.linspace(1e-3, 20.0, 2_000_001)  # a brute force: 800 samples a ripple
+    brute = float(np.max(fr.closed_loop(plant, c, w)["S"]))
+    for value, _ in (fr.peaks(plant, c, "S")[0], blocks.peaks(blocks.blocks(plant, c), "S")[0]):
+        assert brute <= value <= brute * (1 + 1e-9), (value, brute)
+
+
+def test_a_failed_verification_after_the_budget_ran_out_is_a_timeout(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # the budget spent by the first start (its solve converged, no second one to agree with)
+    # and the verification of its end point failing: more time would have tried the other
+    # starts, so the answer is "timeout", not "failed" (what it was before)
+    real_solve, real_verify = loop_tuning._Tuning.solve_from, loop_tuning.verify_loop
+
+    def solve_spending_the_budget(self: Any, name: str, start: dict[str, float]) -> Any:
+        end = real_solve(self, name, start)
+        self.deadline = time.monotonic()
+        return end
+
+    def verify_failing(*args: Any, **kwargs: Any) -> Any:
+        v = real_verify(*args, **kwargs)
+        failed = v.checks[0].model_copy(update={"passed": False})
+        return v.model_copy(update={"passed": False, "checks": [failed, *v.checks[1:]]})
+
+    monkeypatch.setattr(loop_tuning._Tuning, "solve_from", solve_spending_the_budget)
+    monkeypatch.setattr(loop_tuning, "verify_loop", verify_failing)
+    plant = {"num": [1.0], "den": [1.0, 1.0], "delay": 1.0}
+    request = tuner.TuneRequest.model_validate(loop_request(plant, {"form": "pi"}, MS))
+    result = loop_tuning.tune(request)
+    assert result.status == "timeout", result.message
+    assert result.solver.starts == 1 and result.solver.starts_converged == 1
+    assert "the independent verification failed" in result.message, result.message
