@@ -252,10 +252,12 @@ def test_nlps_are_built_once_and_reused() -> None:
 
 # Random drives (bench.run's random_drive, seed 5): the first two have a wide feasible set on
 # the scan, where the default starts stop early; on the last two only a few grid points
-# pass and every start is solved
+# pass and every start is solved. The third is the README's batch drive, whose better basin
+# only starts rated ~5x worse reach (the default ended 0.48 % worse at a gap of 2x)
 DEFAULT_STARTS_CASES = [
     (dict(tau=0.005565, tau_m=0.1236, r_over_s=7.704), 12.66, 1.55, 0.2264, True),
     (dict(tau=0.01603, tau_m=0.1314, r_over_s=2.566), 1.25, 1.588, 0.04573, True),
+    (dict(tau=0.02, tau_m=0.2, r_over_s=1.0), 5.0, 1.5, 0.0, True),
     (dict(tau=0.04976, tau_m=0.3642, r_over_s=3.894), 39.92, 1.47, 1.845, False),
     (dict(tau=0.07433, tau_m=0.8217, r_over_s=1.823), 21.82, 1.153, 0.8691, False),
 ]

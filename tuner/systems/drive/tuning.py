@@ -52,9 +52,14 @@ if TYPE_CHECKING:
 AGREE_RTOL = 1e-5  # starts whose objectives differ less than this agree
 
 # A start whose log objective on the scan is within this of an admissible end may still lie
-# in a better basin (a factor 2 in K_E); on 117 random drives of bench.drive_optimality's
-# ranges the best end came from a start within 0.05 of the first admissible end
-SCAN_GAP = math.log(2.0)
+# in a better basin (a factor 5 in K_E). On 117 random drives of bench.drive_optimality's
+# ranges the best end came from a start within 0.05 of the first admissible end, but on the
+# README's batch drive (tau 0.02, tau_m 0.2, omega 5, M_d 1.5) the three best-rated starts
+# all slide to k -> 0 (K_E 0.068781) and the better basin (k = 80.7, K_E 0.068449) is
+# reached only from starts rated a factor 4.6-5.8 worse; at a factor 5 the default tunes of
+# 140 random drives (/tmp-script, seeds 31 and 32) end as well as all six starts, 1.0-1.06x
+# the time of a factor 2 (which missed that drive alone)
+SCAN_GAP = math.log(5.0)
 
 # Grid points of the scan (of 1600) that must pass its test for the starts to stop early:
 # on a smaller feasible set a start from a point that fails it can find the better part
