@@ -57,8 +57,8 @@ AGREE_RTOL = 1e-5  # starts whose objectives differ less than this agree
 # README's batch drive (tau 0.02, tau_m 0.2, omega 5, M_d 1.5) the three best-rated starts
 # all slide to k -> 0 (K_E 0.068781) and the better basin (k = 80.7, K_E 0.068449) is
 # reached only from starts rated a factor 4.6-5.8 worse; at a factor 5 the default tunes of
-# 140 random drives (/tmp-script, seeds 31 and 32) end as well as all six starts, 1.0-1.06x
-# the time of a factor 2 (which missed that drive alone)
+# 140 random drives (seeds 31 and 32) end as well as all six starts (a factor 2 missed that
+# drive alone), at 4x the median optimisation time of bench.run's 20 drives (24 -> 98 ms)
 SCAN_GAP = math.log(5.0)
 
 # Grid points of the scan (of 1600) that must pass its test for the starts to stop early:
