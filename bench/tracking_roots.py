@@ -41,6 +41,7 @@ def main() -> None:
         f"{args.plants} plants (l 100-250): np.roots / delay_roots time {theirs / ours:.1f} "
         f"({theirs:.2f} s / {ours:.2f} s); less accurate than np.roots: {worse}"
     )
+    default = roots.DIRECT_DEGREE
     for l in (100, 300, 1000):
         body = tracking(l)
         tuner.tune(body)  # warm
@@ -49,12 +50,12 @@ def main() -> None:
         for _ in range(args.repeats):
             for way in times:
                 # (np.roots above every degree: the family's way before delay_roots)
-                roots.DIRECT_DEGREE = 10**9 if way == "np.roots" else 100
+                roots.DIRECT_DEGREE = 10**9 if way == "np.roots" else default
                 t = time.perf_counter()
                 result = tuner.tune(body)
                 times[way].append(time.perf_counter() - t)
                 values[way].append(result.objective.value if result.objective else None)
-        roots.DIRECT_DEGREE = 100
+        roots.DIRECT_DEGREE = default
         a, b = statistics.median(times["np.roots"]), statistics.median(times["delay_roots"])
         same = values["np.roots"] == values["delay_roots"]
         print(

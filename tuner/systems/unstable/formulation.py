@@ -41,11 +41,11 @@ from tuner.systems.unstable.loops import (
     Object,
     closed_loop,
     control_deviation,
+    design_poles,
     error_transform,
     evaluate,
     gain_scales,
     ise,
-    loop_of,
     rings_past_sampling,
 )
 
@@ -397,8 +397,6 @@ def optimise(
     ends: list[float] = []  # the ISE where each converged solve ended
     rounds = iterations = solved = 0
     for name, start in starts.items():
-        if any(_same_ise(a, b) for i, a in enumerate(ends) for b in ends[:i]):
-            break
         solved += 1
         consider(evaluate(obj, start, with_effort=effort), False, name)
         out = exchange(form, form.initial_x(start), deadline)
@@ -410,6 +408,8 @@ def optimise(
         consider(end, out.converged, f"where a local solve from {name} stopped{stopped}")
         if out.converged:
             ends.append(end.ise)
+            if any(_same_ise(end.ise, e) for e in ends[:-1]):
+                break  # two converged solves ended at the same ISE
     agreed = sum(best is not None and _same_ise(e, best.ise) for e in ends)
     return best, ExchangeTotals(solved, len(ends), agreed, rounds, iterations)
 
@@ -461,8 +461,7 @@ def _damped(obj: Object, end: Design, limits: Limits) -> Design:
 
 def _fast_damping(obj: Object, gains: dict[str, float]) -> float:
     """The damping ratio of the design's least damped pole."""
-    loop = loop_of(obj.in_time_scale(), obj.gains_in_time_scale(gains))
-    poles = np.roots(np.asarray(loop.den, dtype=float))
+    poles = design_poles(obj, gains)
     return float(np.min(-poles.real / np.abs(poles)))
 
 

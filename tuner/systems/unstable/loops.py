@@ -174,13 +174,18 @@ def control_peak(loop: Loop) -> float:
         return math.inf
 
 
+def design_poles(obj: Object, gains: dict[str, float]) -> np.ndarray:
+    """The closed-loop poles of a design, in the object's time unit."""
+    loop = loop_of(obj.in_time_scale(), obj.gains_in_time_scale(gains))
+    return np.roots(np.asarray(loop.den, dtype=float))
+
+
 def rings_past_sampling(obj: Object, gains: dict[str, float], pieces: int = td.MAX_PIECES) -> bool:
     """Whether a stable design's step response needs more than ``pieces`` of td.time_pieces'
     pieces (by default: more than any sampling) over the ITAE's horizon, longer than the
     verification's simulation: a lightly damped fast mode that rings on through the slow
     tail."""
-    loop = loop_of(obj.in_time_scale(), obj.gains_in_time_scale(gains))
-    poles = np.roots(np.asarray(loop.den, dtype=float))
+    poles = design_poles(obj, gains)
     try:
         return len(td.time_pieces(poles, 30.0 / float(-np.max(poles.real)))) > pieces
     except ArithmeticError:
