@@ -250,22 +250,25 @@ def test_nlps_are_built_once_and_reused() -> None:
     assert tuner.solver.nlp_cache_size() <= built + 2
 
 
-# Random drives (bench.run's random_drive, seed 5): the first two have a wide feasible set on
-# the scan, where the default starts stop early; on the last two only a few grid points
-# pass and every start is solved. The third is the README's batch drive, whose better basin
-# only starts rated ~5x worse reach (the default ended 0.48 % worse at a gap of 2x)
+# Random drives (bench.run's random_drive, seeds 5 and 31): on the first two, the default
+# starts stop early; on the fourth and fifth the scan rates every start about as well as the
+# first end, and all are solved. The third is the README's batch drive, whose better basin
+# only starts rated ~5x worse on the first scan reached (the default ended 0.48 % worse at a
+# gap of 2x); on the sixth the first scan's grid stepped over the part of a thin feasible
+# band where the optimum lies, and the default ended 1.78x worse than the grid (K_E 0.929).
 DEFAULT_STARTS_CASES = [
     (dict(tau=0.005565, tau_m=0.1236, r_over_s=7.704), 12.66, 1.55, 0.2264, True),
     (dict(tau=0.01603, tau_m=0.1314, r_over_s=2.566), 1.25, 1.588, 0.04573, True),
     (dict(tau=0.02, tau_m=0.2, r_over_s=1.0), 5.0, 1.5, 0.0, True),
     (dict(tau=0.04976, tau_m=0.3642, r_over_s=3.894), 39.92, 1.47, 1.845, False),
     (dict(tau=0.07433, tau_m=0.8217, r_over_s=1.823), 21.82, 1.153, 0.8691, False),
+    (dict(tau=0.01641, tau_m=0.09166, r_over_s=0.6855), 40.23, 1.442, 1.678, True),
 ]
 
 
-@pytest.mark.parametrize(("system", "omega", "M_d", "eta", "wide"), DEFAULT_STARTS_CASES)
+@pytest.mark.parametrize(("system", "omega", "M_d", "eta", "stops_early"), DEFAULT_STARTS_CASES)
 def test_default_starts_find_the_brute_force_optimum(
-    system: dict[str, float], omega: float, M_d: float, eta: float, wide: bool
+    system: dict[str, float], omega: float, M_d: float, eta: float, stops_early: bool
 ) -> None:
     """The default start strategy (it stops early where the scan shows the other starts
     cannot win) reaches the optimum of all six starts and of the brute-force grid."""
@@ -277,7 +280,7 @@ def test_default_starts_find_the_brute_force_optimum(
     req = request(**kw, options={"series": False})
     result = tuner.tune(req)
     check_optimal(req, result)
-    assert (result.solver.starts < 6) == wide
+    assert (result.solver.starts < 6) == stops_early
     every = tuner.tune(request(**kw, options={"series": False, "verify": False, "starts": 6}))
     assert every.solver.starts == 6 and every.objective is not None
     assert result.objective is not None and result.objective.value is not None

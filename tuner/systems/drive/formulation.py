@@ -181,22 +181,55 @@ class DriveFormulation:
         return x
 
     def scan_starts(self, n: int, least_M: bool = False) -> tuple[list[ScanPoint], int]:
-        """Start points from a coarse scan of the whole box, best first, in distinct places,
-        with their values on the scan, and how many grid points pass its test.
+        """Start points from a scan of the whole box, best first, in distinct places, with
+        their values on the scan, and how many of its points pass its test.
 
         Each grid point gets its exact stability test (Liénard–Chipart on the shifted
         polynomial) and M and K_E on a coarse frequency grid; the best points that pass
         (or, if none passes, the least violating ones) start the local solves. Cheap in two
         variables, and it finds the thin feasible slivers that fixed starts miss (the least
         violating points are kept even when some pass: a sliver the grid steps over may lie
-        next to them).
+        next to them). Where points pass, the grid is laid again over the cells around them:
+        the first grid, log-spaced over decades, can step over the part of a thin feasible
+        band where the optimum lies (one of 80 random drives ended 1.8x worse from the first
+        grid's starts alone).
         With ``least_M`` (and for the "degree" kind) the stable points with the least M come
         first.
         """
         if n <= 0:
             return [], 0
-        a = _scan_axis(self.lo[0], self.hi[0])
-        b = _scan_axis(self.lo[1], self.hi[1])
+        first = (0.0, SCAN_POINTS - 1.0)
+        scan = self._scan(first, first, least_M)
+        if scan.ok.any():
+            ia, ib = np.nonzero(scan.ok.reshape(scan.shape))
+            zoom_a, zoom_b = (_around(i, n) for i, n in zip((ia, ib), scan.shape, strict=True))
+            if (zoom_a, zoom_b) != (first, first):
+                scan = self._scan(zoom_a, zoom_b, least_M)
+        passing = int(np.count_nonzero(scan.ok))
+        order = np.lexsort((scan.M, scan.key))
+        chosen: list[int] = []
+        for i in order:
+            ia, ib = divmod(int(i), scan.shape[1])
+            if all(
+                abs(ia - ja) + abs(ib - jb) > SCAN_SPACING
+                for ja, jb in (divmod(j, scan.shape[1]) for j in chosen)
+            ):
+                chosen.append(int(i))
+            if len(chosen) == n:
+                break
+        points = [
+            ScanPoint((float(scan.A[i]), float(scan.B[i])), math.log(scan.key[i])) for i in chosen
+        ]
+        return points, passing
+
+    def _scan(
+        self, span_a: tuple[float, float], span_b: tuple[float, float], least_M: bool
+    ) -> _Scan:
+        """The scan's values on the grid over the given spans of the first grid's indices:
+        the test's key (the objective where a point passes, else inf) and M (inf where
+        unstable)."""
+        a = _scan_axis(self.lo[0], self.hi[0], span_a)
+        b = _scan_axis(self.lo[1], self.hi[1], span_b)
         A, B = (g.ravel() for g in np.meshgrid(a, b, indexing="ij"))
         loop = closed_loop(1.0, self.sc.rho, self.sc.pi, A, B)
         stable = _hurwitz_mask(loop.den, self.eta, A.shape)
@@ -207,15 +240,20 @@ class DriveFormulation:
         where = np.flatnonzero(stable)
         A_s, B_s = A[where], B[where]
 
+        def gain_part(s: np.ndarray) -> np.ndarray:
+            """beta*s + alpha at s for every stable grid point: the gains enter D and the
+            numerator of Phi only so."""
+            return np.asarray(B_s[:, None] * s[None, :] + A_s[:, None])
+
         def at(poly: list[Any], s: np.ndarray) -> np.ndarray:
-            """A polynomial of the loop at s for every stable grid point: the gains enter D
-            and the numerator of Phi only as beta*s + alpha."""
-            base = np.polyval(np.asarray(poly, dtype=float), s)[None, :]
-            return np.asarray(base + B_s[:, None] * s[None, :] + A_s[:, None])
+            return np.polyval(np.asarray(poly, dtype=float), s)[None, :]
 
         s = 1j * SCAN_FREQUENCIES
+        gains = gain_part(s)
         M = np.full(A.shape, np.inf)
-        M[where] = np.max(np.abs(at(gain_free.num, s) / at(gain_free.den, s)), axis=1)
+        M[where] = np.max(
+            np.abs((at(gain_free.num, s) + gains) / (at(gain_free.den, s) + gains)), axis=1
+        )
         if least_M or self.kind == "degree":
             objective = M
         else:
@@ -224,29 +262,15 @@ class DriveFormulation:
                 if self.kind == "efficiency_band"
                 else np.array([self.w_lo])
             )
-            efficiency_num = np.polyval(np.asarray(gain_free.efficiency_num, dtype=float), w)
             objective = np.full(A.shape, np.inf)
             objective[where] = np.max(
-                np.abs(efficiency_num[None, :] / at(gain_free.den, w)), axis=1
+                np.abs(at(gain_free.efficiency_num, w) / (at(gain_free.den, w) + gain_part(w))),
+                axis=1,
             )
         limit = np.inf if least_M or self.kind == "degree" else self.M_d
         ok = stable & (M <= limit)
         # rank: points that pass first (by objective), then the rest by how far M is over
-        key = np.where(ok, objective, np.inf)
-        order = np.lexsort((M, key))
-        chosen: list[int] = []
-        shape = (len(a), len(b))
-        for i in order:
-            ia, ib = divmod(int(i), shape[1])
-            if all(
-                abs(ia - ja) + abs(ib - jb) > SCAN_SPACING
-                for ja, jb in (divmod(j, shape[1]) for j in chosen)
-            ):
-                chosen.append(int(i))
-            if len(chosen) == n:
-                break
-        points = [ScanPoint((float(A[i]), float(B[i])), math.log(key[i])) for i in chosen]
-        return points, int(np.count_nonzero(ok))
+        return _Scan((len(a), len(b)), A, B, np.where(ok, objective, np.inf), M, ok)
 
     def rating(self, a: float, b: float) -> float:
         """The exact counterpart of a scan point's value at (tau*alpha, beta): the log
@@ -361,12 +385,33 @@ SCAN_SPACING = 6  # chosen starts lie more than this many grid steps apart (L1)
 SCAN_FREQUENCIES = np.logspace(-4, 2.5, 120)  # in units of 1/tau
 
 
-def _scan_axis(lo: float, hi: float) -> np.ndarray:
-    """Grid on [lo, hi], log-spaced in the distance from lo (optima crowd the lower edge)."""
-    span = hi - lo
-    if span <= 0:
+def _scan_axis(lo: float, hi: float, span: tuple[float, float]) -> np.ndarray:
+    """SCAN_POINTS points on [lo, hi], log-spaced in the distance from lo (optima crowd the
+    lower edge), over the span of the first grid's indices (0 .. SCAN_POINTS - 1: all)."""
+    if hi - lo <= 0:
         return np.array([lo])
-    return lo + span * np.logspace(-9, 0, SCAN_POINTS)
+    decades = -9.0 + 9.0 * np.linspace(*span, SCAN_POINTS) / (SCAN_POINTS - 1)
+    return lo + (hi - lo) * 10.0**decades
+
+
+def _around(indices: np.ndarray, points: int) -> tuple[float, float]:
+    """The span of first-grid indices one cell beyond the given ones on either side (on an
+    axis of one point, the whole span: it is that point whatever the span)."""
+    if points == 1:
+        return 0.0, SCAN_POINTS - 1.0
+    return float(max(indices.min() - 1, 0)), float(min(indices.max() + 1, SCAN_POINTS - 1))
+
+
+@dataclass(frozen=True)
+class _Scan:
+    """The scan's grid points (flattened) and their values."""
+
+    shape: tuple[int, int]  # points on the tau*alpha and beta axes
+    A: np.ndarray  # tau*alpha
+    B: np.ndarray  # beta
+    key: np.ndarray  # the objective where the point passes the test, else inf
+    M: np.ndarray  # the peak on the scan's frequencies, inf where unstable
+    ok: np.ndarray  # passes the test
 
 
 def _to_log(ab: np.ndarray, floor: float) -> np.ndarray:

@@ -52,19 +52,19 @@ if TYPE_CHECKING:
 AGREE_RTOL = 1e-5  # starts whose objectives differ less than this agree
 
 # A start whose log objective on the scan is within this of an admissible end may still lie
-# in a better basin (a factor 5 in K_E). On 117 random drives of bench.drive_optimality's
-# ranges the best end came from a start within 0.05 of the first admissible end, but on the
-# README's batch drive (tau 0.02, tau_m 0.2, omega 5, M_d 1.5) the three best-rated starts
-# all slide to k -> 0 (K_E 0.068781) and the better basin (k = 80.7, K_E 0.068449) is
-# reached only from starts rated a factor 4.6-5.8 worse; at a factor 5 the default tunes of
-# 140 random drives (seeds 31 and 32) end as well as all six starts (a factor 2 missed that
-# drive alone), at 4x the median optimisation time of bench.run's 20 drives (24 -> 98 ms)
-SCAN_GAP = math.log(5.0)
+# in a better basin (a factor 1.2 in K_E). The scan's second grid, over the cells around the
+# points that pass, rates the starts closely: on 80 random drives of bench.run (seeds 1, 31)
+# the default ends as well as all six starts at a factor 1.2, and one drive 0.37 % worse
+# at 1.0 (its third start, rated 1.07x worse than the first end, reached the better basin).
+# (On the first grid alone
+# a factor 5 was needed: the README's batch drive reached its better basin only from starts
+# rated 4.6-5.8x worse.)
+SCAN_GAP = math.log(1.2)
 
-# Grid points of the scan (of 1600) that must pass its test for the starts to stop early:
+# Points of the scan's grid (of 1600) that must pass its test for the starts to stop early:
 # on a smaller feasible set a start from a point that fails it can find the better part
-# that the grid stepped over (test_tune.py's case 2 and a drive of bench.drive_optimality
-# --bounds, each with one passing point)
+# that the grid stepped over (on the first grid alone, before the second: test_tune.py's
+# case 2 and a drive of bench.drive_optimality --bounds, each with one passing point)
 WIDE = 10
 
 # IPOPT iterations a solve for a start that fails the scan's test on a thin feasible set,
