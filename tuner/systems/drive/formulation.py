@@ -201,8 +201,8 @@ class DriveFormulation:
         first = (0.0, SCAN_POINTS - 1.0)
         scan = self._scan(first, first, least_M)
         if scan.ok.any():
-            ia, ib = np.nonzero(scan.ok.reshape(scan.shape))
-            zoom_a, zoom_b = (_around(i, n) for i, n in zip((ia, ib), scan.shape, strict=True))
+            passing_at = np.nonzero(scan.ok.reshape(scan.shape))
+            zoom_a, zoom_b = (_around(i, n) for i, n in zip(passing_at, scan.shape, strict=True))
             if (zoom_a, zoom_b) != (first, first):
                 scan = self._scan(zoom_a, zoom_b, least_M)
         passing = int(np.count_nonzero(scan.ok))
