@@ -240,33 +240,38 @@ class DriveFormulation:
         where = np.flatnonzero(stable)
         A_s, B_s = A[where], B[where]
 
-        def gain_part(s: np.ndarray) -> np.ndarray:
-            """beta*s + alpha at s for every stable grid point: the gains enter D and the
-            numerator of Phi only so."""
-            return np.asarray(B_s[:, None] * s[None, :] + A_s[:, None])
+        def squared_gains(poly: list[Any], w: np.ndarray, with_gains: bool) -> np.ndarray:
+            """|poly(jw) + beta*jw + alpha|^2 (or |poly(jw)|^2) for every stable grid point,
+            in real arithmetic: the gains enter D and the numerator of Phi only as
+            beta*s + alpha."""
+            value = np.polyval(np.asarray(poly, dtype=float), 1j * w)
+            if not with_gains:
+                return np.asarray(np.abs(value) ** 2)[None, :]
+            re = value.real[None, :] + A_s[:, None]
+            im = value.imag[None, :] + B_s[:, None] * w[None, :]
+            return np.asarray(re * re + im * im)
 
-        def at(poly: list[Any], s: np.ndarray) -> np.ndarray:
-            return np.polyval(np.asarray(poly, dtype=float), s)[None, :]
-
-        s = 1j * SCAN_FREQUENCIES
-        gains = gain_part(s)
+        w_m = SCAN_FREQUENCIES
         M = np.full(A.shape, np.inf)
-        M[where] = np.max(
-            np.abs((at(gain_free.num, s) + gains) / (at(gain_free.den, s) + gains)), axis=1
+        M[where] = np.sqrt(
+            np.max(
+                squared_gains(gain_free.num, w_m, True) / squared_gains(gain_free.den, w_m, True),
+                axis=1,
+            )
         )
         if least_M or self.kind == "degree":
             objective = M
         else:
-            w = 1j * (
+            w = (
                 np.geomspace(self.w_lo, self.w_hi, 16)
                 if self.kind == "efficiency_band"
                 else np.array([self.w_lo])
             )
-            objective = np.full(A.shape, np.inf)
-            objective[where] = np.max(
-                np.abs(at(gain_free.efficiency_num, w) / (at(gain_free.den, w) + gain_part(w))),
-                axis=1,
+            ratio = squared_gains(gain_free.efficiency_num, w, False) / squared_gains(
+                gain_free.den, w, True
             )
+            objective = np.full(A.shape, np.inf)
+            objective[where] = np.sqrt(np.max(ratio, axis=1))
         limit = np.inf if least_M or self.kind == "degree" else self.M_d
         ok = stable & (M <= limit)
         # rank: points that pass first (by objective), then the rest by how far M is over
