@@ -202,21 +202,22 @@ class DriveFormulation:
         scan = self._scan(first, first, least_M)
         if scan.ok.any():
             passing_at = np.nonzero(scan.ok.reshape(scan.shape))
-            zoom_a, zoom_b = (_around(i, n) for i, n in zip(passing_at, scan.shape, strict=True))
+            zoom_a, zoom_b = (
+                _around(i, points) for i, points in zip(passing_at, scan.shape, strict=True)
+            )
             if (zoom_a, zoom_b) != (first, first):
                 scan = self._scan(zoom_a, zoom_b, least_M)
         passing = int(np.count_nonzero(scan.ok))
         order = np.lexsort((scan.M, scan.key))
+        ia, ib = np.divmod(order, scan.shape[1])
+        # the best point, then in turn the best one more than SCAN_SPACING steps from all
+        # chosen before it
+        free = np.ones(order.size, dtype=bool)
         chosen: list[int] = []
-        for i in order:
-            ia, ib = divmod(int(i), scan.shape[1])
-            if all(
-                abs(ia - ja) + abs(ib - jb) > SCAN_SPACING
-                for ja, jb in (divmod(j, scan.shape[1]) for j in chosen)
-            ):
-                chosen.append(int(i))
-            if len(chosen) == n:
-                break
+        while len(chosen) < n and free.any():
+            k = int(np.argmax(free))
+            chosen.append(int(order[k]))
+            free &= np.abs(ia - ia[k]) + np.abs(ib - ib[k]) > SCAN_SPACING
         points = [
             ScanPoint((float(scan.A[i]), float(scan.B[i])), math.log(scan.key[i])) for i in chosen
         ]
