@@ -12,7 +12,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-from scipy.optimize import minimize
+from scipy.optimize import OptimizeResult, minimize
 
 from tuner.criteria import (
     lienard_chipart,
@@ -287,8 +287,11 @@ class DriveFormulation:
             return math.inf
         return math.log(ev.M) if self.kind == "degree" else ev.objective
 
-    def least_M(self, starts: list[tuple[float, float]]) -> tuple[np.ndarray, float]:
-        """The least M over the gains with every pole left of -eta, within the bounds.
+    def least_M(
+        self, starts: list[tuple[float, float]], enough: float = 0.0
+    ) -> tuple[np.ndarray, float]:
+        """The least M over the gains with every pole left of -eta, within the bounds, or
+        the first point found whose M is below ``enough``.
 
         M is a max over frequency, so it is not smooth where two peaks trade places: a
         derivative-free local search (Nelder–Mead on the exact M) from the best scan points
@@ -302,8 +305,14 @@ class DriveFormulation:
                 return math.inf
             return peak_gain(loop.num, loop.den)[0]
 
+        def stop_below(intermediate_result: OptimizeResult) -> None:
+            if intermediate_result.fun < enough:
+                raise StopIteration
+
         best_x, best_m = np.array(starts[0]), math.inf
         for a, b in starts:
+            if best_m < enough:
+                break
             x0 = np.clip([a, b], self.lo, self.hi)
             if not math.isfinite(m_of(x0)):
                 continue
@@ -320,6 +329,7 @@ class DriveFormulation:
                     "fatol": 1e-10,
                     "maxfev": 2000,
                 },
+                callback=stop_below,
             )
             if float(res.fun) < best_m:
                 best_x, best_m = np.asarray(res.x, dtype=float), float(res.fun)

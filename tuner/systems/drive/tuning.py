@@ -216,17 +216,29 @@ class _DriveTuning:
             or not form.stable_point_possible()
         )
         candidates = []
+        verdict = None
         if not hopeless:
             starts, wide = self.starts(form)
+            chosen = "starts" in self.request.options.model_fields_set
+            if not chosen and not any(math.isfinite(p.value) for p in starts):
+                # no scan point passes: most such problems are infeasible, and the diagnosis
+                # proves it in less time than the starts take to fail (or finds a point
+                # that meets every constraint, the best start of all)
+                verdict = self.diagnose()
+                if verdict.proven:
+                    starts = []
+                elif verdict.feasible is not None:
+                    starts = [ScanPoint(tuple(verdict.feasible[:2]), -math.inf), *starts]
             # unless the request asks for a number of starts, on a wide feasible set they
             # stop once the scan rates the rest clearly worse than an admissible end, and on
             # a thin one those that fail the scan's test are cut short after an admissible end
-            chosen = "starts" in self.request.options.model_fields_set
             candidates = self.solve_all(form, starts, wide and not chosen, not wide and not chosen)
         good = [c for c in candidates if self.meets_constraints(c.evaluation)]
         if not good:
-            verdict = self.diagnose()
-            if verdict.feasible is not None:  # a feasible point exists: solve again from it
+            diagnosed_first = verdict is not None  # its feasible point was a start
+            verdict = verdict or self.diagnose()
+            if verdict.feasible is not None and not diagnosed_first:
+                # a feasible point exists: solve again from it
                 feasible = ScanPoint(tuple(verdict.feasible[:2]), -math.inf)
                 good = [
                     c
@@ -279,7 +291,7 @@ class _DriveTuning:
         # the scan ranks the stable points by their M: the least-M search starts there
         form = self.formulation(self.kind)
         starts = [*(p.ab for p in form.scan_starts(4, least_M=True)[0]), tuple(most_stable.ab)]
-        x, least = form.least_M(starts)
+        x, least = form.least_M(starts, enough=self.M_d)
         if least <= self.M_d * (1 + FEASIBILITY_RTOL):
             return _Verdict(
                 "a point that meets every constraint exists, but no local solve from it "
