@@ -58,12 +58,11 @@ def test_merged_lobes_move_the_itae_by_less_than_their_budget(
 @pytest.mark.parametrize(("num", "den"), CASES)
 def test_symbolic_values_are_the_numeric_ones(num: list[float], den: list[float]) -> None:
     t = ca.SX.sym("t")
-    f = ca.Function(
-        "f", [t], [td.sx_impulse(num, den, t), td.sx_moment_antiderivative(num, den, t)]
-    )
+    f = ca.Function("f", [t], [*td.sx_impulse_and_moment(num, den, t), td.sx_impulse(num, den, t)])
     motion = td.Motion.of(num, den)
     for when in (0.0, 0.37, 3.7, 37.0):
-        y, F = (float(v) for v in f(when))
+        y, F, y_alone = (float(v) for v in f(when))
         scale = max(abs(td.impulse(motion, 0.0)), 1.0)
         assert abs(y - td.impulse(motion, when)) <= 1e-9 * scale
+        assert y_alone == y
         assert_allclose(F, td.moment_antiderivative(motion, when), rtol=1e-7, atol=1e-12)

@@ -14,6 +14,7 @@ import pytest
 from hypothesis import assume, given, settings
 from numpy.testing import assert_allclose
 
+import tuner
 from tests.independent import LEVITATED, unstable_object_itae
 from tuner.criteria import peak_gain
 from tuner.systems.unstable.formulation import optimise, optimise_itae
@@ -268,6 +269,41 @@ def test_itae_optimum_is_a_certified_local_minimum_below_the_paper() -> None:
         }
         if limits.met_by(evaluate(BEARING, moved)):
             assert simulated_itae(BEARING, moved) >= here * (1 - 1e-6)
+
+
+def test_three_loop_itae_with_many_sign_changes_is_a_verified_optimum() -> None:
+    """Problem 4 of bench.unstable_properties: the three-loop ITAE optimum's error changes
+    sign 15 times (a fast pair of damping 0.24 beside a slow pole near the PD zero). Before,
+    the NLP followed 12 of them, its ITAE was off beyond the 12th, and every round's end was
+    rejected until the budget ran out ("timeout" at 1.81e-6); and the symbolic matrix
+    exponential lost 1e-7 of e(t) to the companion form's scale, on which IPOPT stalled."""
+    body = {
+        "system": {
+            "type": "unstable_object",
+            "loops": 3,
+            "a0": 9.718130780336649e-07,
+            "a1": 0.0,
+            "a2": 0.0,
+            "k_oy": 0.0031622776601683794,
+            "k_oc": 31.622776601683793,
+        },
+        "objective": {"name": "itae"},
+        "constraints": {"M_d": 1.9, "eta": 0.0},
+        "bounds": {"k_nd": [1.0, 30.0], "k_n": [1.0, 30.0]},
+        # (the default budget takes 3-5 s of it; more, so that a loaded machine is no timeout)
+        "options": {"series": False, "max_wall_time": 30.0},
+    }
+    result = tuner.tune(body)
+    assert result.status == "optimal", result.message
+    assert result.verification is not None and result.verification.passed
+    assert result.gains is not None and result.objective.value is not None
+    s = body["system"]
+    obj = (s["a0"], s["a1"], s["a2"], s["k_oy"], s["k_oc"])
+    # independently: the partial fractions of E(s) integrated on a fine grid
+    assert_allclose(result.objective.value, unstable_object_itae(obj, result.gains), rtol=1e-5)
+    # Nelder-Mead on the exact ITAE (penalised outside the limits), restarted six times from
+    # the ISE optimum, ended at 1.598209e-6 (k_nd = k_n = 30, T_nd = 0.4217, M = M_d)
+    assert result.objective.value <= 1.598209e-6 * (1 + 1e-6)
 
 
 def test_control_effort_limit_holds_in_the_simulation() -> None:

@@ -5,9 +5,10 @@ have checked something.
 
 Issue 17 asks that every such tune at the default budget be "optimal" or "infeasible". For
 the ISE it is so on bench.unstable_properties' 30 problems, and the test asks that no ISE
-answer be "failed" (a "timeout" it lets pass: a loaded machine can take the budget). The
-three-loop ITAE descent still runs out of time (more sign changes of e than its NLP follows,
-rounds of seconds each), so ITAE answers may be "failed" or "timeout"."""
+answer be "failed" (a "timeout" it lets pass: a loaded machine can take the budget). Four of
+the five three-loop ITAE problems there still run out of time (a slow pole near the PD zero
+whose tail carries most of the ITAE: the ISE searches take half the budget and the descent
+needs more rounds than the rest), so ITAE answers may be "failed" or "timeout"."""
 
 from __future__ import annotations
 

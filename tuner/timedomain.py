@@ -32,7 +32,7 @@ __all__ = [
     "peak_abs",
     "slope",
     "sx_impulse",
-    "sx_moment_antiderivative",
+    "sx_impulse_and_moment",
     "time_pieces",
 ]
 
@@ -48,6 +48,24 @@ MAX_PIECES = 4000  # 2e6 samples: beyond, a lightly damped fast mode outlives th
 def _sx_realization(num: Sequence[Any], den: Sequence[Any]) -> tuple[ca.SX, ca.SX]:
     A, C = companion(num, den)
     return ca.SX(ca.vertcat(*[ca.horzcat(*row) for row in A])), ca.SX(ca.horzcat(*C))
+
+
+def _sx_frequency_scaled(
+    num: Sequence[Any], den: Sequence[Any]
+) -> tuple[list[Any], list[Any], ca.SX]:
+    """(num(rho q), den(rho q), rho), rho = |den(0)/lead|^(1/n) the geometric mean of the
+    poles' moduli: y(t) = rho * y_q(rho t) for the impulse response y_q of the scaled pair.
+
+    Unscaled, the companion form of poles spread over 1e-2..1e3 has entries up to their
+    product and the symbolic solves, which do not pivot, lose up to 1e-7 of e(t) (an ITAE
+    sign change then moves by 1e-7 time units, and IPOPT stalls on that noise); scaled, the
+    coefficients are near 1 and the values good to 1e-13."""
+    rho = ca.SX(ca.fabs(den[-1] / den[0]) ** (1.0 / (len(den) - 1)))
+
+    def at_rho_q(poly: Sequence[Any]) -> list[Any]:
+        return [c * rho ** (len(poly) - 1 - k) for k, c in enumerate(poly)]
+
+    return at_rho_q(num), at_rho_q(den), rho
 
 
 def _sx_expm_b(A: ca.SX, t: Any) -> ca.SX:
@@ -72,16 +90,20 @@ def _sx_expm_b(A: ca.SX, t: Any) -> ca.SX:
 
 def sx_impulse(num: Sequence[Any], den: Sequence[Any], t: Any) -> ca.SX:
     """y(t) (symbolic in the coefficients and t)."""
+    num, den, rho = _sx_frequency_scaled(num, den)
     A, C = _sx_realization(num, den)
-    return ca.mtimes(C, _sx_expm_b(A, t))
+    return ca.mtimes(C, _sx_expm_b(A, rho * t)) * rho
 
 
-def sx_moment_antiderivative(num: Sequence[Any], den: Sequence[Any], t: Any) -> ca.SX:
-    """F(t), the antiderivative of t*y(t) that vanishes at infinity (symbolic)."""
+def sx_impulse_and_moment(num: Sequence[Any], den: Sequence[Any], t: Any) -> tuple[ca.SX, ca.SX]:
+    """y(t) and F(t), the antiderivative of t*y(t) that vanishes at infinity (symbolic), from
+    one matrix exponential: with y(t) = rho*y_q(rho*t), F(t) = F_q(rho*t)/rho."""
+    num, den, rho = _sx_frequency_scaled(num, den)
     A, C = _sx_realization(num, den)
-    v = _sx_expm_b(A, t)
+    q = rho * t
+    v = _sx_expm_b(A, q)
     w = ca.solve(A, v)
-    return ca.mtimes(C, t * w - ca.solve(A, w))
+    return rho * ca.mtimes(C, v), ca.mtimes(C, q * w - ca.solve(A, w)) / rho
 
 
 @dataclass(frozen=True)

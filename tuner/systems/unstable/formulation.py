@@ -58,7 +58,11 @@ TINY = 1e-30  # relative to a gain's natural size: stands for 0 in its logarithm
 TIME_SLOTS = 4
 
 
-MAX_CROSSINGS = 12  # sign changes of e followed by the ITAE objective
+# sign changes of e followed by the ITAE objective: the first DESCENT_CROSSINGS while such
+# rounds descend (cheaper rounds, and the count falls as the descent damps e), up to
+# MAX_CROSSINGS once one does not (problem 4 of bench.unstable_properties: its optimum's e
+# changes sign 15 times, so no round that followed 12 was exact, and each was rejected)
+DESCENT_CROSSINGS, MAX_CROSSINGS = 12, 40
 
 
 ITAE_ROUNDS = 30
@@ -68,6 +72,11 @@ ITAE_TRUST_RADIUS = 0.25  # initial half-width of the trust box, in log-gains
 
 
 ITAE_TAIL = 1e-6  # lobes of t*|e| adding up to less than this (relative) are merged
+# ... until a round converges, which then certifies only with the lobes above this followed:
+# at 1e-6 problem 18 of bench.unstable_properties converged where the merged lobes (6e-7 of
+# the ITAE) made the NLP's relative gradient 1.6e-2 off the exact one (the verification's KKT
+# residual); at 1e-9 all along the rounds took 3x as long
+CERTIFIED_TAIL = 1e-9
 
 
 class UnstableFormulation:
@@ -345,8 +354,8 @@ def _error_pieces(n_num: int, n_den: int) -> ca.Function:
     if (n_num, n_den) not in _PIECES:
         c, t = ca.SX.sym("c", n_num + n_den), ca.SX.sym("t")
         num, den = [c[i] for i in range(n_num)], [c[n_num + i] for i in range(n_den)]
-        outputs = [td.sx_impulse(num, den, t), td.sx_moment_antiderivative(num, den, t)]
-        _PIECES[n_num, n_den] = ca.Function("error_pieces", [c, t], outputs)
+        outputs = td.sx_impulse_and_moment(num, den, t)
+        _PIECES[n_num, n_den] = ca.Function("error_pieces", [c, t], list(outputs))
     return _PIECES[n_num, n_den]
 
 
@@ -492,14 +501,15 @@ def optimise_itae(
     iterations = 0
     if not math.isfinite(current.itae):  # its error rings on: no descent from there
         return current, iterations
+    tail, followed = ITAE_TAIL, DESCENT_CROSSINGS
     for _ in range(ITAE_ROUNDS):
         if time.monotonic() >= deadline:
             break
         x0 = form.initial_x(current.gains)  # its gains and tracked peaks; crossings anew:
         error = td.Motion.of(*error_transform(form.numeric_loop(x0)))
-        found = td.itae_crossings(error, ITAE_TAIL)
-        # beyond MAX_CROSSINGS the NLP's ITAE is approximate: such a round only descends
-        form.crossings = found[:MAX_CROSSINGS]
+        found = td.itae_crossings(error, tail)
+        # beyond the followed ones the NLP's ITAE is approximate: such a round only descends
+        form.crossings = found[:followed]
         form.slopes = [abs(td.slope(error, t)) for t in form.crossings]
         x0 = np.concatenate([x0[:n_g], form.crossings, form.u_peaks])
         form.trust = (x0[:n_g] - radius, x0[:n_g] + radius)
@@ -509,9 +519,8 @@ def optimise_itae(
         end = evaluate(obj, form.gains(out.x), with_itae=True, with_effort=effort)
         step = float(np.max(np.abs(out.x[:n_g] - x0[:n_g])))
         if limits.met_by(end) and end.itae <= current.itae * (1 + 1e-12):
-            end_found = td.itae_crossings(
-                td.Motion.of(*error_transform(form.numeric_loop(out.x))), ITAE_TAIL
-            )
+            end_error = td.Motion.of(*error_transform(form.numeric_loop(out.x)))
+            end_found = td.itae_crossings(end_error, tail)
             c_lo, c_hi = form.crossing_brackets()
             tau = out.x[n_g : n_g + form.n_crossings]
             # the NLP's sign changes are the end point's own: its ITAE is the exact one
@@ -529,10 +538,19 @@ def optimise_itae(
                 origin=f"where the ITAE descent from {start.origin} stopped (time budget, or "
                 "no further decrease)",
             )
+            if current.converged and len(td.itae_crossings(end_error, CERTIFIED_TAIL)) > len(
+                end_found
+            ):
+                # merged lobes move the ITAE by little but its gradient by much near a
+                # near-cancelled slow pole: certified only with them followed
+                tail, current = CERTIFIED_TAIL, replace(current, converged=False)
+                continue
             if current.converged:
                 break
             radius = 2.0 * radius if not inside else radius
         else:
+            if form.n_crossings < len(found):
+                followed = MAX_CROSSINGS
             radius = 0.25 * min(radius, step)
             if radius <= 1e-9:
                 break
