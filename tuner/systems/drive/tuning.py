@@ -56,9 +56,8 @@ AGREE_RTOL = 1e-5  # starts whose objectives differ less than this agree
 # points that pass, rates the starts closely: on 80 random drives of bench.run (seeds 1, 31)
 # the default ends as well as all six starts at a factor 1.2, and one drive 0.37 % worse
 # at 1.0 (its third start, rated 1.07x worse than the first end, reached the better basin).
-# (On the first grid alone
-# a factor 5 was needed: the README's batch drive reached its better basin only from starts
-# rated 4.6-5.8x worse.)
+# On the first grid alone a factor 5 was needed: the README's batch drive reached its better
+# basin only from starts rated 4.6-5.8x worse.
 SCAN_GAP = math.log(1.2)
 
 # Points of the scan's grid (of 1600) that must pass its test for the starts to stop early:
