@@ -356,3 +356,53 @@ def test_an_optimised_filter_that_cannot_meet_M_d_is_infeasible_with_its_cause()
     )
     assert r.status == "infeasible", r.message
     assert "M <= M_d = 2.85" in r.message and "inf" not in r.message.replace("infeasible", "")
+
+
+# an integrator K/p at l = 300, T = 1 with K boxed near K_cr: the optimum (K at the box's
+# lower end) puts M = M_d both on the ripples at θ = π and on a resonance at θ ≈ 0.0045 seven
+# grid steps wide, whose samples lie 1e-3 below its top among dozens of ripples within 1e-4
+RESONANT: dict[str, Any] = {
+    "system": {"type": "digital_tracking", "T1": 0.0, "T2": 0.0, "T": 1.0, "l": 300}
+    | {"feedforward": "optimised"},
+    "objective": {"name": "tracking_error", "reference": {"type": "ramp", "rate": 30}}
+    | {"measure": "max"},
+    "constraints": {"M_d": 3.0},
+    "bounds": {"K": [0.0034, 1e6]},
+    "options": {"series": False, "max_wall_time": 60},
+}
+
+
+def integrator_M(l: int, K: float, c: tuple[float, float]) -> float:
+    """max |Φ^k| written out for K/p behind a hold of period 1 (W = K/(z - 1)·z^-l): a grid of
+    256 points per order, and 2e6 points over the loop's band θ < 0.05."""
+    theta = np.r_[np.linspace(1e-9, math.pi, 256 * (l + 2) + 1), np.linspace(1e-9, 0.05, 2_000_001)]
+    z = np.exp(1j * theta)
+    W = K / (z - 1.0) * z ** (-l)
+    d = 1.0 - 1.0 / z
+    return float(np.max(np.abs((1.0 + c[0] * d + c[1] * d**2) * W / (1.0 + W))))
+
+
+def test_a_narrow_resonance_among_the_ripples_is_held_at_M_d() -> None:
+    r = tune(TuneRequest.model_validate(RESONANT))
+    assert r.status == "optimal" and r.verification is not None and r.verification.passed
+    K, c = r.gains["K"], (r.gains["c1"], r.gains["c2"])
+    assert K == 0.0034
+    M = integrator_M(300, K, c)
+    assert M <= 3.0 * (1 + 1e-9), M  # the grid alone left the resonance 2.1e-8 above M_d
+    assert M >= 3.0 * (1 - 1e-9)
+
+
+def test_the_verification_measures_M_at_a_narrow_resonance() -> None:
+    """At the design the optimiser returned when it missed the resonance (2.1e-8 above M_d),
+    the verification's M is the resonance's, as the written-out dense grid finds it."""
+    gains = {"K": 0.0034, "c1": 160.14510178758573, "c2": 360.103919694482}
+    result = analyze(
+        AnalyzeRequest.model_validate(
+            {"system": RESONANT["system"], "gains": gains, "options": {"series": False}}
+        )
+    )
+    dense = integrator_M(300, gains["K"], (gains["c1"], gains["c2"]))
+    assert dense > 3.0 * (1 + 1e-8)
+    assert result.verification is not None and result.verification.M is not None
+    assert abs(result.verification.M - dense) <= 1e-10 * dense, (result.verification.M, dense)
+    assert result.M is not None and abs(result.M - dense) <= 1e-10 * dense, (result.M, dense)

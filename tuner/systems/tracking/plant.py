@@ -43,6 +43,7 @@ __all__ = [
     "open_loop_on_circle",
     "oscillation_index",
     "paper_values",
+    "peaks",
     "periods",
     "reference",
     "reference_samples",
@@ -201,28 +202,59 @@ ZOOMS = 6  # 16^6 ~ 1.7e7: from the grid's step ~1e-3 to ~1e-10 rad
 # A local maximum of the grid more than 5 % below its best could only overtake it if the grid
 # missed 5 % of a peak: a pole within ~1e-3 of the unit circle, where M is in the hundreds.
 PEAK_RIVALS = 1.05
+# A peak narrower than this many grid steps (its half-width, from the curvature of its three
+# samples) can hide more than ~5e-4 of its height between them, more than a delay loop's
+# ripples differ by: a lightly damped pole near z = 1 (at l = 300, T = 1 a resonance 7 steps
+# wide, its samples 1e-3 below its top, lay among dozens of ripples within 1e-4 of theirs).
+NARROW_STEPS = 16
 
 
 def oscillation_index(plant: Plant, K: float, c: tuple[float, float]) -> tuple[float, float]:
-    """(M, omega_M): the peak of |Phi^k| on the unit circle (|Phi^k(1)| = 1), from a dense
-    grid, then zoomed in (a whole sub-grid at a time) around the grid's local maxima within
-    PEAK_RIVALS of its best, at most three of them."""
+    """(M, omega_M): the peak of |Phi^k| on the unit circle (|Phi^k(1)| = 1), the largest of
+    :func:`peaks`."""
+    best, where = peaks(plant, K, c)[0]
+    return best, where / plant.T
+
+
+def peaks(plant: Plant, K: float, c: tuple[float, float]) -> list[tuple[float, float]]:
+    """(|Phi^k|, theta) at the peaks of a dense grid, the largest first: |Phi^k(1)| and each
+    of the grid's local maxima within PEAK_RIVALS of its best, zoomed in on (a whole
+    sub-grid at a time) — the three highest samples, and every narrow one."""
     theta, W1 = open_loop_on_circle(plant)
     mag = np.abs(_combined(K, c, theta, W1))
-    best, where = float(mag[0]), float(theta[0])
+    out = [(float(mag[0]), float(theta[0]))]
+    for i in _rivals(mag):
+        lo, hi = theta[max(i - 1, 0)], theta[min(i + 1, len(theta) - 1)]
+        out.append(max((float(mag[i]), float(theta[i])), _zoomed(plant, K, c, lo, hi)))
+    return sorted(out, reverse=True)
+
+
+def _zoomed(
+    plant: Plant, K: float, c: tuple[float, float], lo: float, hi: float
+) -> tuple[float, float]:
+    """(|Phi^k|, theta) at the largest of ZOOMS sub-grids, each about the last one's best."""
+    best, where = -math.inf, lo
+    for _ in range(ZOOMS):
+        sub = np.linspace(lo, hi, ZOOM_POINTS)
+        sub_mag = np.abs(_combined(K, c, sub, open_loop(plant, sub)))
+        j = int(np.argmax(sub_mag))
+        if sub_mag[j] > best:
+            best, where = float(sub_mag[j]), float(sub[j])
+        lo, hi = sub[max(j - 1, 0)], sub[min(j + 1, ZOOM_POINTS - 1)]
+    return best, where
+
+
+def _rivals(mag: np.ndarray) -> np.ndarray:
+    """The uniform grid's local maxima to zoom in on: within PEAK_RIVALS of the best, the
+    three highest samples and every one narrower than NARROW_STEPS steps (half-width
+    sqrt(-m/m'') in steps, m'' the second difference of its samples)."""
     padded = np.r_[-np.inf, mag, -np.inf]
     peaks = np.flatnonzero((mag >= padded[:-2]) & (mag >= padded[2:]))
     peaks = peaks[mag[peaks] >= mag.max() / PEAK_RIVALS]
-    for i in peaks[np.argsort(mag[peaks])[-3:]]:
-        lo, hi = theta[max(i - 1, 0)], theta[min(i + 1, len(theta) - 1)]
-        for _ in range(ZOOMS):
-            sub = np.linspace(lo, hi, ZOOM_POINTS)
-            sub_mag = np.abs(_combined(K, c, sub, open_loop(plant, sub)))
-            j = int(np.argmax(sub_mag))
-            if sub_mag[j] > best:
-                best, where = float(sub_mag[j]), float(sub[j])
-            lo, hi = sub[max(j - 1, 0)], sub[min(j + 1, ZOOM_POINTS - 1)]
-    return best, where / plant.T
+    inner = peaks[(peaks > 0) & (peaks < len(mag) - 1)]
+    bend = 2.0 * mag[inner] - mag[inner - 1] - mag[inner + 1]  # -m'' in steps^-2
+    narrow = inner[bend * NARROW_STEPS**2 > mag[inner]]
+    return np.union1d(peaks[np.argsort(mag[peaks])[-3:]], narrow)
 
 
 def reference(kind: str, size: float, t: np.ndarray) -> np.ndarray:
