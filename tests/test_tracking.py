@@ -15,6 +15,7 @@ from scipy import signal
 from scipy.optimize import minimize
 
 from tests.examples import RAMP_ERROR, TRACKING
+from tests.independent import _held, _tracking_cascade
 from tuner.models import AnalyzeRequest, TuneRequest
 from tuner.systems.tracking import plant as tr
 from tuner.systems.tracking import tuning as tracking_tuning
@@ -406,3 +407,42 @@ def test_the_verification_measures_M_at_a_narrow_resonance() -> None:
     assert result.verification is not None and result.verification.M is not None
     assert abs(result.verification.M - dense) <= 1e-10 * dense, (result.verification.M, dense)
     assert result.M is not None and abs(result.M - dense) <= 1e-10 * dense, (result.M, dense)
+
+
+def dense_phi(
+    system: dict[str, Any], K: float, c: tuple[float, float], theta: np.ndarray
+) -> np.ndarray:
+    """|Φ^k(e^{jθ})| written out: the lags' cascade sampled with its hold (tests/independent)."""
+    A, B = _tracking_cascade(system["T1"], system["T2"], system["T"])
+    Ad, Bd = _held(A, B, 1.0)
+    n = len(B)
+    z = np.exp(1j * theta)
+    G = np.array([np.linalg.solve(zk * np.eye(n) - Ad, Bd)[-1] for zk in z]) * z ** (-system["l"])
+    d = 1.0 - 1.0 / z
+    return np.abs((1.0 + c[0] * d + c[1] * d**2) * K * G / (1.0 + K * G))
+
+
+def test_the_evaluator_follows_each_peak_of_M_near_its_limit() -> None:
+    """At the robust optimum over T1 = 0.08, 0.1, 0.12 s (ramp max error, σ_d = 20 %), the
+    T1 = 0.08 loop has M = M_d at two peaks (ωT ≈ 0.248 and 0.378): their largest has a kink
+    where they cross, on which the robust solve stalled ("did not converge"). The evaluator
+    holds each peak as its own piece, the local maximum of a written-out dense grid, also
+    where the gains move."""
+    system = TRACKING | {"T1": 0.08, "feedforward": "optimised"}
+    request = TuneRequest.model_validate(
+        {"system": system, "objective": RAMP_ERROR, "constraints": {"sigma_d": 0.2}}
+    )
+    gains = {"K": 0.17809743463637656, "c1": 302.08422785741425, "c2": 1440.56290516586}
+    evaluate = tracking_tuning.evaluator(request, gains).evaluate
+    for moved in (gains, gains | {"c2": gains["c2"] * 1.001}, gains | {"K": gains["K"] * 0.999}):
+        pieces = evaluate(moved).pieces
+        assert pieces is not None
+        followed = [p.value for p in pieces if p.name == "oscillation index M"]
+        c = (moved["c1"], moved["c2"])
+        dense = [
+            float(np.max(dense_phi(system, moved["K"], c, np.linspace(w - 0.05, w + 0.05, 20001))))
+            for w in (0.248, 0.378)
+        ]
+        assert len(followed) >= 2  # (and a third, 0.5 % below M_d)
+        for value, expected in zip(sorted(followed)[-2:], sorted(dense), strict=True):
+            assert value is not None and abs(value - expected) <= 1e-8 * expected, (value, expected)

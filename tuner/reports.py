@@ -78,7 +78,8 @@ def bound_reports(
                     value=v,
                     limit=limit,
                     satisfied=gap >= -1e-9 * (abs(limit) + scales[name]),
-                    active=abs(gap) <= 1e-7 * (abs(limit) + scales[name]),
+                    # an infinite bound (a free gain's) is never active: inf <= inf
+                    active=math.isfinite(limit) and abs(gap) <= 1e-7 * (abs(limit) + scales[name]),
                     description=f"{name} {'>=' if side == 'lower' else '<='} {limit:g}",
                     sense=">=" if side == "lower" else "<=",
                 )

@@ -37,6 +37,7 @@ __all__ = [
     "critical_gain",
     "differences",
     "feedforward",
+    "local_peak",
     "loop_output",
     "m_d_from_overshoot",
     "open_loop",
@@ -177,10 +178,13 @@ def critical_gain(plant: Plant) -> tuple[float, float]:
     return min(candidates) if candidates else (math.inf, math.nan)
 
 
+@functools.lru_cache(maxsize=64)  # a K's reports, stability test and filter moves share them
 def closed_loop_poles(plant: Plant, K: float) -> np.ndarray:
-    """Roots of z^l*D(z) + K*N(z)."""
+    """Roots of z^l*D(z) + K*N(z) (read-only: they are shared)."""
     N, D = plant.pulse_transfer()
-    return delay_roots(D, N, plant.l, K)
+    poles = delay_roots(D, N, plant.l, K)
+    poles.setflags(write=False)
+    return poles
 
 
 @functools.lru_cache(maxsize=16)  # ~1 MB a plant at l = 1000: a few, not every plant seen
@@ -207,6 +211,7 @@ PEAK_RIVALS = 1.05
 # ripples differ by: a lightly damped pole near z = 1 (at l = 300, T = 1 a resonance 7 steps
 # wide, its samples 1e-3 below its top, lay among dozens of ripples within 1e-4 of theirs).
 NARROW_STEPS = 16
+FOLLOWED_STEPS = 8
 
 
 def oscillation_index(plant: Plant, K: float, c: tuple[float, float]) -> tuple[float, float]:
@@ -227,6 +232,14 @@ def peaks(plant: Plant, K: float, c: tuple[float, float]) -> list[tuple[float, f
         lo, hi = theta[max(i - 1, 0)], theta[min(i + 1, len(theta) - 1)]
         out.append(max((float(mag[i]), float(theta[i])), _zoomed(plant, K, c, lo, hi)))
     return sorted(out, reverse=True)
+
+
+def local_peak(plant: Plant, K: float, c: tuple[float, float], theta: float) -> float:
+    """The largest |Phi^k| within FOLLOWED_STEPS steps of the grid of theta: a peak followed
+    as the gains move (a delay loop's next ripple is ~2*GRID_PER_ORDER steps away)."""
+    grid = unit_circle(plant)
+    half = FOLLOWED_STEPS * (grid[1] - grid[0])
+    return _zoomed(plant, K, c, max(theta - half, grid[0]), min(theta + half, grid[-1]))[0]
 
 
 def _zoomed(

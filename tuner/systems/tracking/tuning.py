@@ -16,7 +16,13 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from tuner.family import Evaluation, Evaluator
-from tuner.reports import after_verification, constraint_reports, found_message, no_gains
+from tuner.reports import (
+    FEASIBILITY_RTOL,
+    after_verification,
+    constraint_reports,
+    found_message,
+    no_gains,
+)
 from tuner.systems.tracking import feedforward
 from tuner.systems.tracking import plant as tr
 from tuner.systems.tracking.models import (
@@ -589,10 +595,15 @@ def _paper_result(
     )
 
 
+FOLLOWED_FRACTION = 0.9  # the evaluator follows the peaks of |Φ^k| at least this of M_d
+
+
 def evaluator(request: TuneRequest, near: dict[str, float]) -> Evaluator:
     """The tracking error and the constraints as functions of the gains, simulated as the
     tuning does; the feed-forward filter the system's own (the article's formula for its
-    plant, or c1 and c2 among the gains when optimised)."""
+    plant, or c1 and c2 among the gains when optimised). M also as pieces: the peaks of
+    |Φ^k| at ``near`` within FOLLOWED_FRACTION of M_d (the largest always), each followed
+    in frequency (the largest of two has a kink where they cross)."""
     system = cast(DigitalTrackingSystem, request.system)
     plant = plant_of(system)
     c = cast(TrackingConstraints, request.constraints)
@@ -603,6 +614,12 @@ def evaluator(request: TuneRequest, near: dict[str, float]) -> Evaluator:
     bounds = {"K": (0.0, K_cr), **(free if system.feedforward == "optimised" else {})}
     bounds |= request.bounds
     name = f"tracking_error ({spec.measure})"
+    M_d = m_d_of(c)
+    followed: list[float] = []
+    if 0 < near["K"] < K_cr:
+        filt = feedforward_filter(system, plant, near)
+        found = tr.peaks(plant, near["K"], filt)
+        followed = [w for v, w in found if v >= FOLLOWED_FRACTION * M_d] or [found[0][1]]
 
     def evaluate_at(gains: dict[str, float]) -> Evaluation:
         K = gains["K"]
@@ -614,11 +631,27 @@ def evaluator(request: TuneRequest, near: dict[str, float]) -> Evaluator:
                 plant, K, filt, spec.reference.type, spec.reference.size, horizon
             )
             value = _measure(response, spec.measure)
+        reports = _reports(system, plant, K, filt, K_cr, c, {}, gains, horizon)
+        pieces = [r for r in reports if r.name != "oscillation index M"]
+        for theta in followed:
+            M = tr.local_peak(plant, K, filt, theta) if stable else math.inf
+            pieces.append(
+                ConstraintReport(
+                    name="oscillation index M",
+                    value=M if math.isfinite(M) else None,
+                    limit=M_d,
+                    satisfied=M <= M_d * (1 + FEASIBILITY_RTOL),
+                    active=M >= M_d * (1 - 1e-5),
+                    description=f"the peak of |Φ^k| near ωT = {theta:.6g}, followed",
+                    sense="<=",
+                )
+            )
         return Evaluation(
             value,
             ObjectiveValue(name=name, value=value if math.isfinite(value) else None),
-            _reports(system, plant, K, filt, K_cr, c, {}, gains, horizon),
+            reports,
             {"stability degree": STABILITY_MARGIN / plant.T},
+            pieces if followed else None,
         )
 
     return Evaluator(bounds, evaluate_at)
