@@ -126,20 +126,22 @@ def _weights(t: np.ndarray) -> np.ndarray:
 
 
 def _row_data(problem: FilterProblem) -> dict[str, np.ndarray]:
-    """Every row of each kind as the solver's data (width 3 or 5): the same in every round."""
+    """Every row of each kind as the solver's data, a column per row (3 or 5 entries each:
+    the rounds' violations then run over contiguous arrays of hundreds of thousands of time
+    points): the same in every round."""
     out = {}
     if problem.step is not None:
         s = problem.step
-        out["step"] = np.column_stack([s[1], s[2], problem.step_limit - s[0]])
+        out["step"] = np.stack([s[1], s[2], problem.step_limit - s[0]])
     if problem.measure == "max":
-        out["peak"] = np.column_stack([problem.y[0], problem.y[1], problem.e0])
+        out["peak"] = np.vstack([problem.y, problem.e0])
     out["circle"] = _circle_rows(problem)
     return out
 
 
 def _circle_rows(problem: FilterProblem) -> np.ndarray:
     d = problem.d
-    return np.column_stack([d[0].real, d[0].imag, d[1].real, d[1].imag, problem.phi2])
+    return np.stack([d[0].real, d[0].imag, d[1].real, d[1].imag, problem.phi2])
 
 
 def _worst(v: np.ndarray, tol: float) -> list[int]:
@@ -158,9 +160,11 @@ def _violations(
     """Each row's violation at (c, t)."""
     out = {}
     if "step" in data:
-        out["step"] = data["step"][:, :2] @ c - data["step"][:, 2]
+        step = data["step"]
+        out["step"] = c[0] * step[0] + c[1] * step[1] - step[2]
     if "peak" in data:
-        out["peak"] = np.abs(data["peak"][:, 2] - data["peak"][:, :2] @ c) - t
+        peak = data["peak"]
+        out["peak"] = np.abs(peak[2] - (c[0] * peak[0] + c[1] * peak[1])) - t
     d = problem.d
     gain = np.abs(1.0 + c[0] * d[0] + c[1] * d[1]) ** 2 * problem.phi2
     out["circle"] = gain - problem.M_d**2
@@ -186,15 +190,15 @@ def _on_rows(
         P = 2.0 / quad[5] * np.array([[quad[0], quad[1]], [quad[1], quad[2]]])
         q = -2.0 / quad[5] * quad[3:5]
     box = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
-    step = data["step"][chosen["step"]] if chosen["step"] else np.zeros((0, 3))
-    peak = data["peak"][chosen["peak"]] if chosen["peak"] else np.zeros((0, 3))
+    step = data["step"][:, chosen["step"]].T if chosen["step"] else np.zeros((0, 3))
+    peak = data["peak"][:, chosen["peak"]].T if chosen["peak"] else np.zeros((0, 3))
     ones = np.ones((len(peak), 1))
     G = np.vstack(  # the box, the steps' a.c <= b and |e0 - y.c| <= t
         [_padded(box, n), _padded(step[:, :2], n)]
         + ([np.c_[-peak[:, :2], -ones], np.c_[peak[:, :2], -ones]] if epigraph else [])
     )
     h = np.r_[np.full(4, BOX), step[:, 2], -peak[:, 2], peak[:, 2]]
-    circle = data["circle"][chosen["circle"]]
+    circle = data["circle"][:, chosen["circle"]].T
     A = np.stack([circle[:, [0, 2]], circle[:, [1, 3]]], axis=1)  # (re, im) x (c1, c2)
     ellipses = (A, circle[:, 4], problem.M_d**2)
     x = convex.solve(P, q, G, h, *ellipses)
