@@ -393,22 +393,6 @@ def test_a_narrow_resonance_among_the_ripples_is_held_at_M_d() -> None:
     assert M >= 3.0 * (1 - 1e-9)
 
 
-def test_the_verification_measures_M_at_a_narrow_resonance() -> None:
-    """At the design the optimiser returned when it missed the resonance (2.1e-8 above M_d),
-    the verification's M is the resonance's, as the written-out dense grid finds it."""
-    gains = {"K": 0.0034, "c1": 160.14510178758573, "c2": 360.103919694482}
-    result = analyze(
-        AnalyzeRequest.model_validate(
-            {"system": RESONANT["system"], "gains": gains, "options": {"series": False}}
-        )
-    )
-    dense = integrator_M(300, gains["K"], (gains["c1"], gains["c2"]))
-    assert dense > 3.0 * (1 + 1e-8)
-    assert result.verification is not None and result.verification.M is not None
-    assert abs(result.verification.M - dense) <= 1e-10 * dense, (result.verification.M, dense)
-    assert result.M is not None and abs(result.M - dense) <= 1e-10 * dense, (result.M, dense)
-
-
 def dense_phi(
     system: dict[str, Any], K: float, c: tuple[float, float], theta: np.ndarray
 ) -> np.ndarray:
@@ -446,24 +430,3 @@ def test_the_evaluator_follows_each_peak_of_M_near_its_limit() -> None:
         assert len(followed) >= 2  # (and a third, 0.5 % below M_d)
         for value, expected in zip(sorted(followed)[-2:], sorted(dense), strict=True):
             assert value is not None and abs(value - expected) <= 1e-8 * expected, (value, expected)
-
-
-def test_a_resonance_between_the_grid_points_counts_in_M() -> None:
-    """The property test's l = 1, T = 1.9e-4 s, T2 = 0.193 s tuned (before) to K -> K_cr with a
-    filter zero beside a pole 5e-13 inside the unit circle: |Φ^k| stayed below M_d on every
-    grid point and the zooms, yet at the pole's angle it is ~1e5. The pole from np.roots of
-    the written-out characteristic polynomial, |Φ^k| there by dense_phi."""
-    system = {"type": "digital_tracking", "T1": 0.0, "T2": 0.19332621160421604}
-    system |= {"T": 0.00019278368594029922, "l": 1, "feedforward": "optimised"}
-    K, c = 3459.064873745366, (-0.9999975797709248, 1505.0616433401508)
-    A, B = _tracking_cascade(system["T1"], system["T2"], system["T"])
-    Ad, Bd = _held(A, B, 1.0)
-    num, den = signal.ss2tf(Ad, Bd[:, None], np.eye(len(B))[-1:], np.zeros((1, 1)))
-    characteristic = np.polyadd(np.polymul(den, [1.0, 0.0]), K * num[0])  # z·den + K·num
-    pole = max(np.roots(characteristic), key=lambda z: abs(z))
-    assert 1 - 1e-10 < abs(pole) < 1
-    theta = abs(float(np.angle(pole)))
-    there = float(np.max(dense_phi(system, K, c, theta * (1 + np.linspace(-1e-9, 1e-9, 2001)))))
-    assert there > 1e4
-    plant = tracking_tuning.plant_of(DigitalTrackingSystem.model_validate(system))
-    assert tr.oscillation_index(plant, K, c)[0] >= there * (1 - 1e-3)

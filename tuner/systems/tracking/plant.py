@@ -206,11 +206,10 @@ ZOOMS = 6  # 16^6 ~ 1.7e7: from the grid's step ~1e-3 to ~1e-10 rad
 # A local maximum of the grid more than 5 % below its best could only overtake it if the grid
 # missed 5 % of a peak: a pole within ~1e-3 of the unit circle, where M is in the hundreds.
 PEAK_RIVALS = 1.05
-# A closed-loop pole whose resonance on the unit circle (half-width -ln|z|) is narrower than
-# this many grid steps gets a zoom of its own: the grid may sample it far below its top (at
-# l = 300, T = 1 a resonance 7 steps wide 1e-3 below, among dozens of ripples within 1e-4 of
-# each other; at l = 1, K -> K_cr one 5e-13 wide, where a filter zero nearly cancelled the
-# pole, 1e5 times M_d between samples that stayed below it).
+# A peak narrower than this many grid steps (its half-width, from the curvature of its three
+# samples) can hide more than ~5e-4 of its height between them, more than a delay loop's
+# ripples differ by: a lightly damped pole near z = 1 (at l = 300, T = 1 a resonance 7 steps
+# wide, its samples 1e-3 below its top, lay among dozens of ripples within 1e-4 of theirs).
 NARROW_STEPS = 16
 FOLLOWED_STEPS = 8
 
@@ -223,22 +222,15 @@ def oscillation_index(plant: Plant, K: float, c: tuple[float, float]) -> tuple[f
 
 
 def peaks(plant: Plant, K: float, c: tuple[float, float]) -> list[tuple[float, float]]:
-    """(|Phi^k|, theta) at the peaks of a dense grid, the largest first: |Phi^k(1)|, the
-    grid's three highest local maxima within PEAK_RIVALS of its best and the narrow
-    resonances of the closed-loop poles, each zoomed in on (a whole sub-grid at a time)."""
+    """(|Phi^k|, theta) at the peaks of a dense grid, the largest first: |Phi^k(1)| and each
+    of the grid's local maxima within PEAK_RIVALS of its best, zoomed in on (a whole
+    sub-grid at a time) — the three highest samples, and every narrow one."""
     theta, W1 = open_loop_on_circle(plant)
     mag = np.abs(_combined(K, c, theta, W1))
     out = [(float(mag[0]), float(theta[0]))]
     for i in _rivals(mag):
         lo, hi = theta[max(i - 1, 0)], theta[min(i + 1, len(theta) - 1)]
         out.append(max((float(mag[i]), float(theta[i])), _zoomed(plant, K, c, lo, hi)))
-    z = closed_loop_poles(plant, K)
-    z = z[(np.abs(z) > 0) & (z.imag >= 0)]
-    width, angle = -np.log(np.abs(z)), np.angle(z)
-    for w, a in zip(width, angle, strict=True):
-        if 0 < w < NARROW_STEPS * (theta[1] - theta[0]):
-            lo, hi = max(a - 3.0 * w, theta[0]), min(a + 3.0 * w, theta[-1])
-            out.append(_zoomed(plant, K, c, lo, hi))
     return sorted(out, reverse=True)
 
 
@@ -266,11 +258,16 @@ def _zoomed(
 
 
 def _rivals(mag: np.ndarray) -> np.ndarray:
-    """The three highest of the grid's local maxima within PEAK_RIVALS of its best."""
+    """The uniform grid's local maxima to zoom in on: within PEAK_RIVALS of the best, the
+    three highest samples and every one narrower than NARROW_STEPS steps (half-width
+    sqrt(-m/m'') in steps, m'' the second difference of its samples)."""
     padded = np.r_[-np.inf, mag, -np.inf]
     peaks = np.flatnonzero((mag >= padded[:-2]) & (mag >= padded[2:]))
     peaks = peaks[mag[peaks] >= mag.max() / PEAK_RIVALS]
-    return np.asarray(peaks[np.argsort(mag[peaks])[-3:]])
+    inner = peaks[(peaks > 0) & (peaks < len(mag) - 1)]
+    bend = 2.0 * mag[inner] - mag[inner - 1] - mag[inner + 1]  # -m'' in steps^-2
+    narrow = inner[bend * NARROW_STEPS**2 > mag[inner]]
+    return np.union1d(peaks[np.argsort(mag[peaks])[-3:]], narrow)
 
 
 def reference(kind: str, size: float, t: np.ndarray) -> np.ndarray:

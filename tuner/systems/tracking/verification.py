@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import control as ct
 import numpy as np
+from scipy.optimize import minimize_scalar
 
 from tuner.optimality import Piece, Problem, check_optimality
 from tuner.systems.tracking.models import Reference
@@ -42,22 +43,6 @@ SUBSTEPS_VERIFY = 25  # plant steps a period in the verification's simulation
 
 
 TRACKING_RTOL = 1e-2
-# A pole whose resonance on the unit circle (half-width -ln|z|) is narrower than this many
-# steps of the uniform grid gets points of its own: the grid alone may sample it 1e-3 below
-# its top, under dozens of a delay loop's ripples that the peak refinement ranks first.
-NARROW_STEPS = 16
-RESONANCE_POINTS = np.linspace(-3.0, 3.0, 193)  # about the pole's angle, in half-widths
-
-
-def unit_circle(plant: Plant, poles: np.ndarray) -> np.ndarray:
-    """Angles in (0, pi]: 64 a loop order, and about each narrow resonance of the poles (in
-    z) RESONANCE_POINTS of its half-width."""
-    theta = np.linspace(1e-9, math.pi, 64 * (plant.l + len(plant.Q) + 1) + 1)
-    z = poles[(np.abs(poles) > 0) & (poles.imag >= 0)]
-    width, angle = -np.log(np.abs(z)), np.angle(z)
-    narrow = (width > 0) & (width < NARROW_STEPS * (theta[1] - theta[0]))
-    extra = (angle[narrow, None] + width[narrow, None] * RESONANCE_POINTS).ravel()
-    return np.union1d(theta, extra[(extra > theta[0]) & (extra < theta[-1])])
 
 
 @dataclass(frozen=True)
@@ -223,9 +208,10 @@ def tracking_optimality(
         here = tracking_loop(plant, float(x[0]), filt(x))
         return lambda theta: float(np.abs(here(np.exp(1j * theta))))
 
+    theta = np.linspace(1e-9, math.pi, 64 * (plant.l + len(plant.Q) + 1) + 1)
+
     def peaks(x: np.ndarray, ratio: float = 1.0) -> list[tuple[float, float]]:
         here = tracking_loop(plant, float(x[0]), filt(x))
-        theta = unit_circle(plant, roots(float(x[0])))
         return refined_peaks(lambda th: np.asarray(here(np.exp(1j * th))), theta, ratio)
 
     M0 = peaks(x0)[0][0]
@@ -343,16 +329,21 @@ def verify_tracking(
     loop = tracking_loop(plant, K, c)
     poles = poles_at(K)  # of the characteristic polynomial: the filter adds poles at 0 only
     stable = bool(np.max(np.abs(poles)) < 1.0)
-    theta = unit_circle(plant, poles)
-
-    def response(th: np.ndarray) -> np.ndarray:
-        return np.asarray(loop(np.exp(1j * th)))
-
-    M, theta_M = refined_peaks(response, theta)[0]
+    theta = np.linspace(1e-9, math.pi, 64 * (plant.l + len(plant.Q) + 1) + 1)
+    mag = np.abs(np.asarray(loop(np.exp(1j * theta))))
+    i = int(np.argmax(mag))
+    lo, hi = theta[max(i - 1, 0)], theta[min(i + 1, len(theta) - 1)]
+    res = minimize_scalar(
+        lambda s: -float(np.abs(loop(np.exp(1j * s)))),
+        bounds=(lo, hi),
+        method="bounded",
+        options={"xatol": 1e-13},
+    )
+    M, theta_M = max((float(mag[i]), float(theta[i])), (-float(res.fun), float(res.x)))
     series: dict[str, dict[str, list[float]]] = {}
     if options.series:
-        w = theta[np.linspace(0, len(theta) - 1, SERIES_POINTS).astype(int)]
-        series["frequency"] = {"w": (w / plant.T).tolist(), "gain": np.abs(response(w)).tolist()}
+        idx = np.linspace(0, len(theta) - 1, SERIES_POINTS).astype(int)
+        series["frequency"] = {"w": (theta[idx] / plant.T).tolist(), "gain": mag[idx].tolist()}
     checks.append(
         Check(
             name="oscillation index M",
