@@ -15,6 +15,7 @@ from scipy import signal
 from scipy.optimize import minimize
 
 from tests.examples import RAMP_ERROR, TRACKING
+from tests.independent import _held, _tracking_cascade
 from tuner.models import AnalyzeRequest, TuneRequest
 from tuner.systems.tracking import plant as tr
 from tuner.systems.tracking import tuning as tracking_tuning
@@ -356,3 +357,76 @@ def test_an_optimised_filter_that_cannot_meet_M_d_is_infeasible_with_its_cause()
     )
     assert r.status == "infeasible", r.message
     assert "M <= M_d = 2.85" in r.message and "inf" not in r.message.replace("infeasible", "")
+
+
+# an integrator K/p at l = 300, T = 1 with K boxed near K_cr: the optimum (K at the box's
+# lower end) puts M = M_d both on the ripples at θ = π and on a resonance at θ ≈ 0.0045 seven
+# grid steps wide, whose samples lie 1e-3 below its top among dozens of ripples within 1e-4
+RESONANT: dict[str, Any] = {
+    "system": {"type": "digital_tracking", "T1": 0.0, "T2": 0.0, "T": 1.0, "l": 300}
+    | {"feedforward": "optimised"},
+    "objective": {"name": "tracking_error", "reference": {"type": "ramp", "rate": 30}}
+    | {"measure": "max"},
+    "constraints": {"M_d": 3.0},
+    "bounds": {"K": [0.0034, 1e6]},
+    "options": {"series": False, "max_wall_time": 60},
+}
+
+
+def integrator_M(l: int, K: float, c: tuple[float, float]) -> float:
+    """max |Φ^k| written out for K/p behind a hold of period 1 (W = K/(z - 1)·z^-l): a grid of
+    256 points per order, and 2e6 points over the loop's band θ < 0.05."""
+    theta = np.r_[np.linspace(1e-9, math.pi, 256 * (l + 2) + 1), np.linspace(1e-9, 0.05, 2_000_001)]
+    z = np.exp(1j * theta)
+    W = K / (z - 1.0) * z ** (-l)
+    d = 1.0 - 1.0 / z
+    return float(np.max(np.abs((1.0 + c[0] * d + c[1] * d**2) * W / (1.0 + W))))
+
+
+def test_a_narrow_resonance_among_the_ripples_is_held_at_M_d() -> None:
+    r = tune(TuneRequest.model_validate(RESONANT))
+    assert r.status == "optimal" and r.verification is not None and r.verification.passed
+    K, c = r.gains["K"], (r.gains["c1"], r.gains["c2"])
+    assert K == 0.0034
+    M = integrator_M(300, K, c)
+    assert M <= 3.0 * (1 + 1e-9), M  # the grid alone left the resonance 2.1e-8 above M_d
+    assert M >= 3.0 * (1 - 1e-9)
+
+
+def dense_phi(
+    system: dict[str, Any], K: float, c: tuple[float, float], theta: np.ndarray
+) -> np.ndarray:
+    """|Φ^k(e^{jθ})| written out: the lags' cascade sampled with its hold (tests/independent)."""
+    A, B = _tracking_cascade(system["T1"], system["T2"], system["T"])
+    Ad, Bd = _held(A, B, 1.0)
+    n = len(B)
+    z = np.exp(1j * theta)
+    G = np.array([np.linalg.solve(zk * np.eye(n) - Ad, Bd)[-1] for zk in z]) * z ** (-system["l"])
+    d = 1.0 - 1.0 / z
+    return np.abs((1.0 + c[0] * d + c[1] * d**2) * K * G / (1.0 + K * G))
+
+
+def test_the_evaluator_follows_each_peak_of_M_near_its_limit() -> None:
+    """At the robust optimum over T1 = 0.08, 0.1, 0.12 s (ramp max error, σ_d = 20 %), the
+    T1 = 0.08 loop has M = M_d at two peaks (ωT ≈ 0.248 and 0.378): their largest has a kink
+    where they cross, on which the robust solve stalled ("did not converge"). The evaluator
+    holds each peak as its own piece, the local maximum of a written-out dense grid, also
+    where the gains move."""
+    system = TRACKING | {"T1": 0.08, "feedforward": "optimised"}
+    request = TuneRequest.model_validate(
+        {"system": system, "objective": RAMP_ERROR, "constraints": {"sigma_d": 0.2}}
+    )
+    gains = {"K": 0.17809743463637656, "c1": 302.08422785741425, "c2": 1440.56290516586}
+    evaluate = tracking_tuning.evaluator(request, gains).evaluate
+    for moved in (gains, gains | {"c2": gains["c2"] * 1.001}, gains | {"K": gains["K"] * 0.999}):
+        pieces = evaluate(moved).pieces
+        assert pieces is not None
+        followed = [p.value for p in pieces if p.name == "oscillation index M"]
+        c = (moved["c1"], moved["c2"])
+        dense = [
+            float(np.max(dense_phi(system, moved["K"], c, np.linspace(w - 0.05, w + 0.05, 20001))))
+            for w in (0.248, 0.378)
+        ]
+        assert len(followed) >= 2  # (and a third, 0.5 % below M_d)
+        for value, expected in zip(sorted(followed)[-2:], sorted(dense), strict=True):
+            assert value is not None and abs(value - expected) <= 1e-8 * expected, (value, expected)
