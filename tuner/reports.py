@@ -12,6 +12,7 @@ __all__ = [
     "after_verification",
     "bound_reports",
     "constraint_reports",
+    "followed_peak_report",
     "found_message",
     "no_gains",
     "priced",
@@ -85,6 +86,20 @@ def bound_reports(
                 )
             )
     return reports
+
+
+def followed_peak_report(name: str, value: float, limit: float, near: str) -> ConstraintReport:
+    """A peak limit as one piece: the peak followed from ``near`` (where it lay), inf where
+    the loop is unstable."""
+    return ConstraintReport(
+        name=name,
+        value=value if math.isfinite(value) else None,
+        limit=limit,
+        satisfied=value <= limit * (1 + FEASIBILITY_RTOL),
+        active=value >= limit * (1 - 1e-5),
+        description=f"the peak {near}, followed",
+        sense="<=",
+    )
 
 
 def found_message(what: str, reports: list[ConstraintReport]) -> str:

@@ -24,7 +24,13 @@ import numpy as np
 from scipy.optimize import minimize
 
 from tuner.family import Evaluation, Evaluator
-from tuner.reports import after_verification, bound_reports, found_message, no_gains
+from tuner.reports import (
+    after_verification,
+    bound_reports,
+    followed_peak_report,
+    found_message,
+    no_gains,
+)
 from tuner.solver import stability_margins
 from tuner.systems.loop import rules
 from tuner.systems.loop import tuning as continuous
@@ -679,15 +685,7 @@ def evaluator(request: TuneRequest, near: dict[str, float]) -> Evaluator:
                     loop.local_peak(kind, where, FOLLOWED_WINDOW)[0] if design.stable else math.inf
                 )
                 pieces.append(
-                    ConstraintReport(
-                        name=NAMES[kind],
-                        value=value if math.isfinite(value) else None,
-                        limit=limit,
-                        satisfied=value <= limit * (1 + LIMIT_RTOL),
-                        active=value >= limit * (1 - 1e-5),
-                        description=f"the peak near ω = {where:.6g} rad/s, followed",
-                        sense="<=",
-                    )
+                    followed_peak_report(NAMES[kind], value, limit, f"near ω = {where:.6g} rad/s")
                 )
         return Evaluation(
             design.objective,

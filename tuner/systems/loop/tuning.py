@@ -14,7 +14,13 @@ import numpy as np
 from scipy.optimize import minimize
 
 from tuner.family import Evaluation, Evaluator
-from tuner.reports import after_verification, bound_reports, found_message, no_gains
+from tuner.reports import (
+    after_verification,
+    bound_reports,
+    followed_peak_report,
+    found_message,
+    no_gains,
+)
 from tuner.solver import exchange, stability_margins
 from tuner.systems.loop import frequency as fr
 from tuner.systems.loop import rules
@@ -942,15 +948,7 @@ def evaluator(request: TuneRequest, near: dict[str, float]) -> Evaluator:
                 tracked, followed or [math.inf] * len(tracked), strict=True
             ):
                 pieces.append(
-                    ConstraintReport(
-                        name=name,
-                        value=value if math.isfinite(value) else None,
-                        limit=limit,
-                        satisfied=value <= limit * (1 + LIMIT_RTOL),
-                        active=value >= limit * (1 - 1e-5),
-                        description=f"the peak near ω = {where:.6g} rad/s, followed",
-                        sense="<=",
-                    )
+                    followed_peak_report(name, value, limit, f"near ω = {where:.6g} rad/s")
                 )
         return Evaluation(
             design.objective,

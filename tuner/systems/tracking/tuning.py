@@ -17,9 +17,9 @@ from scipy.optimize import minimize_scalar
 
 from tuner.family import Evaluation, Evaluator
 from tuner.reports import (
-    FEASIBILITY_RTOL,
     after_verification,
     constraint_reports,
+    followed_peak_report,
     found_message,
     no_gains,
 )
@@ -636,14 +636,8 @@ def evaluator(request: TuneRequest, near: dict[str, float]) -> Evaluator:
         for theta in followed:
             M = tr.local_peak(plant, K, filt, theta) if stable else math.inf
             pieces.append(
-                ConstraintReport(
-                    name="oscillation index M",
-                    value=M if math.isfinite(M) else None,
-                    limit=M_d,
-                    satisfied=M <= M_d * (1 + FEASIBILITY_RTOL),
-                    active=M >= M_d * (1 - 1e-5),
-                    description=f"the peak of |Φ^k| near ωT = {theta:.6g}, followed",
-                    sense="<=",
+                followed_peak_report(
+                    "oscillation index M", M, M_d, f"of |Φ^k| near ωT = {theta:.6g}"
                 )
             )
         return Evaluation(
