@@ -198,14 +198,13 @@ class DriveFormulation:
         """
         if n <= 0:
             return [], 0
-        first = (0.0, SCAN_POINTS - 1.0)
-        scan = self._scan(first, first, least_M)
+        scan = self._scan(WHOLE_SPAN, WHOLE_SPAN, least_M)
         if scan.ok.any():
             passing_at = np.nonzero(scan.ok.reshape(scan.shape))
             zoom_a, zoom_b = (
                 _around(i, points) for i, points in zip(passing_at, scan.shape, strict=True)
             )
-            if (zoom_a, zoom_b) != (first, first):
+            if (zoom_a, zoom_b) != (WHOLE_SPAN, WHOLE_SPAN):
                 scan = self._scan(zoom_a, zoom_b, least_M)
         passing = int(np.count_nonzero(scan.ok))
         order = np.lexsort((scan.M, scan.key))
@@ -393,6 +392,7 @@ TINY = 1e-30  # stands for 0 in the logarithm of tau*alpha or 1 + beta
 
 
 SCAN_POINTS = 40  # per axis
+WHOLE_SPAN = (0.0, SCAN_POINTS - 1.0)  # the first grid's indices, all of them
 
 
 SCAN_SPACING = 6  # chosen starts lie more than this many grid steps apart (L1)
@@ -403,7 +403,7 @@ SCAN_FREQUENCIES = np.logspace(-4, 2.5, 120)  # in units of 1/tau
 
 def _scan_axis(lo: float, hi: float, span: tuple[float, float]) -> np.ndarray:
     """SCAN_POINTS points on [lo, hi], log-spaced in the distance from lo (optima crowd the
-    lower edge), over the span of the first grid's indices (0 .. SCAN_POINTS - 1: all)."""
+    lower edge), over the span of the first grid's indices (WHOLE_SPAN: all)."""
     if hi - lo <= 0:
         return np.array([lo])
     decades = -9.0 + 9.0 * np.linspace(*span, SCAN_POINTS) / (SCAN_POINTS - 1)
@@ -414,7 +414,7 @@ def _around(indices: np.ndarray, points: int) -> tuple[float, float]:
     """The span of first-grid indices one cell beyond the given ones on either side (on an
     axis of one point, the whole span: it is that point whatever the span)."""
     if points == 1:
-        return 0.0, SCAN_POINTS - 1.0
+        return WHOLE_SPAN
     return float(max(indices.min() - 1, 0)), float(min(indices.max() + 1, SCAN_POINTS - 1))
 
 
