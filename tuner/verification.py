@@ -41,6 +41,7 @@ __all__ = [
     "local_max",
     "matrices",
     "measured_peak",
+    "measured_peaks",
     "peak_check",
     "peak_pieces",
     "pole_pieces",
@@ -49,6 +50,7 @@ __all__ = [
     "sample_pieces",
     "sampled",
     "simulated_check",
+    "state_scaling",
     "step_metrics",
 ]
 
@@ -74,7 +76,9 @@ def matrices(loop: ct.StateSpace) -> Realisation:
     return balanced(loop.A, loop.B, loop.C, loop.D)
 
 
-def balanced(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray) -> Realisation:
+def balanced(
+    A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, scale: np.ndarray | None = None
+) -> Realisation:
     """(A, B, C, D) as float arrays in a diagonally balanced realisation: a loop assembled
     in seconds mixes entries of 1 (q' = q̇, or the object's phase variables x, x', x'')
     with rates up to 1/unit^3, and unbalanced those sizes, not the dynamics, would decide
@@ -82,16 +86,27 @@ def balanced(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray) -> Real
 
     Balancing fixes the states' sizes up to a common factor; that one makes B and C equally
     large (B of 1e47 beside C of 1e-35 would overflow python-control's exponential of
-    [A*dt, B*dt; 0, I])."""
+    [A*dt, B*dt; 0, I]).
+
+    ``scale``: the :func:`state_scaling` of the same loop at nearby gains, applied instead of
+    balancing again (a probe point's loop is the tuned one's, perturbed by 1e-3; balancing
+    each one was a sixth of the drive's optimality check)."""
     A, B, C, D = (np.asarray(m, dtype=float) for m in (A, B, C, D))
     if not len(A):
         return A, B, C, D
+    if scale is None:
+        scale = state_scaling(A, B, C)
+    return A * scale[None, :] / scale[:, None], B / scale[:, None], C * scale[None, :], D
+
+
+def state_scaling(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """The diagonal similarity of :func:`balanced`: x = diag(scale) x_balanced."""
     with np.errstate(invalid="ignore"):  # scipy casts scalings past 2^63 to int, unused
-        A, (scale, _) = matrix_balance(A, permute=False, separate=True)
+        _, (scale, _) = matrix_balance(np.asarray(A, dtype=float), permute=False, separate=True)
     B, C = B / scale[:, None], C * scale[None, :]
     b, c = float(np.max(np.abs(B))), float(np.max(np.abs(C)))
     common = 2.0 ** round(0.5 * math.log2(b / c)) if b > 0 and c > 0 else 1.0
-    return A, B / common, C * common, D
+    return np.asarray(scale * common, dtype=float)
 
 
 def frequency_response(loop: ct.StateSpace | Realisation, s: np.ndarray) -> np.ndarray:
@@ -104,6 +119,8 @@ def frequency_response(loop: ct.StateSpace | Realisation, s: np.ndarray) -> np.n
     """
     A, B, C, D = loop if isinstance(loop, tuple) else matrices(loop)
     s = np.atleast_1d(s)
+    if s.size == 1:  # a search's one frequency: broadcasting a batch of one costs more
+        return np.asarray(C @ np.linalg.solve(s[0] * np.eye(len(A)) - A, B) + D)[None]
     pencil = s[:, None, None] * np.eye(len(A)) - A
     return np.asarray(C @ np.linalg.solve(pencil, B[None]) + D)
 
@@ -175,16 +192,23 @@ def _vertex_heights(x: np.ndarray, y: np.ndarray, peaks: np.ndarray) -> np.ndarr
     return out
 
 
+def measured_peaks(
+    response: Callable[[np.ndarray], np.ndarray], poles: np.ndarray, ratio: float = 1.0
+) -> list[tuple[float, float]]:
+    """The peaks (|H(jw)|/|H(0)|, w) within ``ratio`` of the largest, the largest (M) first:
+    a dense log grid around the poles, then a local refinement of each. The grid holds the
+    poles' own frequencies |Im p| too: the resonance of a pair damped by 3e-3 is narrower
+    than the grid's step over twelve decades."""
+    w = np.union1d(frequency_grid(poles, GRID_POINTS), np.abs(poles.imag[poles.imag > 0]))
+    dc = abs(response(np.array([1e-6 * w[0]]))[0])  # 1e-9 of the slowest pole
+    return [(value / dc, where) for value, where in refined_peaks(response, w, ratio)]
+
+
 def measured_peak(
     response: Callable[[np.ndarray], np.ndarray], poles: np.ndarray
 ) -> tuple[float, float]:
-    """M = max |H(jw)|/|H(0)|: a dense log grid around the poles, then a local refinement.
-    The grid holds the poles' own frequencies |Im p| too: the resonance of a pair damped by
-    3e-3 is narrower than the grid's step over twelve decades."""
-    w = np.union1d(frequency_grid(poles, GRID_POINTS), np.abs(poles.imag[poles.imag > 0]))
-    best, where = refined_peaks(response, w)[0]
-    dc = abs(response(np.array([1e-6 * w[0]]))[0])  # 1e-9 of the slowest pole
-    return best / dc, where
+    """(M, its frequency) of :func:`measured_peaks`."""
+    return measured_peaks(response, poles)[0]
 
 
 def frequency_grid(poles: np.ndarray, points: int) -> np.ndarray:
@@ -240,10 +264,15 @@ def peak_check(
     claimed: float,
     M_d: float | None,
     what: str,
+    measured: tuple[float, float] | None = None,
 ) -> tuple[Check, float, float]:
-    """The measured M against the claim (and M_d), with the peak and where it is."""
+    """The measured M against the claim (and M_d), with the peak and where it is
+    (``measured``: (M, w) of :func:`measured_peak` when the caller has it already)."""
     stable = bool(np.max(poles.real) < 0)
-    M, w_M = measured_peak(response, poles) if stable else (math.inf, math.nan)
+    if not stable:
+        M, w_M = math.inf, math.nan
+    else:
+        M, w_M = measured or measured_peak(response, poles)
     check = Check(
         name="oscillation index M",
         passed=stable

@@ -21,25 +21,25 @@ from tuner.optimality import Problem, check_optimality
 from tuner.systems.drive.loop import article_conditions, gain_scales
 from tuner.systems.drive.models import DriveSystem
 from tuner.verification import (
-    GRID_POINTS,
     PIECE_RTOL,
     SERIES_POINTS,
     STEP_POINTS,
     Realisation,
     balanced,
     degree_check,
-    frequency_grid,
     frequency_response,
     frequency_series,
     local_max,
     matrices,
     measured_peak,
+    measured_peaks,
     peak_check,
     peak_pieces,
     pole_pieces,
     powers_applied,
     refined_peaks,
     sampled,
+    state_scaling,
     step_metrics,
 )
 from tuner.vocabulary import (
@@ -52,6 +52,8 @@ from tuner.vocabulary import (
 )
 
 KE_RTOL = 1e-2  # simulated efficiency against claimed (1 %)
+
+PEAKS_RATIO = 1.05  # peaks of |q/q_P| this close to the largest may be pieces of M <= M_d
 
 
 SINE_POINTS_PER_PERIOD = 64  # the simulation is exact at the samples; these serve the fit
@@ -121,8 +123,8 @@ def drive_loop(system: DriveSystem, k: float, k1: float) -> ct.StateSpace:
 
 
 def _closed(system: DriveSystem, k: float, k1: float) -> Realisation:
-    """(A, B, C, D) of :func:`drive_loop`, for the optimality check's many probe points
-    (a python-control model of each cost a sixth of the check).
+    """(A, B, C, D) of :func:`drive_loop`, for the verification and the optimality check's
+    many probe points (a python-control model of each cost a sixth of the check).
 
     psi and psi' come from states (no feedthrough from e), so closing the loop is
     A + B_e G C_psi with G = [-k, -k1].
@@ -133,14 +135,14 @@ def _closed(system: DriveSystem, k: float, k1: float) -> Realisation:
     return A + B_e @ G @ C_psi, B[:, :2] + B_e @ G @ D_psi, C[:3], D[:3, :2]
 
 
-def _program_response(loop: ct.StateSpace | Realisation, w: np.ndarray) -> np.ndarray:
+def _program_response(loop: Realisation, w: np.ndarray) -> np.ndarray:
     """q/q_P at s = jw: the program enters as q_P and as its derivative q_P' = s*q_P."""
     h = frequency_response(loop, 1j * w)
     return np.asarray(h[:, 0, 0] + 1j * w * h[:, 0, 1])
 
 
 def _with_program(
-    loop: ct.StateSpace, omega: float, q_p0: float
+    loop: Realisation, omega: float, q_p0: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The loop driven by q_P = q_p0*sin(omega*t) from a generator inside the model:
     (A, C, x0) of the autonomous whole, outputs (q_P, q, q', psi).
@@ -150,7 +152,7 @@ def _with_program(
     transition matrix the simulation is exact whatever the step, so even K_E ~ 1e-8 is
     resolved.
     """
-    A, B, C, D = matrices(loop)
+    A, B, C, D = loop
     generator = np.array([[0.0, omega], [-omega, 0.0]])
     program = np.array([[q_p0, 0.0], [0.0, q_p0 * omega]])  # (q_P, q_P') from w
     n = len(A)
@@ -162,7 +164,7 @@ def _with_program(
 
 
 def _simulate_program(
-    loop: ct.StateSpace, omega: float, q_p0: float, t0: float, dt: float, n: int
+    loop: Realisation, omega: float, q_p0: float, t0: float, dt: float, n: int
 ) -> np.ndarray:
     """Rows q_P, q, q', psi at t0 + k*dt (k < n), from rest at t = 0, for the sine program."""
     whole, outputs, x0 = _with_program(loop, omega, q_p0)
@@ -170,7 +172,7 @@ def _simulate_program(
     return np.asarray(outputs @ powers_applied(expm(whole * dt), start, n))
 
 
-def _steady_amplitude(loop: ct.InputOutputSystem, omega: float, settle: float) -> float:
+def _steady_amplitude(loop: Realisation, omega: float, settle: float) -> float:
     """Amplitude of psi for q_P = sin(omega*t), once the transients have died out."""
     period = 2 * math.pi / omega
     periods = min(max(math.ceil(settle / period), 4), MAX_PERIODS) + 3
@@ -187,19 +189,19 @@ def _steady_amplitude(loop: ct.InputOutputSystem, omega: float, settle: float) -
     return float(math.hypot(coef[2], coef[3]))
 
 
-def _sine_series(loop: ct.InputOutputSystem, omega: float, q_p0: float) -> dict[str, list[float]]:
+def _sine_series(loop: Realisation, omega: float, q_p0: float) -> dict[str, list[float]]:
     t = np.linspace(0.0, 3 * 2 * math.pi / omega, SERIES_POINTS)
     y = _simulate_program(loop, omega, q_p0, 0.0, t[1], SERIES_POINTS)
     return {"t": t.tolist(), "q_P": y[0].tolist(), "q": y[1].tolist(), "psi": y[3].tolist()}
 
 
 def _step(
-    loop: ct.InputOutputSystem, decay: float, band: float, tau: float
+    loop: Realisation, decay: float, band: float, tau: float
 ) -> tuple[StepMetrics, dict[str, list[float]]]:
     """q for a unit step of the program: q_P = 1(t), so q_P' is a unit impulse; for 12 time
     constants of the slowest mode, at most 1e7*tau (a pole at the margin would take ages)."""
     t = np.linspace(0.0, min(12.0 / decay, 1e7 * tau), STEP_POINTS)
-    A, B, C, D = matrices(loop)
+    A, B, C, D = loop
     # the impulse in q_P' puts the state at B[:, 1]; from there the constant q_P = 1 drives
     # it towards its rest point x_ss, so x(t) = e^(At) (x(0+) - x_ss) + x_ss exactly
     x_ss = -np.linalg.solve(A, B[:, 0])
@@ -214,13 +216,19 @@ def verify_drive(
     """Check the claims about the gains on the loop rebuilt from its blocks."""
     options = options or Options()
     k, k1 = gains["k"], gains["k1"]
-    loop = drive_loop(system, k, k1)
-    poles = np.asarray(ct.poles(loop))
+    loop = balanced(*_closed(system, k, k1))
+    poles = np.linalg.eigvals(loop[0])
     degree = float(-np.max(poles.real))
     stable = degree > 0
-    realised = matrices(loop)
+    tuned = stable and claims.optimal_within is not None
+
+    def response(w: np.ndarray) -> np.ndarray:
+        return _program_response(loop, w)
+
+    # of a tuned optimum the optimality check needs every peak that may reach M_d, too
+    peaks = measured_peaks(response, poles, PEAKS_RATIO) if tuned else None
     m_check, M, w_M = peak_check(
-        lambda w: _program_response(realised, w), poles, claims.M, claims.M_d, "|q/q_P|"
+        response, poles, claims.M, claims.M_d, "|q/q_P|", peaks[0] if peaks else None
     )
     checks = [
         degree_check(poles, claims.stability_degree, claims.eta, 1.0 / system.tau),
@@ -230,8 +238,8 @@ def verify_drive(
     measured_ke = None
     step = None
     if stable and claims.omega is not None and claims.efficiency is not None:
-        open_loop = drive_loop(system, 0.0, 0.0)
-        open_poles = np.asarray(ct.poles(open_loop)).real
+        open_loop = balanced(*_closed(system, 0.0, 0.0))
+        open_poles = np.linalg.eigvals(open_loop[0]).real
         open_decay = float(-np.max(open_poles[open_poles < -1e-12 * np.max(np.abs(poles))]))
         settle = 12.0 / min(degree, open_decay)
         psi1 = _steady_amplitude(loop, claims.omega, settle)
@@ -253,10 +261,10 @@ def verify_drive(
     if stable:
         step, series["step"] = _step(loop, degree, options.settling_band, system.tau)
         if options.series:
-            series["frequency"] = frequency_series(lambda w: _program_response(realised, w), poles)
+            series["frequency"] = frequency_series(response, poles)
     optimality = None
-    if stable and claims.optimal_within is not None:
-        check, optimality = drive_optimality(system, gains, claims)
+    if tuned:
+        check, optimality = drive_optimality(system, gains, claims, peaks)
         checks.append(check)
     omega = claims.omega
     return Verification(
@@ -275,11 +283,15 @@ def verify_drive(
 
 
 def drive_optimality(
-    system: DriveSystem, gains: dict[str, float], claims: Claims
+    system: DriveSystem,
+    gains: dict[str, float],
+    claims: Claims,
+    peaks: list[tuple[float, float]] | None = None,
 ) -> tuple[Check, Optimality]:
     """The optimality check of tuned drive gains, on the block diagram: K_E (at omega, or
     its peaks over the band) against the poles near -eta, the peaks of |q/q_P| at M_d and
-    the gain box."""
+    the gain box. ``peaks``: :func:`measured_peaks` of |q/q_P| at the gains (within
+    PEAKS_RATIO), when the caller has them."""
     assert claims.optimal_within is not None and claims.M_d is not None
     eta = claims.eta or 0.0
     names = ("k", "k1")
@@ -294,26 +306,29 @@ def drive_optimality(
     def loop(x: np.ndarray) -> Realisation:
         return _closed(system, float(x[0]), float(x[1]))
 
+    states = state_scaling(*loop(x0)[:3])
+
+    def realised(x: np.ndarray) -> Realisation:
+        return balanced(*loop(x), scale=states)
+
     def poles_at(x: np.ndarray) -> np.ndarray:
         return np.linalg.eigvals(loop(x)[0])
 
     def program(x: np.ndarray) -> Callable[[float], float]:
-        here = balanced(*loop(x))
+        here = realised(x)
         return lambda w: float(np.abs(_program_response(here, np.array([w]))[0]))
 
-    def error(x: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
-        here = balanced(*loop(x))
-
+    def error(here: Realisation) -> Callable[[np.ndarray], np.ndarray]:
         def at(w: np.ndarray) -> np.ndarray:
             h = frequency_response(here, 1j * w)
             return np.asarray(np.abs(h[:, 2, 0] + 1j * w * h[:, 2, 1]))
 
         return at
 
-    open_loop_error = error(np.zeros(2))
+    open_loop_error = error(balanced(*loop(np.zeros(2))))
 
     def efficiency(x: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
-        closed = error(x)
+        closed = error(realised(x))
         return lambda w: np.asarray(closed(w) / open_loop_error(w))
 
     band = claims.band or (claims.omega or 1.0, claims.omega or 1.0)
@@ -335,23 +350,21 @@ def drive_optimality(
     )
 
     def peak(x: np.ndarray) -> float:
-        here = loop(x)
-        realised = balanced(*here)
-        M, _ = measured_peak(lambda w: _program_response(realised, w), np.linalg.eigvals(here[0]))
+        here = realised(x)
+        M, _ = measured_peak(functools.partial(_program_response, here), poles_at(x))
         return M
 
+    poles = poles_at(x0)
+    if peaks is None:
+        peaks = measured_peaks(
+            functools.partial(_program_response, realised(x0)), poles, PEAKS_RATIO
+        )
     # a probe point may use no more of M_d than the gains do
-    M_limit = max(claims.M_d, peak(x0)) * (1 + 1e-12)
+    M_limit = max(claims.M_d, peaks[0][0]) * (1 + 1e-12)
 
     def admissible(x: np.ndarray) -> bool:
         return bool(np.max(poles_at(x).real) < -eta) and peak(x) <= M_limit
 
-    poles = poles_at(x0)
-    peaks = refined_peaks(
-        functools.partial(_program_response, balanced(*loop(x0))),
-        frequency_grid(poles, GRID_POINTS),
-        1.05,
-    )
     constraints = [
         *pole_pieces(poles_at, poles, eta, 2 * claims.margin + 1e-4 * eta, 1.0 / system.tau),
         *peak_pieces("oscillation index M", peaks, program, claims.M_d),
