@@ -349,6 +349,10 @@ def baselines(bodies: list[dict[str, Any]]) -> dict[str, Any]:
         "multistart_time_ratio_median": statistics.median(
             r["multistart_s"] / r["tuner_s"] for r in rows
         ),
+        # ... against the tuner's optimisation alone (SLSQP verifies nothing)
+        "multistart_over_optimisation_time_median": statistics.median(
+            r["multistart_s"] / r["tuner_optimisation_s"] for r in rows
+        ),
         "multistart_feasible": len(multi),
         "multistart_K_E_ratio_min": min(
             (r["multistart_over_tuner_K_E"] for r in multi), default=None
