@@ -215,6 +215,30 @@ def _held(A: np.ndarray, B: np.ndarray, fraction: float) -> tuple[np.ndarray, np
     return E[:n, :n], E[:n, n]
 
 
+def tracking_open_loop_partial_fractions(
+    T1: float, T2: float, T: float, l: int, theta: np.ndarray
+) -> np.ndarray:
+    """W(e^{jθ}) at K = 1 from the hold's sampling of the partial fractions of
+    1/(s^2 (T1 s + 1)(T2 s + 1)) (T1 != T2): G(z) = T/(z - 1) - (T1 + T2)
+    + Σ Ti^2/(Ti - Tj)·(z - 1)/(z - e^{-T/Ti}), every z - 1 and z - e^{-T/Ti} as a difference
+    of expm1's: accurate near z = 1, where a stiff loop's slow poles crowd."""
+    z, zm1 = np.exp(1j * theta), np.expm1(1j * theta)
+    G = T / zm1 - (T1 + T2)
+    for Ti, Tj in ((T1, T2), (T2, T1)):
+        if Ti:
+            G = G + Ti**2 / (Ti - Tj) * zm1 / (zm1 - math.expm1(-T / Ti))
+    return np.asarray(G * z ** (-l))
+
+
+def tracking_phi_partial_fractions(
+    T1: float, T2: float, T: float, l: int, K: float, c: tuple[float, float], theta: np.ndarray
+) -> np.ndarray:
+    """|Φ^k(e^{jθ})| = |(1 + φ) W/(1 + W)| of :func:`tracking_open_loop_partial_fractions`."""
+    W = K * tracking_open_loop_partial_fractions(T1, T2, T, l, theta)
+    d = 1.0 - np.exp(-1j * theta)
+    return np.asarray(np.abs((1.0 + c[0] * d + c[1] * d**2) * W / (1.0 + W)))
+
+
 def tracking_brute_force(
     T1: float,
     T2: float,

@@ -12,10 +12,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import signal
-from scipy.optimize import minimize
+from scipy.optimize import brentq, minimize
 
 from tests.examples import RAMP_ERROR, TRACKING
-from tests.independent import _held, _tracking_cascade
+from tests.independent import (
+    _held,
+    _tracking_cascade,
+    tracking_open_loop_partial_fractions,
+    tracking_phi_partial_fractions,
+)
 from tuner.models import AnalyzeRequest, TuneRequest
 from tuner.systems.tracking import plant as tr
 from tuner.systems.tracking import tuning as tracking_tuning
@@ -430,3 +435,73 @@ def test_the_evaluator_follows_each_peak_of_M_near_its_limit() -> None:
         assert len(followed) >= 2  # (and a third, 0.5 % below M_d)
         for value, expected in zip(sorted(followed)[-2:], sorted(dense), strict=True):
             assert value is not None and abs(value - expected) <= 1e-8 * expected, (value, expected)
+
+
+def _analysed_M(system: dict[str, Any], gains: dict[str, float]) -> float:
+    """The verification's M (and the analysis' own) at the gains."""
+    result = analyze(
+        AnalyzeRequest.model_validate(
+            {"system": system, "gains": gains, "options": {"series": False}}
+        )
+    )
+    assert result.verification is not None and result.verification.M is not None
+    assert result.M is not None
+    return min(result.M, result.verification.M)
+
+
+def test_a_resonance_between_the_grid_points_counts_in_M() -> None:
+    """The property test's l = 1, T = 1.9e-4 s, T2 = 0.193 s (step ISE, M_d = 2.8649) tuned
+    (before) to K -> K_cr with a filter zero beside a pole 5e-13 inside the unit circle:
+    |Φ^k| stayed ~1 on every grid point and the zooms of the optimiser and the verification,
+    yet at the pole's angle it is ~1.2e5. The pole from np.roots of the written-out
+    characteristic polynomial, |Φ^k| there from the hold's partial fractions."""
+    system = {"type": "digital_tracking", "T1": 0.0, "T2": 0.19332621160421604}
+    system |= {"T": 0.00019278368594029922, "l": 1, "feedforward": "optimised"}
+    K, c = 3459.064873745366, (-0.9999975797709248, 1505.0616433401508)
+    A, B = _tracking_cascade(system["T1"], system["T2"], system["T"])
+    Ad, Bd = _held(A, B, 1.0)
+    num, den = signal.ss2tf(Ad, Bd[:, None], np.eye(len(B))[-1:], np.zeros((1, 1)))
+    characteristic = np.polyadd(np.polymul(den, [1.0, 0.0]), K * num[0])  # z·den + K·num
+    pole = max(np.roots(characteristic), key=lambda z: abs(z))
+    assert 1 - 1e-10 < abs(pole) < 1
+    theta = abs(float(np.angle(pole))) * (1 + np.linspace(-1e-9, 1e-9, 2001))
+    there = float(
+        np.max(tracking_phi_partial_fractions(0.0, system["T2"], system["T"], 1, K, c, theta))
+    )
+    assert there > 1e5
+    plant = tracking_tuning.plant_of(DigitalTrackingSystem.model_validate(system))
+    # the height of a resonance 5e-13 wide is computable to ~1e-4 in double precision
+    assert abs(tr.oscillation_index(plant, K, c)[0] - there) <= 1e-3 * there
+    M = _analysed_M(system, {"K": K, "c1": c[0], "c2": c[1]})
+    assert abs(M - there) <= 1e-3 * there, (M, there)
+
+
+def test_M_and_K_cr_of_a_stiff_loop_near_z_1() -> None:
+    """test_scale_free's stiff loop (T = 1, T1 = 1e6, T2 = 1e-6, l = 7) at the K tuned for it
+    before: its resonance lies at θ ~ 6e-7, where the pulse transfer's coefficients round
+    |Φ^k| to ~4e-5 (the optimiser had M = M_d = 1.3 on a rounding spike, python-control's
+    loop 1.2999975; the true M is 1.2999499) and K_cr to 1.4e-5. Against the hold's partial
+    fractions on a dense grid, and their phase crossing."""
+    system = {"type": "digital_tracking", "T": 1.0, "T1": 1e6, "T2": 1e-6, "l": 7}
+    K = 5.653138107007437e-07
+    c = (1.0 / K, 0.0)  # the velocity filter
+    theta = np.r_[np.linspace(1e-9, math.pi, 200_001), np.linspace(1e-8, 3e-6, 300_001)]
+    dense = float(np.max(tracking_phi_partial_fractions(1e6, 1e-6, 1.0, 7, K, c, theta)))
+    plant = tracking_tuning.plant_of(
+        DigitalTrackingSystem.model_validate(system | {"feedforward": "velocity"})
+    )
+    M = tr.oscillation_index(plant, K, c)[0]
+    assert abs(M - dense) <= 1e-8 * dense, (M, dense)
+    M = _analysed_M(system | {"feedforward": "velocity"}, {"K": K})
+    assert abs(M - dense) <= 1e-8 * dense, (M, dense)
+
+    def imag_W(t: float) -> float:
+        return float(tracking_open_loop_partial_fractions(1e6, 1e-6, 1.0, 7, np.array([t]))[0].imag)
+
+    K_cr, w_cr = tr.critical_gain(plant)
+    theta_cr = w_cr * plant.T
+    crossing = brentq(imag_W, theta_cr * (1 - 1e-3), theta_cr * (1 + 1e-3), xtol=1e-16)
+    exact = -1.0 / float(
+        tracking_open_loop_partial_fractions(1e6, 1e-6, 1.0, 7, np.array([crossing]))[0].real
+    )
+    assert abs(K_cr - exact) <= 1e-9 * exact, (K_cr, exact)

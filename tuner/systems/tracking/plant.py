@@ -45,6 +45,7 @@ __all__ = [
     "oscillation_index",
     "paper_values",
     "peaks",
+    "per_period",
     "periods",
     "reference",
     "reference_samples",
@@ -90,13 +91,11 @@ class Plant:
         The factor T is left out of the output because a numerator from ss2tf,
         poly(A - B C) - poly(A), would lose a small output gain to cancellation.
         """
-        T = self.T
-        R = [c * T ** -(len(self.R) - 1 - i) for i, c in enumerate(self.R)]
-        Q = [c * T ** -(len(self.Q) - 1 - i) for i, c in enumerate(self.Q)]
+        R, Q = per_period(self.R, self.T), per_period(self.Q, self.T)
         A, C = companion(R, [*Q, 0.0])  # p*Q(p)
         B = np.zeros(len(C))
         B[-1] = 1.0
-        return np.array(A) / T, B / T, np.array(C)
+        return np.array(A) / self.T, B / self.T, np.array(C)
 
     @functools.cache  # noqa: B019 - plants are small, immutable and few
     def sampled(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -126,11 +125,21 @@ class Plant:
         return rows * self.T
 
     @functools.cache  # noqa: B019
+    def poles_per_period(self) -> np.ndarray:
+        """sT at the poles s of R(p)/(p*Q(p)): 0 and the roots of Q per period (complex)."""
+        return np.asarray(np.r_[0.0, np.roots(per_period(self.Q, self.T))], dtype=complex)
+
+    @functools.cache  # noqa: B019
     def pulse_transfer(self) -> tuple[np.ndarray, np.ndarray]:
         """(N, D) in descending powers of z: W_c(z) = N/D for K = 1, without the delay."""
         A_d, B_d, C_sub, _ = self.sampled()
         num, den = signal.ss2tf(A_d, B_d[:, None], C_sub[:1], np.zeros((1, 1)))
         return np.trim_zeros(np.asarray(num).ravel(), "f") * self.T, np.asarray(den).ravel()
+
+
+def per_period(poly: tuple[float, ...], T: float) -> list[float]:
+    """A polynomial in p (descending powers) as one in p' = p*T, time in periods."""
+    return [c * T ** -(len(poly) - 1 - i) for i, c in enumerate(poly)]
 
 
 def feedforward(kind: str, plant: Plant, K: float) -> tuple[float, float]:
@@ -146,10 +155,14 @@ def feedforward(kind: str, plant: Plant, K: float) -> tuple[float, float]:
 
 
 def open_loop(plant: Plant, theta: np.ndarray) -> np.ndarray:
-    """W(e^{j theta}) for K = 1, delay included."""
-    N, D = plant.pulse_transfer()
+    """W(e^{j theta}) for K = 1, delay included. D (monic) as the product of z - e^{sT} over
+    the continuous part's poles s, each factor expm1(j theta) - expm1(sT): near z = 1, where
+    slow poles crowd, D's coefficients sum to D(z) with a relative rounding of ~eps/|D(z)|
+    (4e-5 of |Phi^k| at a stiff loop's resonance, T1 = 1e6 T, theta ~ 6e-7)."""
+    N, _ = plant.pulse_transfer()
     z = np.exp(1j * theta)
-    return np.asarray(np.polyval(N, z) / np.polyval(D, z) * z ** (-plant.l))
+    D = np.prod(np.expm1(1j * theta)[..., None] - np.expm1(plant.poles_per_period()), axis=-1)
+    return np.asarray(np.polyval(N, z) / D * z ** (-plant.l))
 
 
 def unit_circle(plant: Plant) -> np.ndarray:
@@ -210,6 +223,9 @@ PEAK_RIVALS = 1.05
 # samples) can hide more than ~5e-4 of its height between them, more than a delay loop's
 # ripples differ by: a lightly damped pole near z = 1 (at l = 300, T = 1 a resonance 7 steps
 # wide, its samples 1e-3 below its top, lay among dozens of ripples within 1e-4 of theirs).
+# A closed-loop pole whose resonance (half-width -ln|z|) is that narrow gets a zoom of its
+# own: its samples may all lie far outside it (at l = 1, K -> K_cr one 5e-13 wide, 1.2e5 high
+# where a filter zero nearly cancelled the pole, between samples ~1).
 NARROW_STEPS = 16
 FOLLOWED_STEPS = 8
 
@@ -222,15 +238,24 @@ def oscillation_index(plant: Plant, K: float, c: tuple[float, float]) -> tuple[f
 
 
 def peaks(plant: Plant, K: float, c: tuple[float, float]) -> list[tuple[float, float]]:
-    """(|Phi^k|, theta) at the peaks of a dense grid, the largest first: |Phi^k(1)| and each
+    """(|Phi^k|, theta) at the peaks of a dense grid, the largest first: |Phi^k(1)|, each
     of the grid's local maxima within PEAK_RIVALS of its best, zoomed in on (a whole
-    sub-grid at a time) — the three highest samples, and every narrow one."""
+    sub-grid at a time) — the three highest samples, and every narrow one — and the
+    resonance of each closed-loop pole narrower than NARROW_STEPS steps, zoomed in on about
+    its angle (3 half-widths either side)."""
     theta, W1 = open_loop_on_circle(plant)
     mag = np.abs(_combined(K, c, theta, W1))
     out = [(float(mag[0]), float(theta[0]))]
     for i in _rivals(mag):
         lo, hi = theta[max(i - 1, 0)], theta[min(i + 1, len(theta) - 1)]
         out.append(max((float(mag[i]), float(theta[i])), _zoomed(plant, K, c, lo, hi)))
+    z = closed_loop_poles(plant, K)
+    z = z[(np.abs(z) > 0) & (z.imag >= 0)]
+    width, angle = -np.log(np.abs(z)), np.angle(z)
+    for w, a in zip(width, angle, strict=True):
+        if 0 < w < NARROW_STEPS * (theta[1] - theta[0]):
+            lo, hi = max(a - 3.0 * w, theta[0]), min(a + 3.0 * w, theta[-1])
+            out.append(_zoomed(plant, K, c, lo, hi))
     return sorted(out, reverse=True)
 
 

@@ -17,11 +17,12 @@ from scipy.optimize import minimize_scalar
 
 from tuner.optimality import Piece, Problem, check_optimality
 from tuner.systems.tracking.models import Reference
-from tuner.systems.tracking.plant import Plant, feedforward, periods
+from tuner.systems.tracking.plant import Plant, feedforward, per_period, periods
 from tuner.systems.tracking.roots import delay_roots
 from tuner.verification import (
     M_RTOL,
     OBJECTIVE_PIECE_RTOL,
+    PIECE_RTOL,
     SERIES_POINTS,
     followed,
     peak_pieces,
@@ -73,8 +74,8 @@ def _sampled_part(plant: Plant) -> ct.TransferFunction:
     """G(z): python-control's ZOH sampling of the continuous part, per period and then
     times T (its conversion to a transfer function would lose a small output gain)."""
     A, B, C = plant.continuous()
-    per_period = ct.ss(A, B[:, None], C[None, :], [[0.0]])
-    return plant.T * ct.tf(ct.sample_system(per_period, plant.T))
+    model = ct.ss(A, B[:, None], C[None, :], [[0.0]])
+    return plant.T * ct.tf(ct.sample_system(model, plant.T))
 
 
 def tracking_loop(plant: Plant, K: float, c: tuple[float, float]) -> ct.TransferFunction:
@@ -85,6 +86,83 @@ def tracking_loop(plant: Plant, K: float, c: tuple[float, float]) -> ct.Transfer
     delay = ct.tf([1.0], [1.0] + [0.0] * plant.l, dt=plant.T)
     d = 1 - 1 / z
     return ct.feedback(K * delay * G, 1) * (1 + c[0] * d + c[1] * d * d)
+
+
+def loop_on_circle(
+    plant: Plant, K: float, c: tuple[float, float]
+) -> Callable[[np.ndarray], np.ndarray]:
+    """theta -> Phi^k(e^{j theta}) of :func:`tracking_loop`'s loop, evaluated where its
+    transfer function's coefficients cannot be: near z = 1, where a stiff loop's slow poles
+    crowd, that form rounds to ~4e-5 of |Phi^k| (T1 = 1e6 T, theta ~ 6e-7), and a narrow
+    resonance needs far less. The numerator is python-control's ZOH sampling's; the
+    denominator the product over the continuous part's poles s (python-control's, of 1/Q per
+    period, and the integrator's 0) of z - e^{sT} = expm1(j theta) - expm1(sT)."""
+    G = _sampled_part(plant)
+    num = np.asarray(G.num[0][0], dtype=float) / float(G.den[0][0][0])
+    poles = np.r_[0.0, ct.tf([1.0], per_period(plant.Q, plant.T)).poles()].astype(complex)
+
+    def response(theta: np.ndarray) -> np.ndarray:
+        theta = np.asarray(theta, dtype=float)
+        z = np.exp(1j * theta)
+        den = np.prod(np.expm1(1j * theta)[..., None] - np.expm1(poles), axis=-1)
+        W = K * np.polyval(num, z) / den * z ** (-plant.l)
+        d = 1.0 - 1.0 / z
+        return np.asarray((1.0 + c[0] * d + c[1] * d * d) * W / (1.0 + W))
+
+    return response
+
+
+# A pole whose resonance on the unit circle (half-width -ln|z|) is narrower than this many
+# steps of the uniform grid is searched about its own angle: the grid may sample it far below
+# its top (at l = 1, K -> K_cr one 5e-13 wide and 1e5 high fell between samples near 1).
+NARROW_STEPS = 16
+RESONANCE_SPAN = 3.0  # half-widths either side of the pole's angle
+
+
+def unit_circle(plant: Plant) -> np.ndarray:
+    """Angles in (0, pi]: 64 a loop order."""
+    return np.linspace(1e-9, math.pi, 64 * (plant.l + len(plant.Q) + 1) + 1)
+
+
+def narrow_poles(plant: Plant, poles: np.ndarray) -> np.ndarray:
+    """The poles (in z, upper half-plane) whose resonance is narrower than NARROW_STEPS
+    steps of :func:`unit_circle`."""
+    theta = unit_circle(plant)
+    z = poles[(np.abs(poles) > 0) & (np.abs(poles) < 1) & (poles.imag >= 0)]
+    return np.asarray(z[-np.log(np.abs(z)) < NARROW_STEPS * (theta[1] - theta[0])])
+
+
+def resonance(response: Callable[[np.ndarray], np.ndarray], pole: complex) -> tuple[float, float]:
+    """(|response|, theta) at the largest within RESONANCE_SPAN half-widths of the pole's
+    angle: the angle itself (a lone pole's peak is there), refined by Brent's method in
+    half-widths from it (in theta its tolerance, ~1e-8 of theta, could exceed the width)."""
+    width, angle = -math.log(abs(pole)), min(max(float(np.angle(pole)), 1e-9), math.pi)
+    lo = max(-RESONANCE_SPAN, (1e-9 - angle) / width)
+    hi = min(RESONANCE_SPAN, (math.pi - angle) / width)
+
+    def at(u: float) -> float:
+        return float(np.abs(response(np.array([angle + u * width])))[0])
+
+    res = minimize_scalar(lambda u: -at(u), bounds=(lo, hi), method="bounded")
+    return max((at(0.0), angle), (-float(res.fun), angle + float(res.x) * width))
+
+
+def oscillation_peaks(
+    plant: Plant, response: Callable[[np.ndarray], np.ndarray], poles: np.ndarray, ratio: float
+) -> tuple[list[tuple[float, float]], list[tuple[float, float, complex]]]:
+    """The peaks of |Phi^k| within ``ratio`` of the largest: (value, theta) of the grid's
+    local maxima refined, except those within a narrow pole's resonance, and (value, theta,
+    pole) of each narrow pole's resonance."""
+    narrow = narrow_poles(plant, poles)
+    resonances = [(*resonance(response, p), complex(p)) for p in narrow]
+    grid = refined_peaks(response, unit_circle(plant), ratio)
+    width, angle = -np.log(np.abs(narrow)), np.angle(narrow)
+    grid = [(v, t) for v, t in grid if not np.any(np.abs(t - angle) <= RESONANCE_SPAN * width)]
+    largest = max([v for v, _ in grid] + [r[0] for r in resonances])
+    return (
+        [(v, t) for v, t in grid if v * ratio >= largest],
+        [r for r in resonances if r[0] * ratio >= largest],
+    )
 
 
 def _powers(A: np.ndarray, count: int) -> np.ndarray:
@@ -205,16 +283,27 @@ def tracking_optimality(
         return float(np.max(np.abs(e))) if claims.measure == "max" else float(np.trapezoid(e**2, t))
 
     def magnitude(x: np.ndarray) -> Callable[[float], float]:
-        here = tracking_loop(plant, float(x[0]), filt(x))
-        return lambda theta: float(np.abs(here(np.exp(1j * theta))))
+        here = loop_on_circle(plant, float(x[0]), filt(x))
+        return lambda theta: float(np.abs(here(np.array([theta])))[0])
 
-    theta = np.linspace(1e-9, math.pi, 64 * (plant.l + len(plant.Q) + 1) + 1)
+    def peaks(
+        x: np.ndarray, ratio: float = 1.0
+    ) -> tuple[list[tuple[float, float]], list[tuple[float, float, complex]]]:
+        here = loop_on_circle(plant, float(x[0]), filt(x))
+        return oscillation_peaks(plant, here, roots(float(x[0])), ratio)
 
-    def peaks(x: np.ndarray, ratio: float = 1.0) -> list[tuple[float, float]]:
-        here = tracking_loop(plant, float(x[0]), filt(x))
-        return refined_peaks(lambda th: np.asarray(here(np.exp(1j * th))), theta, ratio)
+    def largest(x: np.ndarray) -> float:
+        grid, resonances = peaks(x)
+        return max([v for v, _ in grid] + [r[0] for r in resonances])
 
-    M0 = peaks(x0)[0][0]
+    def resonance_at(x: np.ndarray, pole: complex) -> float:
+        """A narrow pole's resonance followed as the gains move: about the pole of x
+        nearest to ``pole``."""
+        z = roots(float(x[0]))
+        here = loop_on_circle(plant, float(x[0]), filt(x))
+        return resonance(here, complex(z[np.argmin(np.abs(z - pole))]))[0]
+
+    M0 = largest(x0)
     pieces: tuple[Callable[[np.ndarray], float], ...] = (objective,)
     if claims.measure == "max":
         e0 = np.abs(simulated(tuple(x0), False)[1])
@@ -224,14 +313,23 @@ def tracking_optimality(
         )
     constraints = [
         *pole_pieces(poles_at, s_poles, 0.0, 2e-6 / plant.T, 1.0 / plant.T),
-        *(
-            peak_pieces(
-                "oscillation index M", peaks(x0, 1.05), magnitude, claims.M_d, (1e-9, math.pi)
-            )
-            if claims.M_d is not None
-            else []
-        ),
     ]
+    if claims.M_d is not None:
+        M_d = claims.M_d
+        grid0, resonances0 = peaks(x0, 1.05)
+        constraints += peak_pieces("oscillation index M", grid0, magnitude, M_d, (1e-9, math.pi))
+        constraints += [
+            Piece(
+                "oscillation index M",
+                functools.partial(resonance_at, pole=p),
+                M_d,
+                True,
+                M_d,
+                PIECE_RTOL * M_d,
+            )
+            for v, _, p in resonances0
+            if abs(v - M_d) <= PIECE_RTOL * M_d
+        ]
     over0 = -math.inf
     if claims.overshoot_max is not None:
         y0 = simulated(tuple(x0), True)[1]
@@ -266,7 +364,7 @@ def tracking_optimality(
     M_limit = max(claims.M_d or math.inf, M0) * (1 + 1e-12)
 
     def admissible(x: np.ndarray) -> bool:
-        if not stable(x) or peaks(x)[0][0] > M_limit:
+        if not stable(x) or largest(x) > M_limit:
             return False
         if claims.gain_margin_min is not None and claims.K_cr / x[0] < claims.gain_margin_min * (
             1 - 1e-12
@@ -326,24 +424,17 @@ def verify_tracking(
             f"largest |z| is 1 (measured 1 {radius_cr - 1.0:+.1e})",
         )
     ]
-    loop = tracking_loop(plant, K, c)
+    loop = loop_on_circle(plant, K, c)
     poles = poles_at(K)  # of the characteristic polynomial: the filter adds poles at 0 only
     stable = bool(np.max(np.abs(poles)) < 1.0)
-    theta = np.linspace(1e-9, math.pi, 64 * (plant.l + len(plant.Q) + 1) + 1)
-    mag = np.abs(np.asarray(loop(np.exp(1j * theta))))
-    i = int(np.argmax(mag))
-    lo, hi = theta[max(i - 1, 0)], theta[min(i + 1, len(theta) - 1)]
-    res = minimize_scalar(
-        lambda s: -float(np.abs(loop(np.exp(1j * s)))),
-        bounds=(lo, hi),
-        method="bounded",
-        options={"xatol": 1e-13},
-    )
-    M, theta_M = max((float(mag[i]), float(theta[i])), (-float(res.fun), float(res.x)))
+    grid, resonances = oscillation_peaks(plant, loop, poles, 1.0)
+    M, theta_M = max([*grid, *((v, t) for v, t, _ in resonances)])
     series: dict[str, dict[str, list[float]]] = {}
     if options.series:
-        idx = np.linspace(0, len(theta) - 1, SERIES_POINTS).astype(int)
-        series["frequency"] = {"w": (theta[idx] / plant.T).tolist(), "gain": mag[idx].tolist()}
+        theta = unit_circle(plant)
+        theta = theta[np.linspace(0, len(theta) - 1, SERIES_POINTS).astype(int)]
+        gain = np.abs(loop(theta))
+        series["frequency"] = {"w": (theta / plant.T).tolist(), "gain": gain.tolist()}
     checks.append(
         Check(
             name="oscillation index M",
@@ -353,7 +444,8 @@ def verify_tracking(
             claimed=claims.M,
             measured=M,
             tolerance=M_RTOL,
-            detail="peak of |Φ^k(e^{jωT})| of python-control's loop on a dense grid, refined"
+            detail="peak of |Φ^k(e^{jωT})| of python-control's loop on a dense grid, refined, "
+            "and about the angle of each pole narrower than the grid"
             + ("" if claims.M_d is None else f"; required <= M_d = {claims.M_d:g}"),
         )
     )
