@@ -505,3 +505,42 @@ def test_M_and_K_cr_of_a_stiff_loop_near_z_1() -> None:
         tracking_open_loop_partial_fractions(1e6, 1e-6, 1.0, 7, np.array([crossing]))[0].real
     )
     assert abs(K_cr - exact) <= 1e-9 * exact, (K_cr, exact)
+
+
+def test_the_evaluator_follows_a_narrow_resonance() -> None:
+    """At the l = 1 optimum held at M_d by a resonance 2.4e-8 wide (the property example), and
+    with the gains moved, the robust solve's evaluator follows M there: the resonance of the
+    written-out characteristic polynomial's pole, from the hold's partial fractions on a
+    dense grid about its angle."""
+    system = {"type": "digital_tracking", "T1": 0.0, "T2": 0.19332621160421604}
+    system |= {"T": 0.00019278368594029922, "l": 1, "feedforward": "optimised"}
+    request = TuneRequest.model_validate(
+        {
+            "system": system,
+            "objective": {"name": "tracking_error", "reference": {"type": "step"}},
+            "constraints": {"M_d": 2.864919712705209},
+        }
+    )
+    gains = {"K": 3458.89945927753, "c1": -0.9999261683344647, "c2": 1505.1335090543819}
+    evaluate = tracking_tuning.evaluator(request, gains).evaluate
+    A, B = _tracking_cascade(0.0, system["T2"], system["T"])
+    Ad, Bd = _held(A, B, 1.0)
+    num, den = signal.ss2tf(Ad, Bd[:, None], np.eye(len(B))[-1:], np.zeros((1, 1)))
+    for moved in (
+        gains,
+        gains | {"K": gains["K"] * (1 - 1e-7)},
+        gains | {"c2": gains["c2"] * 1.001},
+    ):
+        pieces = evaluate(moved).pieces
+        assert pieces is not None
+        followed = max(p.value or 0.0 for p in pieces if p.name == "oscillation index M")
+        K, c = moved["K"], (moved["c1"], moved["c2"])
+        characteristic = np.polyadd(np.polymul(den, [1.0, 0.0]), K * num[0])
+        pole = max(np.roots(characteristic), key=lambda z: abs(z))
+        width, angle = -math.log(abs(pole)), abs(float(np.angle(pole)))
+        theta = angle + width * np.linspace(-3.0, 3.0, 60001)
+        dense = float(
+            np.max(tracking_phi_partial_fractions(0.0, system["T2"], system["T"], 1, K, c, theta))
+        )
+        assert dense > 2.0  # the resonance: ~1 elsewhere
+        assert abs(followed - dense) <= 1e-6 * dense, (moved, followed, dense)

@@ -249,22 +249,34 @@ def peaks(plant: Plant, K: float, c: tuple[float, float]) -> list[tuple[float, f
     for i in _rivals(mag):
         lo, hi = theta[max(i - 1, 0)], theta[min(i + 1, len(theta) - 1)]
         out.append(max((float(mag[i]), float(theta[i])), _zoomed(plant, K, c, lo, hi)))
+    out += [_zoomed(plant, K, c, lo, hi) for lo, hi in _resonances(plant, K)]
+    return sorted(out, reverse=True)
+
+
+def _resonances(plant: Plant, K: float) -> list[tuple[float, float]]:
+    """The spans of 3 half-widths about the angle of each closed-loop pole whose resonance
+    (half-width -ln|z|) is narrower than NARROW_STEPS grid steps."""
+    grid = unit_circle(plant)
     z = closed_loop_poles(plant, K)
     z = z[(np.abs(z) > 0) & (z.imag >= 0)]
     width, angle = -np.log(np.abs(z)), np.angle(z)
-    for w, a in zip(width, angle, strict=True):
-        if 0 < w < NARROW_STEPS * (theta[1] - theta[0]):
-            lo, hi = max(a - 3.0 * w, theta[0]), min(a + 3.0 * w, theta[-1])
-            out.append(_zoomed(plant, K, c, lo, hi))
-    return sorted(out, reverse=True)
+    narrow = (width > 0) & (width < NARROW_STEPS * (grid[1] - grid[0]))
+    return [
+        (max(a - 3.0 * w, grid[0]), min(a + 3.0 * w, grid[-1]))
+        for w, a in zip(width[narrow], angle[narrow], strict=True)
+    ]
 
 
 def local_peak(plant: Plant, K: float, c: tuple[float, float], theta: float) -> float:
     """The largest |Phi^k| within FOLLOWED_STEPS steps of the grid of theta: a peak followed
-    as the gains move (a delay loop's next ripple is ~2*GRID_PER_ORDER steps away)."""
+    as the gains move (a delay loop's next ripple is ~2*GRID_PER_ORDER steps away), and
+    there the narrow resonances of the closed-loop poles (a zoom about theta alone would
+    pass over them)."""
     grid = unit_circle(plant)
     half = FOLLOWED_STEPS * (grid[1] - grid[0])
-    return _zoomed(plant, K, c, max(theta - half, grid[0]), min(theta + half, grid[-1]))[0]
+    lo, hi = max(theta - half, grid[0]), min(theta + half, grid[-1])
+    spans = [(lo, hi)] + [(a, b) for a, b in _resonances(plant, K) if a <= hi and b >= lo]
+    return max(_zoomed(plant, K, c, a, b)[0] for a, b in spans)
 
 
 def _zoomed(
