@@ -4,9 +4,9 @@ where the horizon is short enough, no K of an independent dense scan beats the t
 
 The tunes get a 60 s budget: the test is about the answers, not the speed (which is bench/'s:
 at the default 10 s the optimised feed-forward can still run out of time — issue 17 is open on
-it; one of these examples, l = 1 and T = 1.9e-4 s over 100 000 periods, takes ~40 s on a
-shared machine, ~6 s of search and the rest the verification's simulations, which step a
-block of l periods at a time)."""
+it; one of these examples, l = 1 and T = 1.9e-4 s over 100 000 periods, takes ~60 s on a
+shared machine, ~25 s of search (its M is held at a resonance 2.4e-8 wide) and the rest the
+verification's simulations, which step a block of l periods at a time)."""
 
 from __future__ import annotations
 
