@@ -202,9 +202,11 @@ def verify_unstable(
     degree = float(-np.max(poles.real))
     stable = degree > 0
 
+    realised = matrices(loop)  # once: the peak's refinement asks for one frequency at a time
+
     def response(w: np.ndarray) -> np.ndarray:
         """(x/x_set, u/x_set) at jw: with two loops x_set' enters as jw*x_set."""
-        h = frequency_response(loop, 1j * w).transpose(1, 2, 0)
+        h = frequency_response(realised, 1j * w).transpose(1, 2, 0)
         return h[:, 0] + (1j * w * h[:, 1] if loop.ninputs == 2 else 0.0)
 
     m_check, M, w_M = peak_check(
@@ -379,12 +381,13 @@ def unstable_optimality(
 
     def gain_at(x: np.ndarray) -> Callable[[float], float]:
         here = loop(x)
-        h0 = frequency_response(here, np.zeros(1))
-        dc = abs(h0[0, 0, 0])
+        realised = matrices(here)  # once, not at every frequency the peak's search asks for
+        dc = abs(frequency_response(realised, np.zeros(1))[0, 0, 0])
+        derivative_input = here.ninputs == 2
 
         def at(w: float) -> float:
-            h = frequency_response(here, 1j * np.array([w]))
-            W = h[0, 0, 0] + (1j * w * h[0, 0, 1] if here.ninputs == 2 else 0.0)
+            h = frequency_response(realised, 1j * np.array([w]))
+            W = h[0, 0, 0] + (1j * w * h[0, 0, 1] if derivative_input else 0.0)
             return float(abs(W) / dc)
 
         return at
