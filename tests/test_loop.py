@@ -9,6 +9,7 @@ import json
 import math
 import time
 from collections.abc import Callable
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -266,3 +267,61 @@ def test_a_failed_verification_after_the_budget_ran_out_is_a_timeout(
     assert result.status == "timeout", result.message
     assert result.solver.starts == 1 and result.solver.starts_converged == 1
     assert "the independent verification failed" in result.message, result.message
+
+
+class _Clock:
+    """time.monotonic() for the solver and the loop's tuning: the real one until the solver
+    has read it ``reads`` times (its check before each solve, IPOPT's iteration callback),
+    and from then on a day later, past every deadline."""
+
+    def __init__(self, reads: int) -> None:
+        self.reads, self.offset = reads, 0.0
+
+    def solver(self) -> float:
+        self.reads -= 1
+        if self.reads < 0:
+            self.offset = 86400.0
+        return self.tuning()
+
+    def tuning(self) -> float:
+        return time.monotonic() + self.offset
+
+
+def test_a_solve_running_at_the_deadline_stops_there(monkeypatch: pytest.MonkeyPatch) -> None:
+    # the deadline passes at IPOPT's 5th iteration of the first start's first solve (the
+    # exchange's check before it, then the callback at iterations 0 ... 5): the solve stops
+    # there (it ran to its end before, its deadline checked only between the solves) and
+    # no other start is tried; the answer is a timeout, never an unfinished "optimal"
+    from tuner import solver
+
+    clock = _Clock(reads=6)
+    monkeypatch.setattr(solver, "time", SimpleNamespace(monotonic=clock.solver))
+    fake = SimpleNamespace(monotonic=clock.tuning, perf_counter=time.perf_counter)
+    monkeypatch.setattr(loop_tuning, "time", fake)
+    plant = {"num": [1.0], "den": [1.0, 1.0], "delay": 1.0}
+    request = tuner.TuneRequest.model_validate(loop_request(plant, {"form": "pi"}, MS))
+    result = loop_tuning.tune(request)
+    assert result.status == "timeout", result.message
+    assert result.solver.starts == 1 and result.solver.starts_converged == 0
+    assert result.solver.exchange_rounds == 1 and result.solver.iterations == 5
+
+
+def test_no_stabilising_search_after_the_deadline(monkeypatch: pytest.MonkeyPatch) -> None:
+    # 1.4·e^{-0.049s}/(s - 1): no rule covers an unstable plant, so the gains' sign is
+    # searched for (Nelder–Mead on the rightmost root, up to 1200 evaluations a sign); with
+    # the deadline passed, none
+    plant = {"num": [1.4], "den": [1.0, -1.0], "delay": 0.04916072360248807}
+    request = loop_request(plant, {"form": "pid", "Tf": 0.0024580361801244035}, 1.4)
+    system = tuner.TuneRequest.model_validate(request).system
+    evaluations: list[dict[str, float]] = []
+    real = loop_tuning._abscissa
+
+    def counted(system: Any, gains: dict[str, float]) -> float:
+        evaluations.append(gains)
+        return real(system, gains)
+
+    monkeypatch.setattr(loop_tuning, "_abscissa", counted)
+    _, found = loop_tuning.side(system, deadline=time.monotonic())
+    assert found is None and not evaluations
+    _, found = loop_tuning.side(system)
+    assert found is not None and evaluations

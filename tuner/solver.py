@@ -11,6 +11,7 @@ cached: numeric data are parameters.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable, Hashable, Sequence
@@ -52,7 +53,7 @@ IPOPT_OPTIONS: dict[str, Any] = {
     # violation of 1e-8 moves the poles by its cube root
     "ipopt.bound_relax_factor": 0.0,
     # A cached solver keeps its options, so this is a per-solve safety cap; the request's
-    # own budget is enforced between the exchange rounds and the starts.
+    # own deadline stops a solve through the iteration callback (_DeadlineStop).
     "ipopt.max_wall_time": 5.0,
 }
 MAX_ROUNDS = 30  # exchange rounds before a start is given up
@@ -184,10 +185,47 @@ class _Compiled:
     ubg: np.ndarray
 
 
+class _DeadlineStop(ca.Callback):
+    """IPOPT's iteration callback: asks for a stop once the running solve's deadline (a
+    ``time.monotonic()`` instant, set by :func:`solve` under the lock) has passed. A cached
+    solver keeps its options, so the deadline is read here rather than given as one. Its
+    inputs are empty: CasADi then passes it none of the iterate (nothing to convert)."""
+
+    def __init__(self) -> None:
+        ca.Callback.__init__(self)
+        self.deadline = math.inf
+        self.construct("deadline_stop", {})
+
+    def get_n_in(self) -> int:
+        return int(ca.nlpsol_n_out())
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return str(ca.nlpsol_out(i))
+
+    def get_name_out(self, i: int) -> str:
+        return "stop"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity(0, 0)
+
+    def has_eval_buffer(self) -> bool:
+        return True
+
+    def eval_buffer(self, arg: Any, res: Any) -> int:
+        # (the buffer protocol: a third of the cost of ``eval``'s conversions, ~16 µs a call)
+        memoryview(res[0]).cast("d")[0] = float(time.monotonic() >= self.deadline)
+        return 0
+
+
 _CACHE: dict[Hashable, _Compiled] = {}
 # IPOPT's linear solver (MUMPS) is not thread-safe: within a process, solves take turns.
 # Parallel solves belong in separate processes.
 _LOCK = threading.Lock()
+_STOP = _DeadlineStop()
+STOPPED = ("Maximum_WallTime_Exceeded", "User_Requested_Stop")  # IPOPT ran out of time
 
 
 def nlp_cache_size() -> int:
@@ -202,16 +240,24 @@ def solve(
     p: np.ndarray,
     lbx: np.ndarray,
     ubx: np.ndarray,
+    deadline: float = math.inf,
 ) -> tuple[np.ndarray, dict[str, Any]]:
-    """Solve the NLP of ``key`` (built by ``build`` the first time) from x0: (x, stats)."""
+    """Solve the NLP of ``key`` (built by ``build`` the first time) from x0: (x, stats).
+    IPOPT stops at its next iteration past ``deadline`` (a ``time.monotonic()`` instant):
+    its return status is then one of STOPPED, its x the iterate reached."""
     with _LOCK:
         if key not in _CACHE:
             spec = build()
             nlp = {"x": spec.x, "p": spec.p, "f": spec.f, "g": spec.g}
-            solver = ca.nlpsol("nlp", "ipopt", nlp, IPOPT_OPTIONS | spec.options)
+            options = IPOPT_OPTIONS | {"iteration_callback": _STOP} | spec.options
+            solver = ca.nlpsol("nlp", "ipopt", nlp, options)
             _CACHE[key] = _Compiled(solver, spec.lbg, spec.ubg)
         compiled = _CACHE[key]
-        sol = compiled.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=compiled.lbg, ubg=compiled.ubg)
+        _STOP.deadline = deadline
+        try:
+            sol = compiled.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=compiled.lbg, ubg=compiled.ubg)
+        finally:
+            _STOP.deadline = math.inf
         return np.asarray(sol["x"], dtype=float).ravel(), dict(compiled.solver.stats())
 
 
@@ -231,7 +277,8 @@ def exchange(
 ) -> ExchangeOutcome:
     """Solve from x0, adding the worst frequency after each solve until the constraints hold.
 
-    ``deadline`` is a ``time.monotonic()`` instant, checked between the solves.
+    ``deadline`` is a ``time.monotonic()`` instant: checked between the solves, and a solve
+    still running at it stops at its next iteration (the outcome then timed out).
     """
     n = problem.n_base
     lbx, ubx = problem.x_bounds(0)
@@ -253,10 +300,11 @@ def exchange(
             problem.params(sets),
             lbx,
             ubx,
+            deadline,
         )
         iterations += int(stats.get("iter_count", 0))
         success = bool(stats.get("success", False))
-        timed_out = stats.get("return_status") == "Maximum_WallTime_Exceeded"
+        timed_out = stats.get("return_status") in STOPPED
         x_new = np.clip(x_sol, lbx, ubx)[:n]
         if not success and sets[-1] and not timed_out:
             # a tracked peak can vanish as the gains move: hold its frequency fixed instead

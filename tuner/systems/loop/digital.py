@@ -412,6 +412,7 @@ class _Solve:
 
 class _Tuning:
     def __init__(self, request: TuneRequest) -> None:
+        self.deadline = time.monotonic() + request.options.max_wall_time
         self.request = request
         self.system = cast(LoopSystem, request.system)
         self.c = cast(LoopConstraints, request.constraints)
@@ -420,11 +421,10 @@ class _Tuning:
         self.unit = self.plant.time_unit
         self.names = self.system.gains()
         self.sizes = continuous.natural_sizes(self.system)
-        self.sign, _ = continuous.side(self.system)
+        self.sign, _ = continuous.side(self.system, self.deadline)
         self.bounds = continuous.default_bounds(self.system, dict(request.bounds), self.sign)
         self.lo = np.array([self._x(n, self.bounds[n][0]) for n in self.names])
         self.hi = np.array([self._x(n, self.bounds[n][1]) for n in self.names])
-        self.deadline = time.monotonic() + request.options.max_wall_time
         self.margin = stability_margins(self.c.eta * self.unit)[0] / self.unit
         self.target = self.c.eta + self.margin
         limited = (self.c.gain_margin_min, self.c.phase_margin_min)

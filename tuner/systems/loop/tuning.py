@@ -111,11 +111,12 @@ def _mapped(
     return system.controller.from_pid(c, system.plant.plant().time_unit, start)
 
 
-def side(system: LoopSystem) -> tuple[float, dict[str, float] | None]:
+def side(system: LoopSystem, deadline: float = math.inf) -> tuple[float, dict[str, float] | None]:
     """The sign of the gains and, where no rule-based design covers the plant, a stabilising
     point: the rules' sign where one covers it, else the sign (that of the plant's static
     gain, or of its velocity gain when integrating, tried first) on which a search finds
-    gains that stabilise the loop."""
+    gains that stabilise the loop (searching until ``deadline``, a ``time.monotonic()``
+    instant)."""
     plant = system.plant.plant()
     for b in rules.baselines(plant, system.controller.base_form):
         if b.controller is not None and b.controller.kp:
@@ -123,17 +124,17 @@ def side(system: LoopSystem) -> tuple[float, dict[str, float] | None]:
     small = complex(plant.rational(1e-6 / plant.time_unit)).real
     first = math.copysign(1.0, small) if small else 1.0
     for sign in (first, -first):
-        found = _stabilised(_base(system), sign)
+        found = _stabilised(_base(system), sign, deadline)
         if found is not None:
             return sign, found
     return first, None
 
 
-def _stabilised(system: LoopSystem, sign: float) -> dict[str, float] | None:
+def _stabilised(system: LoopSystem, sign: float, deadline: float) -> dict[str, float] | None:
     """Gains of this sign that stabilise the loop, or None: Nelder–Mead on the rightmost
     root's real part over the gains' log-magnitudes, from their natural sizes (ki a tenth,
     kd a fifth: a strong derivative through a delay destabilises) and then kp three times
-    larger or smaller (the abscissa has local minima)."""
+    larger or smaller (the abscissa has local minima); none after ``deadline``."""
     sizes = natural_sizes(system)
     magnitudes = [n for n in system.gains() if n != "Tf"]
     fixed = {"Tf": STABILISE_TF * sizes["Tf"]} if "Tf" in system.gains() else {}
@@ -152,10 +153,12 @@ def _stabilised(system: LoopSystem, sign: float) -> dict[str, float] | None:
         return _abscissa(system, gains_of(u)) * sizes["Tf"]
 
     def stop(intermediate_result: Any) -> None:  # (SciPy passes the result by this name)
-        if intermediate_result.fun < STABILISED:
+        if intermediate_result.fun < STABILISED or time.monotonic() >= deadline:
             raise StopIteration
 
     for shift in (0.0, math.log(3.0), -math.log(3.0)):
+        if time.monotonic() >= deadline:
+            break
         res = minimize(
             abscissa,
             start + shift * kp,
@@ -562,15 +565,15 @@ def _short_of(reached: list[Design], c: LoopConstraints, started: bool) -> str:
 
 class _Tuning:
     def __init__(self, request: TuneRequest) -> None:
+        self.deadline = time.monotonic() + request.options.max_wall_time
         self.request = request
         self.system = cast(LoopSystem, request.system)
         self.c = cast(LoopConstraints, request.constraints)
         self.objective = cast(StepErrorObjective, request.objective)
         self.plant = self.system.plant.plant()
         self.loop = scaled(self.plant)
-        self.sign, self.stabilised = side(self.system)
+        self.sign, self.stabilised = side(self.system, self.deadline)
         self.bounds = default_bounds(self.system, dict(request.bounds), self.sign)
-        self.deadline = time.monotonic() + request.options.max_wall_time
         self.margin_scaled = stability_margins(self.c.eta * self.loop.unit)[0]
         self.rounds = self.iterations = 0
         self.grid: sim.Grid | None = None  # the objective's grid of the last end point
@@ -845,9 +848,11 @@ class _Tuning:
                 notes.append(f"its loop: {exc}")
             verification = None
             if self.request.options.verify and design.stable:
-                # the rule's claims checked; whether it meets the limits its reports say
-                claims = replace(self.claims(design, False, 0.0), constraints=None)
-                verification = verify_loop(self.system, gains, claims, self.request.options)
+                if time.monotonic() >= self.deadline:  # the budget is the tune's
+                    notes.append("not verified: the time budget had run out")
+                else:  # the rule's claims checked; whether it meets the limits its reports say
+                    claims = replace(self.claims(design, False, 0.0), constraints=None)
+                    verification = verify_loop(self.system, gains, claims, self.request.options)
             out.append(
                 PaperResult(
                     name=b.name,
