@@ -291,19 +291,38 @@ def test_a_solve_running_at_the_deadline_stops_there(monkeypatch: pytest.MonkeyP
     # the deadline passes at IPOPT's 5th iteration of the first start's first solve (the
     # exchange's check before it, then the callback at iterations 0 ... 5): the solve stops
     # there (it ran to its end before, its deadline checked only between the solves) and
-    # no other start is tried; the answer is a timeout, never an unfinished "optimal"
+    # no other start is tried; the answer is a timeout, never an unfinished "optimal". The
+    # end point's objective is taken on the solve's grid: its own grid's search stops at
+    # its first simulation
     from tuner import solver
+    from tuner.systems.loop import simulation as sim
 
     clock = _Clock(reads=6)
     monkeypatch.setattr(solver, "time", SimpleNamespace(monotonic=clock.solver))
     fake = SimpleNamespace(monotonic=clock.tuning, perf_counter=time.perf_counter)
     monkeypatch.setattr(loop_tuning, "time", fake)
+    monkeypatch.setattr(sim, "time", fake)
+    searches: list[str] = []
+    real_grid = sim.grid
+
+    def grid(*args: Any, **kwargs: Any) -> sim.Grid:
+        try:
+            found = real_grid(*args, **kwargs)
+        except sim.OutOfTimeError:
+            searches.append("out of time")
+            raise
+        searches.append("found")
+        return found
+
+    monkeypatch.setattr(sim, "grid", grid)
     plant = {"num": [1.0], "den": [1.0, 1.0], "delay": 1.0}
     request = tuner.TuneRequest.model_validate(loop_request(plant, {"form": "pi"}, MS))
     result = loop_tuning.tune(request)
     assert result.status == "timeout", result.message
     assert result.solver.starts == 1 and result.solver.starts_converged == 0
     assert result.solver.exchange_rounds == 1 and result.solver.iterations == 5
+    # AMIGO's and SIMC's grids (the first start is AMIGO's design: its grid is reused)
+    assert searches == ["found", "found", "out of time"]
 
 
 def test_no_stabilising_search_after_the_deadline(monkeypatch: pytest.MonkeyPatch) -> None:

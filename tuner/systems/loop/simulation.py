@@ -67,6 +67,7 @@ from __future__ import annotations
 
 import functools
 import math
+import time
 from dataclasses import dataclass, replace
 from typing import Any, Literal, NamedTuple
 
@@ -84,6 +85,7 @@ __all__ = [
     "OBJECTIVES",
     "Form",
     "Grid",
+    "OutOfTimeError",
     "Response",
     "Structure",
     "arguments",
@@ -140,6 +142,10 @@ MAX_STEPS = 2**19
 # objectives move (a graded grid: a stiff loop's fast transients follow the first delays)
 GRADED_STEPS = 2**13
 MAX_REFINEMENTS = 24
+
+
+class OutOfTimeError(Exception):
+    """A grid's search reached its deadline."""
 
 
 class Response(NamedTuple):
@@ -704,6 +710,7 @@ def grid(
     horizon: float | None = None,
     rtol: float = 1e-4,
     accurate: tuple[str, ...] = OBJECTIVES,
+    deadline: float = math.inf,
 ) -> Grid:
     """A step and a horizon for the loop: the error settled by the end, the objectives
     ``accurate`` (all four by default) to about ``rtol``, the delay a whole number of steps.
@@ -732,6 +739,8 @@ def grid(
         The accuracy asked of the objectives.
     accurate : tuple of str
         Which of "iae", "ise", "itae", "ie" must meet ``rtol``.
+    deadline : float
+        A ``time.monotonic()`` instant: no simulation of the search starts after it.
 
     Returns
     -------
@@ -743,6 +752,8 @@ def grid(
     ValueError
         The loop is unstable, or its error has not settled by 2^9 times the first horizon,
         or the objectives have not converged after 8 halvings of the step or by 2^19 steps.
+    OutOfTimeError
+        The deadline came first.
     """
     _check(plant, controller)
     L = plant.delay
@@ -769,6 +780,8 @@ def grid(
         return Grid(length / steps, steps, 0)
 
     def simulate(g: Grid) -> Response:
+        if time.monotonic() >= deadline:
+            raise OutOfTimeError(f"the grid's search reached its deadline at {g.count} steps")
         if g.count > MAX_STEPS:
             raise ValueError(f"the loop needs more than {MAX_STEPS} steps")
         with np.errstate(over="ignore", invalid="ignore"):

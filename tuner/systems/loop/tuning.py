@@ -577,6 +577,7 @@ class _Tuning:
         self.margin_scaled = stability_margins(self.c.eta * self.loop.unit)[0]
         self.rounds = self.iterations = 0
         self.grid: sim.Grid | None = None  # the objective's grid of the last end point
+        self.grids: dict[tuple[tuple[str, float], ...], sim.Grid] = {}
 
     def formulation(self, start: dict[str, float], grid: sim.Grid | None) -> LoopFormulation:
         s, sys = self.loop, self.system
@@ -624,17 +625,23 @@ class _Tuning:
         g = {n: float(v) for n, v in form.gains_of_x(x).items() if n in self.system.gains()}
         return self.loop.physical(g, self.system.controller)
 
-    def grid_for(self, gains: dict[str, float]) -> sim.Grid | None:
+    def grid_for(self, gains: dict[str, float], deadline: float = math.inf) -> sim.Grid | None:
+        """The objective's grid at the gains (once per gains: a rule's design is also a
+        start), its search stopped at ``deadline`` (sim.OutOfTimeError)."""
         if self.objective.name == "ie":
             return None
-        return sim.grid(
-            self.plant,
-            self.system.controller_of(gains),
-            _input(self.objective),  # type: ignore[arg-type]
-            self.objective.horizon,
-            rtol=OBJECTIVE_RTOL,
-            accurate=(self.objective.name,),
-        )
+        key = tuple(sorted(gains.items()))
+        if key not in self.grids:
+            self.grids[key] = sim.grid(
+                self.plant,
+                self.system.controller_of(gains),
+                _input(self.objective),  # type: ignore[arg-type]
+                self.objective.horizon,
+                rtol=OBJECTIVE_RTOL,
+                accurate=(self.objective.name,),
+                deadline=deadline,
+            )
+        return self.grids[key]
 
     def objective_on(self, gains: dict[str, float], grid: sim.Grid | None) -> float:
         return _objective_value(self.system, gains, self.objective, grid)
@@ -643,14 +650,16 @@ class _Tuning:
         """One exchange run from a start, on the grid of the previous end point (the first:
         the start's own). The end point's own grid then gives its objective; where that
         differs from the solve's by more than GRID_RTOL, or where the solve stopped short of
-        convergence, the NLP is solved again on it from there (at most MAX_GRIDS solves)."""
+        convergence, the NLP is solved again on it from there (at most MAX_GRIDS solves).
+        Past the deadline, the end point's objective is the one on the solve's grid (its own
+        grid's search, dozens of simulations of a stiff loop, would overrun the budget)."""
         if self.objective.name == "ie":
             grid = None
         else:
             try:
-                grid = self.grid or self.grid_for(start)
-            except ValueError:
-                return None  # the start's error does not settle
+                grid = self.grid or self.grid_for(start, self.deadline)
+            except (ValueError, sim.OutOfTimeError):
+                return None  # the start's error does not settle, or no time is left
         design = None
         for _ in range(MAX_GRIDS):
             form = self.formulation(start, grid)
@@ -662,12 +671,14 @@ class _Tuning:
             self.iterations += out.iterations
             gains = self.gains_of(form, out.x)
             try:
-                end_grid = self.grid_for(gains)
+                end_grid, spent = self.grid_for(gains, self.deadline), False
+            except sim.OutOfTimeError:
+                end_grid, spent = grid, True
             except ValueError:
                 return design  # the end point is unstable or does not settle
             design = evaluate(self.system, gains, self.objective, end_grid)
             design = replace(design, converged=out.converged, origin=name)
-            if grid is None or end_grid is None or out.timed_out:
+            if grid is None or end_grid is None or out.timed_out or spent:
                 return design
             if not out.converged and gains == start:  # the solve got nowhere
                 return design
@@ -838,7 +849,7 @@ class _Tuning:
             if self.system.controller.Tf is not None and "kd" in gains:
                 notes.append(f"with the request's fixed Tf = {self.system.controller.Tf:g}")
             try:
-                grid = self.grid_for(gains)
+                grid = self.grid_for(gains, self.deadline)
                 design = replace(
                     evaluate(self.system, gains, self.objective, grid), origin=f"{b.name}'s design"
                 )
@@ -846,6 +857,9 @@ class _Tuning:
             except ValueError as exc:  # an unstable design has no settled objective
                 design = evaluate(self.system, gains, None, None)
                 notes.append(f"its loop: {exc}")
+            except sim.OutOfTimeError:
+                design = evaluate(self.system, gains, None, None)
+                notes.append("its objective not simulated: the time budget had run out")
             verification = None
             if self.request.options.verify and design.stable:
                 if time.monotonic() >= self.deadline:  # the budget is the tune's
