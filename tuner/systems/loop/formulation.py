@@ -43,6 +43,7 @@ __all__ = ["KINDS", "Limits", "LoopFormulation", "Scaled", "scaled", "simulation
 KINDS = ("S", "T", "CS", "Md")  # the peak constraints, in the order of the fixed sets
 EXCHANGE_TOL = 1e-7  # relative
 MAX_ITER = 100  # IPOPT's iterations of one solve
+NO_CAP = 1e20  # IPOPT's own default max_wall_time: none
 TRACK_FRACTION = 0.9  # follow peaks at least this fraction of their limit
 MAX_TRACKED = 2  # peaks of each kind, crossovers of each kind
 FOLLOWED_RTOL = 1e-3  # a followed peak this far (relative) from every local maximum ...
@@ -310,8 +311,15 @@ class LoopFormulation:
             np.array(ubg, dtype=float),
             # a start far from the optimum spends its iterations on its own grid, which
             # does not resolve the loop there: it is cut short and goes on from where it
-            # got to, on that point's grid (tuning.solve_from)
-            {"ipopt.hessian_approximation": "limited-memory", "ipopt.max_iter": MAX_ITER},
+            # got to, on that point's grid (tuning.solve_from). No per-solve time cap: the
+            # request's deadline stops a solve (tuner.solver), and a stiff loop's solve on
+            # its optimum's fine grid takes its time (1.22·e^{-16.6s}/s, PID Tf 0.05: 24576
+            # steps, ~0.8 s an iteration, 22 iterations; the cap of 5 s cut every start's)
+            {
+                "ipopt.hessian_approximation": "limited-memory",
+                "ipopt.max_iter": MAX_ITER,
+                "ipopt.max_wall_time": NO_CAP,
+            },
         )
 
     def _log_gain(
