@@ -241,6 +241,14 @@ def test_a_delay_loops_sensitivity_peak_is_found_among_its_ripples() -> None:
         assert brute <= value <= brute * (1 + 1e-9), (value, brute)
 
 
+def _first_order_pi_tuned() -> tuner.TuneResult:
+    """The family's own tune (no rescue) of a PI on e^{-s}/(s + 1), Ms 1.4."""
+    plant = {"num": [1.0], "den": [1.0, 1.0], "delay": 1.0}
+    return loop_tuning.tune(
+        tuner.TuneRequest.model_validate(loop_request(plant, {"form": "pi"}, MS))
+    )
+
+
 def test_a_failed_verification_after_the_budget_ran_out_is_a_timeout(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
@@ -261,9 +269,7 @@ def test_a_failed_verification_after_the_budget_ran_out_is_a_timeout(
 
     monkeypatch.setattr(loop_tuning._Tuning, "solve_from", solve_spending_the_budget)
     monkeypatch.setattr(loop_tuning, "verify_loop", verify_failing)
-    plant = {"num": [1.0], "den": [1.0, 1.0], "delay": 1.0}
-    request = tuner.TuneRequest.model_validate(loop_request(plant, {"form": "pi"}, MS))
-    result = loop_tuning.tune(request)
+    result = _first_order_pi_tuned()
     assert result.status == "timeout", result.message
     assert result.solver.starts == 1 and result.solver.starts_converged == 1
     assert "the independent verification failed" in result.message, result.message
@@ -315,9 +321,7 @@ def test_a_solve_running_at_the_deadline_stops_there(monkeypatch: pytest.MonkeyP
         return found
 
     monkeypatch.setattr(sim, "grid", grid)
-    plant = {"num": [1.0], "den": [1.0, 1.0], "delay": 1.0}
-    request = tuner.TuneRequest.model_validate(loop_request(plant, {"form": "pi"}, MS))
-    result = loop_tuning.tune(request)
+    result = _first_order_pi_tuned()
     assert result.status == "timeout", result.message
     assert result.solver.starts == 1 and result.solver.starts_converged == 0
     assert result.solver.exchange_rounds == 1 and result.solver.iterations == 5
