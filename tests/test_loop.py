@@ -348,3 +348,22 @@ def test_no_stabilising_search_after_the_deadline(monkeypatch: pytest.MonkeyPatc
     assert found is None and not evaluations
     _, found = loop_tuning.side(system)
     assert found is not None and evaluations
+
+
+def test_a_loop_solve_is_capped_by_the_request_s_budget_alone() -> None:
+    # a stiff PID's solve on its optimum's fine grid takes longer than IPOPT's 5 s
+    # per-solve cap of the other families (1.22·e^{-16.6s}/s, PID Tf 0.05: 22 iterations of
+    # ~0.5-0.8 s); cut there, every start was abandoned. Its NLP asks for no cap below the
+    # largest budget: the request's deadline stops it (tuner.solver's iteration callback)
+    from tuner.solver import IPOPT_OPTIONS
+    from tuner.vocabulary import Options
+
+    plant = {"num": [1.0], "den": [1.0, 1.0], "delay": 1.0}
+    request = tuner.TuneRequest.model_validate(loop_request(plant, {"form": "pi"}, MS))
+    tuning = loop_tuning._Tuning(request)
+    start = {"kp": 0.3, "ki": 0.3}
+    form = tuning.formulation(start, tuning.grid_for(start))
+    x0 = form.x_of_gains(tuning.loop.gains_of(start, tuning.system.controller))
+    spec = form.build(tuple(len(s) for s in form.initial_sets(x0)))
+    largest = max(m.le for m in Options.model_fields["max_wall_time"].metadata if hasattr(m, "le"))
+    assert (IPOPT_OPTIONS | spec.options)["ipopt.max_wall_time"] > largest
