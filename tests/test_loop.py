@@ -9,6 +9,7 @@ import json
 import math
 import time
 from collections.abc import Callable
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -240,6 +241,14 @@ def test_a_delay_loops_sensitivity_peak_is_found_among_its_ripples() -> None:
         assert brute <= value <= brute * (1 + 1e-9), (value, brute)
 
 
+def _first_order_pi_tuned() -> tuner.TuneResult:
+    """The family's own tune (no rescue) of a PI on e^{-s}/(s + 1), Ms 1.4."""
+    plant = {"num": [1.0], "den": [1.0, 1.0], "delay": 1.0}
+    return loop_tuning.tune(
+        tuner.TuneRequest.model_validate(loop_request(plant, {"form": "pi"}, MS))
+    )
+
+
 def test_a_failed_verification_after_the_budget_ran_out_is_a_timeout(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
@@ -260,9 +269,101 @@ def test_a_failed_verification_after_the_budget_ran_out_is_a_timeout(
 
     monkeypatch.setattr(loop_tuning._Tuning, "solve_from", solve_spending_the_budget)
     monkeypatch.setattr(loop_tuning, "verify_loop", verify_failing)
-    plant = {"num": [1.0], "den": [1.0, 1.0], "delay": 1.0}
-    request = tuner.TuneRequest.model_validate(loop_request(plant, {"form": "pi"}, MS))
-    result = loop_tuning.tune(request)
+    result = _first_order_pi_tuned()
     assert result.status == "timeout", result.message
     assert result.solver.starts == 1 and result.solver.starts_converged == 1
     assert "the independent verification failed" in result.message, result.message
+
+
+class _Clock:
+    """time.monotonic() for the solver and the loop's tuning: the real one until the solver
+    has read it ``reads`` times (its check before each solve, IPOPT's iteration callback),
+    and from then on a day later, past every deadline."""
+
+    def __init__(self, reads: int) -> None:
+        self.reads, self.offset = reads, 0.0
+
+    def solver(self) -> float:
+        self.reads -= 1
+        if self.reads < 0:
+            self.offset = 86400.0
+        return self.tuning()
+
+    def tuning(self) -> float:
+        return time.monotonic() + self.offset
+
+
+def test_a_solve_running_at_the_deadline_stops_there(monkeypatch: pytest.MonkeyPatch) -> None:
+    # the deadline passes at IPOPT's 5th iteration of the first start's first solve (the
+    # exchange's check before it, then the callback at iterations 0 ... 5): the solve stops
+    # there (it ran to its end before, its deadline checked only between the solves) and
+    # no other start is tried; the answer is a timeout, never an unfinished "optimal". The
+    # end point's objective is taken on the solve's grid: its own grid's search stops at
+    # its first simulation
+    from tuner import solver
+    from tuner.systems.loop import simulation as sim
+
+    clock = _Clock(reads=6)
+    monkeypatch.setattr(solver, "time", SimpleNamespace(monotonic=clock.solver))
+    fake = SimpleNamespace(monotonic=clock.tuning, perf_counter=time.perf_counter)
+    monkeypatch.setattr(loop_tuning, "time", fake)
+    monkeypatch.setattr(sim, "time", fake)
+    searches: list[str] = []
+    real_grid = sim.grid
+
+    def grid(*args: Any, **kwargs: Any) -> sim.Grid:
+        try:
+            found = real_grid(*args, **kwargs)
+        except sim.OutOfTimeError:
+            searches.append("out of time")
+            raise
+        searches.append("found")
+        return found
+
+    monkeypatch.setattr(sim, "grid", grid)
+    result = _first_order_pi_tuned()
+    assert result.status == "timeout", result.message
+    assert result.solver.starts == 1 and result.solver.starts_converged == 0
+    assert result.solver.exchange_rounds == 1 and result.solver.iterations == 5
+    # AMIGO's and SIMC's grids (the first start is AMIGO's design: its grid is reused)
+    assert searches == ["found", "found", "out of time"]
+
+
+def test_no_stabilising_search_after_the_deadline(monkeypatch: pytest.MonkeyPatch) -> None:
+    # 1.4·e^{-0.049s}/(s - 1): no rule covers an unstable plant, so the gains' sign is
+    # searched for (Nelder–Mead on the rightmost root, up to 1200 evaluations a sign); with
+    # the deadline passed, none
+    plant = {"num": [1.4], "den": [1.0, -1.0], "delay": 0.04916072360248807}
+    request = loop_request(plant, {"form": "pid", "Tf": 0.0024580361801244035}, 1.4)
+    system = tuner.TuneRequest.model_validate(request).system
+    evaluations: list[dict[str, float]] = []
+    real = loop_tuning._abscissa
+
+    def counted(system: Any, gains: dict[str, float]) -> float:
+        evaluations.append(gains)
+        return real(system, gains)
+
+    monkeypatch.setattr(loop_tuning, "_abscissa", counted)
+    _, found = loop_tuning.side(system, deadline=time.monotonic())
+    assert found is None and not evaluations
+    _, found = loop_tuning.side(system)
+    assert found is not None and evaluations
+
+
+def test_a_loop_solve_is_capped_by_the_request_s_budget_alone() -> None:
+    # a stiff PID's solve on its optimum's fine grid takes longer than IPOPT's 5 s
+    # per-solve cap of the other families (1.22·e^{-16.6s}/s, PID Tf 0.05: 22 iterations of
+    # ~0.5-0.8 s); cut there, every start was abandoned. Its NLP asks for no cap below the
+    # largest budget: the request's deadline stops it (tuner.solver's iteration callback)
+    from tuner.solver import IPOPT_OPTIONS
+    from tuner.vocabulary import Options
+
+    plant = {"num": [1.0], "den": [1.0, 1.0], "delay": 1.0}
+    request = tuner.TuneRequest.model_validate(loop_request(plant, {"form": "pi"}, MS))
+    tuning = loop_tuning._Tuning(request)
+    start = {"kp": 0.3, "ki": 0.3}
+    form = tuning.formulation(start, tuning.grid_for(start))
+    x0 = form.x_of_gains(tuning.loop.gains_of(start, tuning.system.controller))
+    spec = form.build(tuple(len(s) for s in form.initial_sets(x0)))
+    largest = max(m.le for m in Options.model_fields["max_wall_time"].metadata if hasattr(m, "le"))
+    assert (IPOPT_OPTIONS | spec.options)["ipopt.max_wall_time"] > largest

@@ -111,11 +111,12 @@ def _mapped(
     return system.controller.from_pid(c, system.plant.plant().time_unit, start)
 
 
-def side(system: LoopSystem) -> tuple[float, dict[str, float] | None]:
+def side(system: LoopSystem, deadline: float = math.inf) -> tuple[float, dict[str, float] | None]:
     """The sign of the gains and, where no rule-based design covers the plant, a stabilising
     point: the rules' sign where one covers it, else the sign (that of the plant's static
     gain, or of its velocity gain when integrating, tried first) on which a search finds
-    gains that stabilise the loop."""
+    gains that stabilise the loop (searching until ``deadline``, a ``time.monotonic()``
+    instant)."""
     plant = system.plant.plant()
     for b in rules.baselines(plant, system.controller.base_form):
         if b.controller is not None and b.controller.kp:
@@ -123,17 +124,17 @@ def side(system: LoopSystem) -> tuple[float, dict[str, float] | None]:
     small = complex(plant.rational(1e-6 / plant.time_unit)).real
     first = math.copysign(1.0, small) if small else 1.0
     for sign in (first, -first):
-        found = _stabilised(_base(system), sign)
+        found = _stabilised(_base(system), sign, deadline)
         if found is not None:
             return sign, found
     return first, None
 
 
-def _stabilised(system: LoopSystem, sign: float) -> dict[str, float] | None:
+def _stabilised(system: LoopSystem, sign: float, deadline: float) -> dict[str, float] | None:
     """Gains of this sign that stabilise the loop, or None: Nelder–Mead on the rightmost
     root's real part over the gains' log-magnitudes, from their natural sizes (ki a tenth,
     kd a fifth: a strong derivative through a delay destabilises) and then kp three times
-    larger or smaller (the abscissa has local minima)."""
+    larger or smaller (the abscissa has local minima); none after ``deadline``."""
     sizes = natural_sizes(system)
     magnitudes = [n for n in system.gains() if n != "Tf"]
     fixed = {"Tf": STABILISE_TF * sizes["Tf"]} if "Tf" in system.gains() else {}
@@ -152,10 +153,12 @@ def _stabilised(system: LoopSystem, sign: float) -> dict[str, float] | None:
         return _abscissa(system, gains_of(u)) * sizes["Tf"]
 
     def stop(intermediate_result: Any) -> None:  # (SciPy passes the result by this name)
-        if intermediate_result.fun < STABILISED:
+        if intermediate_result.fun < STABILISED or time.monotonic() >= deadline:
             raise StopIteration
 
     for shift in (0.0, math.log(3.0), -math.log(3.0)):
+        if time.monotonic() >= deadline:
+            break
         res = minimize(
             abscissa,
             start + shift * kp,
@@ -562,18 +565,19 @@ def _short_of(reached: list[Design], c: LoopConstraints, started: bool) -> str:
 
 class _Tuning:
     def __init__(self, request: TuneRequest) -> None:
+        self.deadline = time.monotonic() + request.options.max_wall_time
         self.request = request
         self.system = cast(LoopSystem, request.system)
         self.c = cast(LoopConstraints, request.constraints)
         self.objective = cast(StepErrorObjective, request.objective)
         self.plant = self.system.plant.plant()
         self.loop = scaled(self.plant)
-        self.sign, self.stabilised = side(self.system)
+        self.sign, self.stabilised = side(self.system, self.deadline)
         self.bounds = default_bounds(self.system, dict(request.bounds), self.sign)
-        self.deadline = time.monotonic() + request.options.max_wall_time
         self.margin_scaled = stability_margins(self.c.eta * self.loop.unit)[0]
         self.rounds = self.iterations = 0
         self.grid: sim.Grid | None = None  # the objective's grid of the last end point
+        self.grids: dict[tuple[tuple[str, float], ...], sim.Grid] = {}
 
     def formulation(self, start: dict[str, float], grid: sim.Grid | None) -> LoopFormulation:
         s, sys = self.loop, self.system
@@ -621,17 +625,23 @@ class _Tuning:
         g = {n: float(v) for n, v in form.gains_of_x(x).items() if n in self.system.gains()}
         return self.loop.physical(g, self.system.controller)
 
-    def grid_for(self, gains: dict[str, float]) -> sim.Grid | None:
+    def grid_for(self, gains: dict[str, float], deadline: float = math.inf) -> sim.Grid | None:
+        """The objective's grid at the gains (once per gains: a rule's design is also a
+        start), its search stopped at ``deadline`` (sim.OutOfTimeError)."""
         if self.objective.name == "ie":
             return None
-        return sim.grid(
-            self.plant,
-            self.system.controller_of(gains),
-            _input(self.objective),  # type: ignore[arg-type]
-            self.objective.horizon,
-            rtol=OBJECTIVE_RTOL,
-            accurate=(self.objective.name,),
-        )
+        key = tuple(sorted(gains.items()))
+        if key not in self.grids:
+            self.grids[key] = sim.grid(
+                self.plant,
+                self.system.controller_of(gains),
+                _input(self.objective),  # type: ignore[arg-type]
+                self.objective.horizon,
+                rtol=OBJECTIVE_RTOL,
+                accurate=(self.objective.name,),
+                deadline=deadline,
+            )
+        return self.grids[key]
 
     def objective_on(self, gains: dict[str, float], grid: sim.Grid | None) -> float:
         return _objective_value(self.system, gains, self.objective, grid)
@@ -640,14 +650,16 @@ class _Tuning:
         """One exchange run from a start, on the grid of the previous end point (the first:
         the start's own). The end point's own grid then gives its objective; where that
         differs from the solve's by more than GRID_RTOL, or where the solve stopped short of
-        convergence, the NLP is solved again on it from there (at most MAX_GRIDS solves)."""
+        convergence, the NLP is solved again on it from there (at most MAX_GRIDS solves).
+        Past the deadline, the end point's objective is the one on the solve's grid (its own
+        grid's search, dozens of simulations of a stiff loop, would overrun the budget)."""
         if self.objective.name == "ie":
             grid = None
         else:
             try:
-                grid = self.grid or self.grid_for(start)
-            except ValueError:
-                return None  # the start's error does not settle
+                grid = self.grid or self.grid_for(start, self.deadline)
+            except (ValueError, sim.OutOfTimeError):
+                return None  # the start's error does not settle, or no time is left
         design = None
         for _ in range(MAX_GRIDS):
             form = self.formulation(start, grid)
@@ -659,12 +671,14 @@ class _Tuning:
             self.iterations += out.iterations
             gains = self.gains_of(form, out.x)
             try:
-                end_grid = self.grid_for(gains)
+                end_grid, spent = self.grid_for(gains, self.deadline), False
+            except sim.OutOfTimeError:
+                end_grid, spent = grid, True
             except ValueError:
                 return design  # the end point is unstable or does not settle
             design = evaluate(self.system, gains, self.objective, end_grid)
             design = replace(design, converged=out.converged, origin=name)
-            if grid is None or end_grid is None or out.timed_out:
+            if grid is None or end_grid is None or out.timed_out or spent:
                 return design
             if not out.converged and gains == start:  # the solve got nowhere
                 return design
@@ -835,7 +849,7 @@ class _Tuning:
             if self.system.controller.Tf is not None and "kd" in gains:
                 notes.append(f"with the request's fixed Tf = {self.system.controller.Tf:g}")
             try:
-                grid = self.grid_for(gains)
+                grid = self.grid_for(gains, self.deadline)
                 design = replace(
                     evaluate(self.system, gains, self.objective, grid), origin=f"{b.name}'s design"
                 )
@@ -843,11 +857,16 @@ class _Tuning:
             except ValueError as exc:  # an unstable design has no settled objective
                 design = evaluate(self.system, gains, None, None)
                 notes.append(f"its loop: {exc}")
+            except sim.OutOfTimeError:
+                design = evaluate(self.system, gains, None, None)
+                notes.append("its objective not simulated: the time budget had run out")
             verification = None
             if self.request.options.verify and design.stable:
-                # the rule's claims checked; whether it meets the limits its reports say
-                claims = replace(self.claims(design, False, 0.0), constraints=None)
-                verification = verify_loop(self.system, gains, claims, self.request.options)
+                if time.monotonic() >= self.deadline:  # the budget is the tune's
+                    notes.append("not verified: the time budget had run out")
+                else:  # the rule's claims checked; whether it meets the limits its reports say
+                    claims = replace(self.claims(design, False, 0.0), constraints=None)
+                    verification = verify_loop(self.system, gains, claims, self.request.options)
             out.append(
                 PaperResult(
                     name=b.name,
