@@ -228,7 +228,7 @@ def plain_ipopt_drive(body: dict[str, Any]) -> tuple[float, float, bool]:
     request = tuner.TuneRequest.model_validate(body)
     assert isinstance(request.system, DriveSystem)
     tuning = _DriveTuning(request, request.system)
-    form = tuning.formulation(tuning.kind).by_ipopt()  # plain IPOPT, not the tuner's SQP first
+    form = tuning.formulation(tuning.kind)
     band = form.m_grid()
     sizes = (PLAIN_POINTS, 0, 0)
     grid = [float(w) for w in np.geomspace(band[0], band[-1], PLAIN_POINTS)]

@@ -58,32 +58,6 @@ IPOPT_OPTIONS: dict[str, Any] = {
 }
 MAX_ROUNDS = 30  # exchange rounds before a start is given up
 
-# CasADi's SQP with its own small QP solver, for NLPs of a few variables: IPOPT's overhead
-# per iteration (its barrier updates and a MUMPS factorisation) is most of such a solve, and
-# SQP converges in a few cheap steps where it converges at all (elsewhere IPOPT solves it).
-# The QP's iterations are capped: a stalling QP took a second where IPOPT takes 10 ms.
-SQP_OPTIONS: dict[str, Any] = {
-    "qpsol": "qrqp",
-    "qpsol_options": {
-        "print_iter": False,
-        "print_header": False,
-        "error_on_fail": False,
-        "max_iter": 50,
-    },
-    # the Lagrangian's Hessian made positive definite by clipping its eigenvalues (with
-    # the Hessian regularised instead, 12 of 92 drive solves ran out of iterations)
-    "convexify_strategy": "eigen-clip",
-    "tol_pr": IPOPT_OPTIONS["ipopt.tol"],
-    "tol_du": IPOPT_OPTIONS["ipopt.tol"],
-    "max_iter": 50,
-    "print_iteration": False,
-    "print_header": False,
-    "print_status": False,
-    "print_time": False,
-    "show_eval_warnings": IPOPT_OPTIONS["show_eval_warnings"],
-    "error_on_fail": False,
-}
-
 
 def stability_margins(eta: float) -> tuple[float, ...]:
     """The extra stability degree an NLP holds beyond a requested eta (both in units of 1/the
@@ -153,11 +127,7 @@ def resonances(num: Any, den: Any, limit: float, band: tuple[float, float]) -> l
 @dataclass(frozen=True)
 class NlpSpec:
     """A symbolic NLP: minimise f(x, p) subject to lbg <= g(x, p) <= ubg (SX, or MX where
-    it calls a function of its own), with IPOPT options beyond IPOPT_OPTIONS.
-
-    ``sqp_first``: solved by SQP (SQP_OPTIONS) first, by IPOPT only where SQP does not
-    converge: for NLPs of a few variables whose IPOPT solve is mostly IPOPT's own overhead.
-    """
+    it calls a function of its own), with IPOPT options beyond IPOPT_OPTIONS."""
 
     x: Any
     p: Any
@@ -166,7 +136,6 @@ class NlpSpec:
     lbg: np.ndarray
     ubg: np.ndarray
     options: dict[str, Any] = field(default_factory=dict)
-    sqp_first: bool = False
 
 
 class SemiInfinite(Protocol):
@@ -214,7 +183,6 @@ class _Compiled:
     solver: ca.Function
     lbg: np.ndarray
     ubg: np.ndarray
-    sqp: ca.Function | None  # tried first, when the spec asks for it
 
 
 class _DeadlineStop(ca.Callback):
@@ -283,18 +251,11 @@ def solve(
             nlp = {"x": spec.x, "p": spec.p, "f": spec.f, "g": spec.g}
             options = IPOPT_OPTIONS | {"iteration_callback": _STOP} | spec.options
             solver = ca.nlpsol("nlp", "ipopt", nlp, options)
-            sqp = ca.nlpsol("sqp", "sqpmethod", nlp, SQP_OPTIONS) if spec.sqp_first else None
-            _CACHE[key] = _Compiled(solver, spec.lbg, spec.ubg, sqp)
+            _CACHE[key] = _Compiled(solver, spec.lbg, spec.ubg)
         compiled = _CACHE[key]
-        data = dict(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=compiled.lbg, ubg=compiled.ubg)
-        if compiled.sqp is not None:  # at most 50 cheap iterations: not worth a deadline
-            sol = compiled.sqp(**data)
-            stats = dict(compiled.sqp.stats())
-            if stats.get("success"):
-                return np.asarray(sol["x"], dtype=float).ravel(), stats
         _STOP.deadline = deadline
         try:
-            sol = compiled.solver(**data)
+            sol = compiled.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=compiled.lbg, ubg=compiled.ubg)
         finally:
             _STOP.deadline = math.inf
         return np.asarray(sol["x"], dtype=float).ravel(), dict(compiled.solver.stats())

@@ -57,11 +57,9 @@ class DriveFormulation:
         omega: tuple[float, float] = (1.0, 1.0),
         margin: float | None = None,
         max_iter: int | None = None,
-        sqp: bool = True,
     ) -> None:
         self.sc, self.kind = sc, kind
         self.max_iter = max_iter  # IPOPT's iterations per solve, when capped
-        self.sqp = sqp  # may the solves begin with SQP (see sqp_first)
         self.eta_required = eta * sc.tau
         self.margin = stability_margins(eta * sc.tau)[0] if margin is None else margin
         self.eta = eta * sc.tau + self.margin
@@ -71,19 +69,13 @@ class DriveFormulation:
         self.hi = np.array(hi, dtype=float)
 
     def with_margin(self, margin: float) -> DriveFormulation:
-        return self._with(margin, self.max_iter, self.sqp)
+        return self._with(margin, self.max_iter)
 
     def capped(self, max_iter: int) -> DriveFormulation:
         """The same NLP whose solves give up after ``max_iter`` IPOPT iterations."""
-        return self._with(self.margin, max_iter, self.sqp)
+        return self._with(self.margin, max_iter)
 
-    def by_ipopt(self) -> DriveFormulation:
-        """The same NLP solved by IPOPT alone: SQP ends on an active constraint itself,
-        where rounding can put a multiple pole a hair across the stability line; IPOPT's
-        barrier ends a hair inside."""
-        return self._with(self.margin, self.max_iter, False)
-
-    def _with(self, margin: float, max_iter: int | None, sqp: bool) -> DriveFormulation:
+    def _with(self, margin: float, max_iter: int | None) -> DriveFormulation:
         return DriveFormulation(
             self.sc,
             self.kind,
@@ -94,7 +86,6 @@ class DriveFormulation:
             (self.w_lo / self.sc.tau, self.w_hi / self.sc.tau),
             margin,
             max_iter,
-            sqp,
         )
 
     @property
@@ -102,7 +93,7 @@ class DriveFormulation:
         return self.kind != "efficiency"
 
     def key(self, sizes: tuple[int, ...]) -> Hashable:
-        return ("drive", self.kind, self.sc.pi > 0, sizes, self.max_iter, self.sqp)
+        return ("drive", self.kind, self.sc.pi > 0, sizes, self.max_iter)
 
     @property
     def n_base(self) -> int:
@@ -142,16 +133,7 @@ class DriveFormulation:
         else:
             f = x[2]
         options = {} if self.max_iter is None else {"ipopt.max_iter": self.max_iter}
-        return NlpSpec(
-            x, p, f, ca.vertcat(*g), np.array(lbg), np.array(ubg), options, self.sqp_first
-        )
-
-    @property
-    def sqp_first(self) -> bool:
-        """The point objective, a smooth function of two gains, is solved by SQP's few cheap
-        steps before IPOPT's (of the band's epigraph SQP found a worse local optimum than
-        IPOPT's from every start of a random drive, K_E 1.0670 against 1.0506)."""
-        return self.kind == "efficiency" and self.sqp
+        return NlpSpec(x, p, f, ca.vertcat(*g), np.array(lbg), np.array(ubg), options)
 
     def params(self, sets: tuple[list[float], ...]) -> np.ndarray:
         w_m, w_e, _ = sets

@@ -156,19 +156,13 @@ class _DriveTuning:
         return out
 
     def solve_one(self, form: DriveFormulation, x0: np.ndarray) -> _Candidate | None:
-        """The exchange solve from x0, again while the end misses the stability check by a
-        hair: by IPOPT at the same margin where SQP solved it, then with larger margins;
-        None when the time budget ran out first."""
+        """The exchange solve from x0, again with a larger margin while the end misses the
+        stability check by a hair; None when the time budget ran out first."""
         candidate = None
-        margins = list(stability_margins(form.eta_required))
-        if form.sqp_first:
-            margins.insert(1, margins[0])
-        for margin in margins:
+        for margin in stability_margins(form.eta_required):
             if time.monotonic() >= self.deadline:
                 self.timed_out = True
                 return candidate
-            if candidate is not None:
-                form = form.by_ipopt()
             outcome = exchange(form.with_margin(margin), x0, self.deadline)
             self.rounds += outcome.rounds
             self.iterations += outcome.iterations
