@@ -351,14 +351,20 @@ def unstable_optimality(
     t0 = obj.time_scale
 
     wiring = _Wiring.of(unstable_loops(obj, gains))
-    loops: dict[bytes, ct.StateSpace] = {}  # the probe asks for the loop of a point often
+    loops: dict[bytes, tuple[ct.StateSpace, Realisation]] = {}  # the probe asks often
 
-    def loop(x: np.ndarray) -> ct.StateSpace:
+    def loop_and_matrices(x: np.ndarray) -> tuple[ct.StateSpace, Realisation]:
+        """The loop at x and its balanced matrices, made once per point (a peak's search
+        asks for one frequency at a time)."""
         key = np.asarray(x, dtype=float).tobytes()
         if key not in loops:
             here: dict[str, float] = dict(zip(names, (float(v) for v in x), strict=True))
-            loops[key] = wiring.loop(_blocks(obj, here))
+            model = wiring.loop(_blocks(obj, here))
+            loops[key] = model, matrices(model)
         return loops[key]
+
+    def loop(x: np.ndarray) -> ct.StateSpace:
+        return loop_and_matrices(x)[0]
 
     def poles_at(x: np.ndarray) -> np.ndarray:
         return np.linalg.eigvals(np.asarray(loop(x).A, dtype=float))
@@ -374,14 +380,13 @@ def unstable_optimality(
 
     def gain(x: np.ndarray, w: np.ndarray) -> np.ndarray:
         """|x/x_set|/|x(inf)/x_set| at jw."""
-        here = loop(x)
-        h = frequency_response(here, 1j * np.r_[0.0, w]).transpose(1, 2, 0)
+        here, realised = loop_and_matrices(x)
+        h = frequency_response(realised, 1j * np.r_[0.0, w]).transpose(1, 2, 0)
         W = h[0, 0] + (1j * np.r_[0.0, w] * h[0, 1] if here.ninputs == 2 else 0.0)
         return np.asarray(np.abs(W[1:]) / abs(W[0]))
 
     def gain_at(x: np.ndarray) -> Callable[[float], float]:
-        here = loop(x)
-        realised = matrices(here)  # once, not at every frequency the peak's search asks for
+        here, realised = loop_and_matrices(x)
         dc = abs(frequency_response(realised, np.zeros(1))[0, 0, 0])
         derivative_input = here.ninputs == 2
 
