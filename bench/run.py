@@ -29,6 +29,7 @@ bench/results_drive.json.)
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import random
@@ -66,6 +67,7 @@ from tuner.systems.unstable.models import UnstableObjectSystem
 
 OUT = Path(__file__).with_name("results.json")
 DRIVE_OUT = Path(__file__).with_name("results_drive.json")
+CONCURRENCY_PASSES = 5  # of one client and of two, alternating
 
 
 def percentile(values: list[float], q: float) -> float:
@@ -571,19 +573,24 @@ def concurrency(bodies: list[dict[str, Any]]) -> dict[str, Any]:
             for _ in range(3):
                 with ThreadPoolExecutor(2) as pool:
                     list(pool.map(client, range(2)))
-            for clients in (1, 2):
-                health: list[float] = []
+            rates: dict[int, list[float]] = {1: [], 2: []}
+            health: dict[int, list[float]] = {1: [], 2: []}
+            # one pass takes a second or two: the passes alternate, and the medians count
+            for _, clients in itertools.product(range(CONCURRENCY_PASSES), (1, 2)):
                 done = threading.Event()
                 with ThreadPoolExecutor(clients + 1) as pool:
-                    prober = pool.submit(_health_probe, url, done, health)
+                    prober = pool.submit(_health_probe, url, done, health[clients])
                     t0 = time.perf_counter()
                     list(pool.map(client, range(clients)))
                     elapsed = time.perf_counter() - t0
                     done.set()
                     prober.result()
+                rates[clients].append(clients * len(bodies) / elapsed)
+            for clients in (1, 2):
                 out[f"{name}_{clients}_clients"] = {
-                    "tunes_per_s": clients * len(bodies) / elapsed,
-                    "health_p99_s": percentile(health, 99),
+                    "tunes_per_s": statistics.median(rates[clients]),
+                    "passes_tunes_per_s": rates[clients],
+                    "health_p99_s": percentile(health[clients], 99),
                 }
         out[f"{name}_ratio_2_to_1"] = (
             out[f"{name}_2_clients"]["tunes_per_s"] / out[f"{name}_1_clients"]["tunes_per_s"]
