@@ -79,38 +79,34 @@ class Claims:
 
 @functools.lru_cache(maxsize=16)
 def _drive_opened(system: DriveSystem) -> tuple[np.ndarray, ...]:
-    """(A, B, C, D) of the drive's blocks interconnected with the PD regulator left out: from
+    """(A, B, C, D) of the drive's blocks connected with the PD regulator left out: from
     (q_P, q_P', e) to (q, q', psi, psi'), e being the regulator's input -k*psi - k1*psi'.
 
-    r/s is all the article's equations need of r and s, so s = 1 and J = tau_m.
+    r/s is all the article's equations need of r and s, so s = 1 and J = tau_m. The blocks
+    are joined by python-control's series, feedback, append and parallel algebra (its
+    ``interconnect`` gives the same matrices to rounding but took 4-5 ms a drive, 3.4x as
+    long, and a batch's drives are new ones).
     """
     r, s = system.r_over_s, 1.0
     # each block as a state-space model of its equation: a transfer function would pass
     # through scipy's tf2ss, which drops numerator coefficients below 1e-14 (a slow drive's)
     tau, J = system.tau, system.tau_m * s
-    motor = ct.ss([[-1.0 / tau]], [[1.0 / tau]], [[1.0]], [[0.0]], inputs="v", outputs="Q")
-    inertia = ct.ss([[0.0]], [[1.0 / J]], [[1.0]], [[0.0]], inputs="Q", outputs="qd")
-    shaft = ct.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]], inputs="qd", outputs="q")
+    motor = ct.ss([[-1.0 / tau]], [[1.0 / tau]], [[1.0]], [[0.0]])  # v -> Q
+    inertia = ct.ss([[0.0]], [[1.0 / J]], [[1.0]], [[0.0]])  # Q -> q'
+    shaft = ct.ss([[0.0]], [[1.0]], [[1.0], [0.0]], [[0.0], [1.0]])  # q' -> (q, q')
+    emf = ct.ss([], [], [], [[0.0, s]])  # (q, q') -> s*q'
+    drive = ct.feedback(shaft * inertia * motor, emf) * r  # u -> (q, q'): v = r*u - s*q'
     if system.tau_p > 0:
         lag = -1.0 / system.tau_p
-        regulator = ct.ss([[lag]], [[-lag]], [[1.0]], [[0.0]], inputs="e", outputs="du")
+        regulator = ct.ss([[lag]], [[-lag]], [[1.0]], [[0.0]])  # e -> du
     else:
-        regulator = ct.ss([], [], [], [[1.0]], inputs="e", outputs="du")
-    blocks = [
-        motor,
-        inertia,
-        shaft,
-        regulator,
-        ct.summing_junction(["q", "-q_P"], "psi", name="position_error"),
-        ct.summing_junction(["qd", "-qd_P"], "psid", name="velocity_error"),
-        ct.ss([], [], [], [[s / r]], inputs="qd_P", outputs="u_P", name="feedforward"),
-        ct.summing_junction(["u_P", "du"], "u", name="control"),
-        ct.ss([], [], [], [[r, -s]], inputs=["u", "qd"], outputs="v", name="emf"),
-    ]
-    opened = ct.interconnect(
-        blocks, inputs=["q_P", "qd_P", "e"], outputs=["q", "qd", "psi", "psid"]
-    )
-    out = matrices(opened)
+        regulator = ct.ss([], [], [], [[1.0]])
+    feedforward = ct.ss([], [], [], [[0.0, s / r]])  # (q_P, q_P') -> u_P
+    control = ct.ss([], [], [], [[1.0, 1.0]]) * ct.append(feedforward, regulator)  # u_P + du
+    measured = ct.ss([], [], [], [[1.0, 0.0], [0.0, 1.0], [1.0, 0.0], [0.0, 1.0]])
+    program = ct.ss([], [], [], [[0, 0, 0], [0, 0, 0], [-1.0, 0, 0], [0, -1.0, 0]])
+    # (q, q', q - q_P, q' - q_P') from (q_P, q_P', e)
+    out = matrices(measured * drive * control + program)
     for m in out:
         m.setflags(write=False)
     return out
