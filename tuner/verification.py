@@ -16,7 +16,7 @@ from collections.abc import Callable
 
 import control as ct
 import numpy as np
-from scipy.linalg import matrix_balance
+from scipy.linalg import lapack, matrix_balance
 from scipy.optimize import minimize_scalar
 
 from tuner.criteria import lienard_chipart
@@ -119,8 +119,12 @@ def frequency_response(loop: ct.StateSpace | Realisation, s: np.ndarray) -> np.n
     """
     A, B, C, D = loop if isinstance(loop, tuple) else matrices(loop)
     s = np.atleast_1d(s)
-    if s.size == 1:  # a search's one frequency: broadcasting a batch of one costs more
-        return np.asarray(C @ np.linalg.solve(s[0] * np.eye(len(A)) - A, B) + D)[None]
+    if s.size == 1:  # a search's one frequency: LAPACK's gesv, as numpy's solve calls it,
+        # without numpy's checks and broadcasting (half the time of a 4-state solve)
+        _, _, x, info = lapack.zgesv(s[0] * np.eye(len(A)) - A, B)
+        if info:
+            raise np.linalg.LinAlgError(f"a pole at s = {s[0]}: sI - A is singular")
+        return np.asarray(C @ x + D)[None]
     pencil = s[:, None, None] * np.eye(len(A)) - A
     return np.asarray(C @ np.linalg.solve(pencil, B[None]) + D)
 
