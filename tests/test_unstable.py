@@ -32,6 +32,7 @@ from tuner.systems.unstable.verification import (
     UnstableClaims,
     _blocks,
     _Wiring,
+    rewired_loop,
     unstable_loops,
     verify_unstable,
 )
@@ -364,8 +365,9 @@ def test_itae_of_a_near_cancelled_slow_pole_is_simulated_right() -> None:
 @pytest.mark.parametrize("T_f", [0.0, 2e-4])
 @pytest.mark.parametrize("T_u", [None, 0.002])
 def test_the_rewired_loop_is_python_controls_interconnection(T_u: float | None, T_f: float) -> None:
-    """The optimality probe's loops, the blocks' new matrices on the wiring of one
-    interconnection, are python-control's interconnection at other gains."""
+    """The verification's loops, the blocks' new matrices on the wiring of one
+    interconnection (of these gains, or of the structure's sample object), are
+    python-control's interconnection at other gains."""
     obj = replace(BEARING, T_f=T_f)
     gains = {"k_nd": 32.0, "k_n": 16.0, "T_nd": 0.003, "k_dif": 0.03} | (
         {} if T_u is None else {"T_u": T_u}
@@ -373,10 +375,11 @@ def test_the_rewired_loop_is_python_controls_interconnection(T_u: float | None, 
     wiring = _Wiring.of(unstable_loops(obj, gains))
     for factor in (0.5, 1.7):
         other = {n: v * factor for n, v in gains.items()}
-        expected, rewired = unstable_loops(obj, other), wiring.loop(_blocks(obj, other))
-        for name in "ABCD":
-            want, got = np.asarray(getattr(expected, name)), np.asarray(getattr(rewired, name))
-            assert_allclose(got, want, rtol=1e-12, atol=1e-12 * max(np.max(np.abs(want)), 1))
+        expected = unstable_loops(obj, other)
+        for rewired in (wiring.loop(_blocks(obj, other)), rewired_loop(obj, other)):
+            for name in "ABCD":
+                want, got = np.asarray(getattr(expected, name)), np.asarray(getattr(rewired, name))
+                assert_allclose(got, want, rtol=1e-12, atol=1e-12 * max(np.max(np.abs(want)), 1))
 
 
 def test_a_narrow_resonance_is_in_the_measured_peak() -> None:

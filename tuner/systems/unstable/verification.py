@@ -5,13 +5,14 @@ step, and the optimality check on the simulated model's own state-space form.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import control as ct
 import numpy as np
-from scipy.linalg import solve_continuous_lyapunov
+from scipy.linalg import expm, solve_continuous_lyapunov
 
 from tuner import timedomain as td
 from tuner.optimality import Problem, check_optimality
@@ -29,6 +30,7 @@ from tuner.verification import (
     peak_check,
     peak_pieces,
     pole_pieces,
+    powers_applied,
     refined_peaks,
     sampled,
     simulated_check,
@@ -161,13 +163,31 @@ class _Wiring:
         return ct.ss(A + B @ U[:, :n], B @ U[:, n:], out[:, :n], out[:, n:])
 
 
+@functools.cache
+def _structure_wiring(three_loops: bool, filtered: bool) -> _Wiring:
+    """python-control's wiring of Fig. 1 (Fig. 2 with three loops), the PD filtered or not:
+    it follows from the blocks' signals alone, so one interconnection serves every object
+    and gains of the structure (2.3 ms each; a tune made three)."""
+    obj = Object(1.0, 0.0, 0.0, 1.0, 1.0, 1.0 if filtered else 0.0)
+    gains = {"k_nd": 1.0, "k_n": 1.0, "T_nd": 1.0, "k_dif": 1.0}
+    return _Wiring.of(unstable_loops(obj, gains | ({"T_u": 1.0} if three_loops else {})))
+
+
+def rewired_loop(obj: Object, gains: dict[str, float]) -> ct.StateSpace:
+    """The loop of :func:`unstable_loops`, its blocks at these gains on its structure's
+    wiring."""
+    return _structure_wiring("T_u" in gains, obj.T_f > 0).loop(_blocks(obj, gains))
+
+
 def _set_point_step(
     loop: ct.InputOutputSystem, poles: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
     """t, the normalised error 1 - x/x(inf), x(t) and u(t) for a unit step of x_set (None
     for u when it is an impulse), until the slowest mode has decayed by e^-20:
-    python-control's exact state transitions over uniform pieces whose step grows as the
-    fast modes die out.
+    exact state transitions (the matrix exponential of each piece's step, the state carried
+    from piece to piece) over uniform pieces whose step grows as the fast modes die out.
+    (python-control's forced_response makes the same transitions one sample at a time in
+    Python: a third of a verification's time.)
 
     What is simulated is the state's deviation from its equilibrium (x(inf) solved from
     A, B), a free motion that decays to 0 as the error does. A simulation of x itself
@@ -176,16 +196,14 @@ def _set_point_step(
     ITAE of a near-cancelled slow pole.
     """
     motion = _set_point_motion(loop)
-    rows = [motion.error.c] + ([motion.u.c] if motion.u is not None else [])
-    free = ct.ss(motion.error.A, np.zeros((len(motion.error.A), 1)), np.vstack(rows), 0.0)
+    outputs = np.vstack([motion.error.c] + ([motion.u.c] if motion.u is not None else []))
     state = motion.error.b
     t_parts, y_parts = [], []
     for start, step in time_pieces(poles, 20.0 / float(-np.max(poles.real))):
-        local = np.arange(PIECE_STEPS + 1) * step
-        r = ct.forced_response(free, T=local, U=0.0, X0=state, return_x=True)
-        t_parts.append(start + local[:-1])
-        y_parts.append(np.asarray(r.outputs).reshape(len(rows), -1)[:, :-1])
-        state = np.asarray(r.states)[:, -1]
+        states = powers_applied(expm(motion.error.A * step), state, PIECE_STEPS + 1)
+        t_parts.append(start + np.arange(PIECE_STEPS) * step)
+        y_parts.append(outputs @ states[:, :-1])
+        state = states[:, -1]
     y = np.concatenate(y_parts, axis=1)
     error = y[0]
     u = motion.u_inf + y[1] if motion.u is not None else None
@@ -197,7 +215,7 @@ def verify_unstable(
 ) -> Verification:
     """Check the claims about a design on the loop rebuilt from its blocks, and simulate it."""
     options = options or Options()
-    loop = unstable_loops(obj, gains)
+    loop = rewired_loop(obj, gains)
     poles = np.asarray(loop.poles())
     degree = float(-np.max(poles.real))
     stable = degree > 0
@@ -350,7 +368,7 @@ def unstable_optimality(
     x0 = np.array([gains[n] for n in names])
     t0 = obj.time_scale
 
-    wiring = _Wiring.of(unstable_loops(obj, gains))
+    wiring = _structure_wiring("T_u" in gains, obj.T_f > 0)
     loops: dict[bytes, tuple[ct.StateSpace, Realisation]] = {}  # the probe asks often
 
     def loop_and_matrices(x: np.ndarray) -> tuple[ct.StateSpace, Realisation]:
