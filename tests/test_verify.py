@@ -48,6 +48,23 @@ def test_batched_frequency_response_is_python_controls() -> None:
     assert_allclose(batched, loop(s), rtol=1e-9)
 
 
+def test_one_frequency_is_the_batch_at_that_frequency() -> None:
+    """The single-frequency path (LAPACK's gesv called directly) gives the batch's numbers,
+    also for a real s and for a loop without states."""
+    loop = matrices(drive_loop(DriveSystem(tau=0.05, tau_m=0.2, r_over_s=2.0), 20.0, 1.5))
+    s = np.r_[0.0, 1j * np.logspace(-2, 3, 7)]
+    batched = frequency_response(loop, s)
+    for k, point in enumerate(s):
+        assert_allclose(frequency_response(loop, np.array([point]))[0], batched[k], rtol=1e-14)
+    static = (np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((1, 0)), np.array([[2.0, -1.0]]))
+    assert_allclose(frequency_response(static, np.array([1j]))[0], [[2.0, -1.0]])
+    with pytest.raises(np.linalg.LinAlgError):  # s on a pole: an integrator's s = 0
+        frequency_response(
+            matrices(drive_loop(DriveSystem(tau=0.05, tau_m=0.2, r_over_s=2.0), 0.0, 0.0)),
+            np.zeros(1),
+        )
+
+
 def test_powers_applied_are_the_matrix_exponential_at_each_sample() -> None:
     rng = np.random.default_rng(3)
     A = rng.normal(size=(4, 4)) - 3 * np.eye(4)

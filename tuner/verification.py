@@ -119,8 +119,8 @@ def frequency_response(loop: ct.StateSpace | Realisation, s: np.ndarray) -> np.n
     """
     A, B, C, D = loop if isinstance(loop, tuple) else matrices(loop)
     s = np.atleast_1d(s)
-    if s.size == 1:  # a search's one frequency: LAPACK's gesv, as numpy's solve calls it,
-        # without numpy's checks and broadcasting (half the time of a 4-state solve)
+    if s.size == 1 and len(A):  # a search's one frequency: LAPACK's gesv, as numpy's solve
+        # calls it, without numpy's checks and broadcasting (half the time of a 4-state solve)
         _, _, x, info = lapack.zgesv(s[0] * np.eye(len(A)) - A, B)
         if info:
             raise np.linalg.LinAlgError(f"a pole at s = {s[0]}: sI - A is singular")
