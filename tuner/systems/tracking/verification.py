@@ -62,14 +62,24 @@ class TrackingClaims:
     optimal_within: dict[str, tuple[float, float]] | None = None  # a tuned optimum: its box
 
 
-def _continuous_part(plant: Plant) -> ct.StateSpace:
-    """R(p)/(p*Q(p)) as a state-space model, from the plant's well-scaled realisation of it
-    per period (a transfer function would pass through scipy's tf2ss, which drops
-    coefficients below 1e-14)."""
+# The plant's python-control models are made once per plant (a few per process): the
+# verification of one tune asked for G(z) 14 times, 2 ms each.
+
+
+@functools.lru_cache(maxsize=16)
+def _substep_model(plant: Plant, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A, B, C) of python-control's ZOH sampling over h of R(p)/(p*Q(p)), from the plant's
+    well-scaled realisation of it per period (a transfer function would pass through
+    scipy's tf2ss, which drops coefficients below 1e-14)."""
     A, B, C = plant.continuous()
-    return ct.ss(A, B[:, None], plant.T * C[None, :], [[0.0]])
+    Gh = ct.sample_system(ct.ss(A, B[:, None], plant.T * C[None, :], [[0.0]]), h)
+    out = np.asarray(Gh.A), np.asarray(Gh.B).ravel(), np.asarray(Gh.C).ravel()
+    for m in out:
+        m.setflags(write=False)
+    return out
 
 
+@functools.lru_cache(maxsize=16)
 def _sampled_part(plant: Plant) -> ct.TransferFunction:
     """G(z): python-control's ZOH sampling of the continuous part, per period and then
     times T (its conversion to a transfer function would lose a small output gain)."""
@@ -180,8 +190,7 @@ def tracking_step(
     SUBSTEPS_VERIFY times a period (python-control's ZOH sampling of it), the filter and the
     delayed error at the samples."""
     h = plant.T / SUBSTEPS_VERIFY
-    Gh = ct.sample_system(_continuous_part(plant), h)
-    A, B, C = np.asarray(Gh.A), np.asarray(Gh.B).ravel(), np.asarray(Gh.C).ravel()
+    A, B, C = _substep_model(plant, h)
     n = periods(plant, horizon)
     t_k = plant.T * np.arange(n)
     size = ref.size
