@@ -245,11 +245,12 @@ def peaks(plant: Plant, K: float, c: tuple[float, float]) -> list[tuple[float, f
     its angle (3 half-widths either side)."""
     theta, W1 = open_loop_on_circle(plant)
     mag = np.abs(_combined(K, c, theta, W1))
+    rivals = _rivals(mag)
+    spans = [(theta[max(i - 1, 0)], theta[min(i + 1, len(theta) - 1)]) for i in rivals]
+    zoomed = _zoomed(plant, K, c, spans + _resonances(plant, K))
+    sampled = [(float(mag[i]), float(theta[i])) for i in rivals]
     out = [(float(mag[0]), float(theta[0]))]
-    for i in _rivals(mag):
-        lo, hi = theta[max(i - 1, 0)], theta[min(i + 1, len(theta) - 1)]
-        out.append(max((float(mag[i]), float(theta[i])), _zoomed(plant, K, c, lo, hi)))
-    out += [_zoomed(plant, K, c, lo, hi) for lo, hi in _resonances(plant, K)]
+    out += [max(pair) for pair in zip(sampled, zoomed, strict=False)] + zoomed[len(rivals) :]
     return sorted(out, reverse=True)
 
 
@@ -276,22 +277,27 @@ def local_peak(plant: Plant, K: float, c: tuple[float, float], theta: float) -> 
     half = FOLLOWED_STEPS * (grid[1] - grid[0])
     lo, hi = max(theta - half, grid[0]), min(theta + half, grid[-1])
     spans = [(lo, hi)] + [(a, b) for a, b in _resonances(plant, K) if a <= hi and b >= lo]
-    return max(_zoomed(plant, K, c, a, b)[0] for a, b in spans)
+    return max(best for best, _ in _zoomed(plant, K, c, spans))
 
 
 def _zoomed(
-    plant: Plant, K: float, c: tuple[float, float], lo: float, hi: float
-) -> tuple[float, float]:
-    """(|Phi^k|, theta) at the largest of ZOOMS sub-grids, each about the last one's best."""
-    best, where = -math.inf, lo
+    plant: Plant, K: float, c: tuple[float, float], spans: list[tuple[float, float]]
+) -> list[tuple[float, float]]:
+    """(|Phi^k|, theta) at the largest of ZOOMS sub-grids of each span (lo, hi), each about
+    the last one's best: the spans side by side, one evaluation of the loop per zoom."""
+    if not spans:
+        return []
+    lo, hi = (np.array(ends, dtype=float) for ends in zip(*spans, strict=True))
+    best, where = np.full(len(spans), -math.inf), lo.copy()
+    rows = np.arange(len(spans))
     for _ in range(ZOOMS):
-        sub = np.linspace(lo, hi, ZOOM_POINTS)
+        sub = np.linspace(lo, hi, ZOOM_POINTS, axis=-1)  # (spans, ZOOM_POINTS)
         sub_mag = np.abs(_combined(K, c, sub, open_loop(plant, sub)))
-        j = int(np.argmax(sub_mag))
-        if sub_mag[j] > best:
-            best, where = float(sub_mag[j]), float(sub[j])
-        lo, hi = sub[max(j - 1, 0)], sub[min(j + 1, ZOOM_POINTS - 1)]
-    return best, where
+        j = np.argmax(sub_mag, axis=-1)
+        higher = sub_mag[rows, j] > best
+        best[higher], where[higher] = sub_mag[rows, j][higher], sub[rows, j][higher]
+        lo, hi = sub[rows, np.maximum(j - 1, 0)], sub[rows, np.minimum(j + 1, ZOOM_POINTS - 1)]
+    return [(float(b), float(w)) for b, w in zip(best, where, strict=True)]
 
 
 def _rivals(mag: np.ndarray) -> np.ndarray:
