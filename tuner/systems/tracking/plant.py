@@ -130,6 +130,11 @@ class Plant:
         return np.asarray(np.r_[0.0, np.roots(per_period(self.Q, self.T))], dtype=complex)
 
     @functools.cache  # noqa: B019
+    def expm1_poles(self) -> np.ndarray:
+        """e^{sT} - 1 at the poles s of R(p)/(p*Q(p)) (:meth:`poles_per_period`)."""
+        return np.asarray(np.expm1(self.poles_per_period()))
+
+    @functools.cache  # noqa: B019
     def pulse_transfer(self) -> tuple[np.ndarray, np.ndarray]:
         """(N, D) in descending powers of z: W_c(z) = N/D for K = 1, without the delay."""
         A_d, B_d, C_sub, _ = self.sampled()
@@ -161,7 +166,7 @@ def open_loop(plant: Plant, theta: np.ndarray) -> np.ndarray:
     (4e-5 of |Phi^k| at a stiff loop's resonance, T1 = 1e6 T, theta ~ 6e-7)."""
     N, _ = plant.pulse_transfer()
     z = np.exp(1j * theta)
-    D = np.prod(np.expm1(1j * theta)[..., None] - np.expm1(plant.poles_per_period()), axis=-1)
+    D = np.prod(np.expm1(1j * theta)[..., None] - plant.expm1_poles(), axis=-1)
     return np.asarray(np.polyval(N, z) / D * z ** (-plant.l))
 
 
@@ -289,13 +294,16 @@ def _zoomed(
         return []
     lo, hi = (np.array(ends, dtype=float) for ends in zip(*spans, strict=True))
     best, where = np.full(len(spans), -math.inf), lo.copy()
-    rows = np.arange(len(spans))
+    rows, steps = np.arange(len(spans)), np.arange(ZOOM_POINTS)
     for _ in range(ZOOMS):
-        sub = np.linspace(lo, hi, ZOOM_POINTS, axis=-1)  # (spans, ZOOM_POINTS)
+        # (spans, ZOOM_POINTS): numpy's linspace, sample for sample, without its checks
+        sub = steps * ((hi - lo) / (ZOOM_POINTS - 1))[:, None] + lo[:, None]
+        sub[:, -1] = hi
         sub_mag = np.abs(_combined(K, c, sub, open_loop(plant, sub)))
         j = np.argmax(sub_mag, axis=-1)
-        higher = sub_mag[rows, j] > best
-        best[higher], where[higher] = sub_mag[rows, j][higher], sub[rows, j][higher]
+        top, at = sub_mag[rows, j], sub[rows, j]
+        higher = top > best
+        best[higher], where[higher] = top[higher], at[higher]
         lo, hi = sub[rows, np.maximum(j - 1, 0)], sub[rows, np.minimum(j + 1, ZOOM_POINTS - 1)]
     return [(float(b), float(w)) for b, w in zip(best, where, strict=True)]
 
