@@ -68,6 +68,7 @@ from tuner.systems.unstable.models import UnstableObjectSystem
 OUT = Path(__file__).with_name("results.json")
 DRIVE_OUT = Path(__file__).with_name("results_drive.json")
 CONCURRENCY_PASSES = 5  # of one client and of two, alternating
+THROUGHPUT_PASSES = 3  # of each batch, after a warm one
 
 
 def percentile(values: list[float], q: float) -> float:
@@ -610,9 +611,12 @@ def throughput(bodies: list[dict[str, Any]], dask: bool) -> dict[str, float]:
     def run(app_factory: Any) -> float:
         with tempfile.TemporaryDirectory() as d, serving(app_factory(Path(d))) as url:
             finish(url, bodies)  # workers started and their solver caches warm
-            t = time.perf_counter()
-            finish(url, bodies)
-            return len(bodies) / (time.perf_counter() - t)
+            rates = []
+            for _ in range(THROUGHPUT_PASSES):  # a pass takes seconds: the median counts
+                t = time.perf_counter()
+                finish(url, bodies)
+                rates.append(len(bodies) / (time.perf_counter() - t))
+            return statistics.median(rates)
 
     out = {"local_workers_per_s": run(lambda d: create_app(d, workers=2))}
     if dask:
