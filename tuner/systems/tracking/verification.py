@@ -207,9 +207,6 @@ def tracking_step(
     m = max(plant.l, 1)  # with no delay, blocks of one period (its own error comes first)
     A_pows = _powers(A_T, m)
     impulse = A_pows[:m] @ B_T  # (m, states): A_T^i B_T
-    lag = np.subtract.outer(np.arange(m), np.arange(m))  # i - j
-    # carried[i, :, j] = A_T^(i-j) B_T for j <= i: the input u_(s+j) in x_(s+i+1)
-    carried = np.where((lag >= 0)[:, None, :], impulse[np.maximum(lag, 0)].transpose(0, 2, 1), 0.0)
     x = np.zeros(len(B))
     X, u, errors = np.empty((n, len(B))), np.zeros(n), np.empty(n)
     for s in range(0, n, m):
@@ -217,7 +214,9 @@ def tracking_step(
         errors[s] = v[s] - C @ x
         if s >= plant.l:  # u = 0 for the first l periods
             u[s : s + width] = K * errors[s - plant.l : s - plant.l + width]
-        forced = carried[:width, :, :width] @ u[s : s + width]  # all of a block's inputs
+        forced = np.column_stack(  # forced[i]: the inputs u_s ... u_(s+i) carried to x_(s+i+1)
+            [np.convolve(u[s : s + width], impulse[:width, j])[:width] for j in range(len(B))]
+        )
         X[s] = x
         X[s + 1 : s + width] = A_pows[1:width] @ x + forced[: width - 1]
         x = A_pows[width] @ x + forced[width - 1]
