@@ -253,10 +253,9 @@ def peaks(plant: Plant, K: float, c: tuple[float, float]) -> list[tuple[float, f
     rivals = _rivals(mag)
     spans = [(theta[max(i - 1, 0)], theta[min(i + 1, len(theta) - 1)]) for i in rivals]
     zoomed = _zoomed(plant, K, c, spans + _resonances(plant, K))
-    sampled = [(float(mag[i]), float(theta[i])) for i in rivals]
-    out = [(float(mag[0]), float(theta[0]))]
-    out += [max(pair) for pair in zip(sampled, zoomed, strict=False)] + zoomed[len(rivals) :]
-    return sorted(out, reverse=True)
+    for k, i in enumerate(rivals):  # a rival's zoom never reports below its own sample
+        zoomed[k] = max((float(mag[i]), float(theta[i])), zoomed[k])
+    return sorted([(float(mag[0]), float(theta[0])), *zoomed], reverse=True)
 
 
 def _resonances(plant: Plant, K: float) -> list[tuple[float, float]]:
