@@ -8,6 +8,8 @@ import os
 # before tuner keeps its own.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+
+from tuner.heap import keep_freed_memory
 from tuner.models import (
     AnalyzeRequest,
     AnalyzeResult,
@@ -37,3 +39,5 @@ __all__ = [
 ]
 
 __version__ = "0.1.0"
+
+keep_freed_memory()
