@@ -12,6 +12,7 @@ with none of an NLP solver's set-up per call.
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg import lapack
 
 __all__ = ["solve"]
 
@@ -53,47 +54,51 @@ def solve(
     s = np.maximum(-g, 1.0)
     lam = 1.0 / s  # s*lam = 1: a far row (a loose box, say) starts as central as a near one
     dual_scale = 1.0 + float(np.max(np.abs(q)))
-    primal_scale = 1.0 + np.r_[np.abs(h), np.full(len(phi2), M2)]  # each row's
-    for _ in range(ITERATIONS):
-        r_d = P @ x + q + J.T @ lam
-        r_p = g + s
-        mu = float(s @ lam) / m
-        if (
-            # the dual residual relative to the terms it sums: near a degenerate optimum
-            # (two rows binding together) their cancellation limits it to ~1e-10 of them
-            np.max(np.abs(r_d)) <= TOL * (dual_scale + float(np.max(np.abs(J).T @ lam)))
-            and np.all(np.abs(r_p) <= TOL * primal_scale)
-            and mu <= TOL
-        ):
-            return x
-        with np.errstate(all="ignore"):  # a diverging run ends below, on its non-finite x
-            H = P + 0.0
+    primal_scale = TOL * (1.0 + np.r_[np.abs(h), np.full(len(phi2), M2)])  # each row's
+    with np.errstate(all="ignore"):  # a diverging run ends below, on its non-finite x
+        for _ in range(ITERATIONS):
+            r_d = P @ x + q + J.T @ lam
+            r_p = g + s
+            mu = float(s @ lam) / m
+            if (
+                # the dual residual relative to the terms it sums: near a degenerate optimum
+                # (two rows binding together) their cancellation limits it to ~1e-10 of them
+                mu <= TOL
+                and np.all(np.abs(r_p) <= primal_scale)
+                and np.max(np.abs(r_d)) <= TOL * (dual_scale + float(np.max(np.abs(J).T @ lam)))
+            ):
+                return x
+            H = P.copy()
             H[:2, :2] += np.einsum("k,kjl->jl", lam[m_lin:], curvature)
-            matrix = H + J.T @ ((lam / s)[:, None] * J)
-            try:
-                dx, ds, dl = _direction(matrix, J, r_d, r_p, s, lam, s * lam)  # predictor
-                a = _to_boundary(s, lam, ds, dl, 1.0)
-                sigma = (float((s + a * ds) @ (lam + a * dl)) / m / mu) ** 3
-                r_c = s * lam + ds * dl - sigma * mu  # the corrector
-                dx, ds, dl = _direction(matrix, J, r_d, r_p, s, lam, r_c)
-            except np.linalg.LinAlgError:
+            # one LU factorisation (LAPACK's getrf, as numpy's solve) for both steps
+            *lu, singular = lapack.dgetrf(H + J.T @ ((lam / s)[:, None] * J))
+            if singular:
                 return None
-            # the full step can cycle where the ellipse rows curve (``backtrack``: halve it
-            # until the KKT residual for the step's own centring target falls), but the
-            # backtracking can stall where the full steps converge: the caller tries both
-            target = sigma * mu
-            before = _norm(r_d, r_p, s * lam - target)
+            dx, ds, dl = _direction(lu, J, r_d, r_p, s, lam, s * lam)  # predictor
+            a = _to_boundary(s, lam, ds, dl, 1.0)
+            sigma = (float((s + a * ds) @ (lam + a * dl)) / m / mu) ** 3
+            r_c = s * lam + ds * dl - sigma * mu  # the corrector
+            dx, ds, dl = _direction(lu, J, r_d, r_p, s, lam, r_c)
             a = _to_boundary(s, lam, ds, dl, TO_BOUNDARY)
-            for _ in range(BACKTRACKS if backtrack else 1):
-                x_a, s_a, lam_a = x + a * dx, s + a * ds, lam + a * dl
-                g, J = rows(x_a)
-                after = _norm(P @ x_a + q + J.T @ lam_a, g + s_a, s_a * lam_a - target)
-                if after <= (1.0 - 1e-4 * a) * before:
-                    break
-                a *= 0.5
-            x, s, lam = x_a, s_a, lam_a
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(lam))):
-            return None
+            if backtrack:
+                # the full step can cycle where the ellipse rows curve: halve it until the
+                # KKT residual for the step's own centring target falls (but backtracking
+                # can stall where the full steps converge: the caller tries both)
+                target = sigma * mu
+                before = _norm(r_d, r_p, s * lam - target)
+                for _ in range(BACKTRACKS):
+                    x_a, s_a, lam_a = x + a * dx, s + a * ds, lam + a * dl
+                    g, J = rows(x_a)
+                    after = _norm(P @ x_a + q + J.T @ lam_a, g + s_a, s_a * lam_a - target)
+                    if after <= (1.0 - 1e-4 * a) * before:
+                        break
+                    a *= 0.5
+                x, s, lam = x_a, s_a, lam_a
+            else:
+                x, s, lam = x + a * dx, s + a * ds, lam + a * dl
+                g, J = rows(x)
+            if not (np.all(np.isfinite(x)) and np.all(np.isfinite(lam))):
+                return None
     return None
 
 
@@ -102,7 +107,7 @@ def _norm(*residuals: np.ndarray) -> float:
 
 
 def _direction(
-    matrix: np.ndarray,
+    lu: list[np.ndarray],
     J: np.ndarray,
     r_d: np.ndarray,
     r_p: np.ndarray,
@@ -112,8 +117,9 @@ def _direction(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The Newton step (dx, ds, dlambda) of the KKT conditions for the residuals r_d
     (stationarity), r_p (g + s = 0) and r_c (s*lambda = the target), ds and dlambda
-    eliminated: (H + J' diag(lambda/s) J) dx = -r_d - J' (lambda*r_p - r_c)/s."""
-    dx = np.linalg.solve(matrix, -r_d - J.T @ ((lam * r_p - r_c) / s))
+    eliminated: (H + J' diag(lambda/s) J) dx = -r_d - J' (lambda*r_p - r_c)/s, the matrix
+    given as its LU factors and pivots."""
+    dx = lapack.dgetrs(*lu, -r_d - J.T @ ((lam * r_p - r_c) / s))[0]
     ds = -r_p - J @ dx
     return dx, ds, (-r_c - lam * ds) / s
 
@@ -122,9 +128,8 @@ def _to_boundary(
     s: np.ndarray, lam: np.ndarray, ds: np.ndarray, dl: np.ndarray, fraction: float
 ) -> float:
     """The step in (0, 1] along (ds, dl): ``fraction`` of the way to where s or lam reaches 0."""
-    step = 1.0
-    for v, dv in ((s, ds), (lam, dl)):
-        falling = dv < 0
-        if falling.any():
-            step = min(step, fraction * float(np.min(-v[falling] / dv[falling])))
-    return step
+    v, dv = np.concatenate([s, lam]), np.concatenate([ds, dl])
+    falling = dv < 0
+    if not falling.any():
+        return 1.0
+    return min(1.0, fraction * float(np.min(-v[falling] / dv[falling])))

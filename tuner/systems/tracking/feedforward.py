@@ -83,17 +83,18 @@ def build_problem(
     scale = (1.0 / (K * plant.T), 1.0 / (K * plant.T))
     unit = plant.T ** -{"step": 0, "ramp": 1, "parabola": 2}[kind]
     t, r, r_k, d1, d2 = tr.reference_samples(plant, kind, unit, horizon)  # every K's
-    y0 = tr.loop_output(plant, K, r_k)
-    y = np.empty((2, len(t)))
-    y[0] = tr.loop_output(plant, K, scale[0] * d1)
-    y[1] = tr.loop_output(plant, K, scale[1] * d2)
+    inputs = [r_k, scale[0] * d1, scale[1] * d2]
+    if overshoot_max is not None:
+        inputs.append(np.ones_like(r_k))  # the step
+    outputs = tr.loop_output(plant, K, np.stack(inputs))
+    y0, y = outputs[0], outputs[1:3]
     step = None
     if overshoot_max is not None:
         # the loop is time-invariant from rest: the responses to the step's differences (an
         # impulse and a doublet) are its own response differenced over the periods
         step = np.empty((3, len(t)))
         s0 = step[0].reshape(-1, tr.SUBSTEPS)
-        s0[:] = tr.loop_output(plant, K, np.ones_like(r_k)).reshape(-1, tr.SUBSTEPS)
+        s0[:] = outputs[3].reshape(-1, tr.SUBSTEPS)
         s1, s2 = step[1].reshape(s0.shape), step[2].reshape(s0.shape)
         s1[:] = np.diff(s0, axis=0, prepend=0.0)
         s2[:] = scale[1] * np.diff(s1, axis=0, prepend=0.0)

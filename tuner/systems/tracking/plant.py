@@ -360,7 +360,8 @@ BLOCKS_FROM = 150  # delays from which a block at a time is faster (measured: fr
 
 
 def loop_output(plant: Plant, K: float, v: np.ndarray) -> np.ndarray:
-    """The output on the fine grid for the loop input v_k from rest.
+    """The output on the fine grid for the loop input v_k from rest (v of shape (n,), or
+    (m, n) for m inputs at once: an output per row).
 
     The held input is u = K*D/(z^l*D + K*N) v (the error v_k - y(kT) delayed l periods),
     and the output at the fraction j/SUBSTEPS of each period is H_j(z) u, H_j from the
@@ -370,9 +371,12 @@ def loop_output(plant: Plant, K: float, v: np.ndarray) -> np.ndarray:
     w = _loop_state(plant, K, v)
     nums = plant.fraction_matrix()
     past = np.lib.stride_tricks.sliding_window_view(
-        np.r_[np.zeros(nums.shape[1] - 1), w], nums.shape[1]
+        np.concatenate([np.zeros((*w.shape[:-1], nums.shape[1] - 1)), w], axis=-1),
+        nums.shape[1],
+        axis=-1,
     )
-    return np.asarray(past[:, ::-1] @ nums.T).ravel()  # row k: w_k, w_(k-1), ...
+    # window k: w_k, w_(k-1), ...
+    return np.asarray(past[..., ::-1] @ nums.T).reshape(*w.shape[:-1], -1)
 
 
 def _loop_state(plant: Plant, K: float, v: np.ndarray) -> np.ndarray:
@@ -383,10 +387,12 @@ def _loop_state(plant: Plant, K: float, v: np.ndarray) -> np.ndarray:
     ahead (N has no z^0 term), so each block is a short recursion in D alone.
     """
     N, D = plant.pulse_transfer()
-    l, n = plant.l, len(v)
+    l, n = plant.l, v.shape[-1]
     if l < BLOCKS_FROM:
         closed = np.polyadd(np.r_[D, np.zeros(l)], K * N)
-        return np.asarray(signal.lfilter(np.r_[np.zeros(l), K], closed, v))
+        return np.asarray(signal.lfilter(np.r_[np.zeros(l), K], closed, v, axis=-1))
+    if v.ndim > 1:
+        return np.stack([_loop_state(plant, K, row) for row in v])
     order = len(D) - 1
     N_pad = np.r_[np.zeros(len(D) - len(N)), N]  # N_pad[i] multiplies z^-i; N_pad[0] = 0
     w = np.zeros(n + order)  # w[order + k] is w_k: zeros before the start
