@@ -32,6 +32,7 @@ import argparse
 import itertools
 import json
 import math
+import os
 import random
 import statistics
 import subprocess
@@ -52,6 +53,7 @@ import tuner
 from tests import independent as ref
 from tests.api.load import run_load
 from tests.examples import BEARING, RAMP_ERROR, TRACKING
+from tuner import heap
 from tuner.criteria import lienard_chipart, peak_gain, poly_shift
 from tuner.solver import exchange, solve
 from tuner.systems.drive import loop as drive
@@ -620,11 +622,30 @@ def throughput(bodies: list[dict[str, Any]], dask: bool) -> dict[str, float]:
 
     out = {"local_workers_per_s": run(lambda d: create_app(d, workers=2))}
     if dask:
+        import dask as dask_config
         from distributed import LocalCluster
 
-        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True) as cluster:
+        # the README's Dask set-up: the workers keep freed memory as tuner's own processes
+        # do (tuner.heap), over the nanny's 64 KB trim threshold. The nanny also writes its
+        # variables into this process's environment, where the later passes' workers would
+        # inherit them: restored after.
+        environ = dict(os.environ)
+        with (
+            dask_config.config.set(
+                {f"distributed.nanny.pre-spawn-environ.{k}": v for k, v in DASK_WORKER_ENV.items()}
+            ),
+            LocalCluster(n_workers=2, threads_per_worker=1, processes=True) as cluster,
+        ):
             out["dask_per_s"] = run(lambda d: create_app(d, dask=cluster.scheduler_address))
+        os.environ.clear()
+        os.environ.update(environ)
     return out
+
+
+DASK_WORKER_ENV = {
+    "MALLOC_TRIM_THRESHOLD_": heap.TRIM_THRESHOLD,
+    "MALLOC_MMAP_THRESHOLD_": heap.MMAP_THRESHOLD,
+}
 
 
 def main() -> None:
