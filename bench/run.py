@@ -6,7 +6,8 @@
 bench/results_drive.json.)
 
 - in-process tune latency per system, warm (median, p95 over random problems) and cold (the
-  first tune in a fresh process), with the verification's share;
+  first tune in a fresh process), with the verification's share, and of the README's
+  optimised feed-forward filter;
 - the drive's default tune against the same tune with every one of its 6 starts solved (the
   strategy before issue 17), interleaved on the same problems;
 - the drive against a plain CasADi/IPOPT solve of its own NLP with M on a fixed grid of 300
@@ -21,8 +22,9 @@ bench/results_drive.json.)
   while the workers are saturated, and 16 concurrent clients on tune, analyze and jobs;
 - POST /v1/tune throughput of two clients against one, the synchronous requests in threads
   (the baseline) and in worker processes, with /v1/health meanwhile;
-- batch throughput with the local workers and with a Dask LocalCluster (small problems: one
-  start, no verification), and with the default options;
+- batch throughput with the local workers and with a Dask LocalCluster whose workers have
+  tuner's heap thresholds (small problems: one start, no verification), and with the
+  default options;
 - the tracking system's tune time for l = 10 ... 300.
 """
 
@@ -119,6 +121,20 @@ def tracking(l: int, feedforward: str = "velocity") -> dict[str, Any]:
         "constraints": {"sigma_d": 0.2},
         "options": {"series": False},
     }
+
+
+# the README's optimised feed-forward filter: the parabola's largest error with the step
+# overshoot limited (a convex problem in (c1, c2) at each K scanned)
+OPTIMISED_FILTER: dict[str, Any] = {
+    "system": TRACKING | {"feedforward": "optimised"},
+    "objective": {
+        "name": "tracking_error",
+        "reference": {"type": "parabola", "acceleration": 30},
+        "measure": "max",
+    },
+    "constraints": {"sigma_d": 0.2, "overshoot_max": 20},
+    "options": {"series": False, "max_wall_time": 30},
+}
 
 
 def timed_tune(body: dict[str, Any]) -> tuple[float, tuner.TuneResult]:
@@ -676,6 +692,7 @@ def main() -> None:
         "drive_one_start": latency(one_start),
         "unstable_object": latency([UNSTABLE] * max(3, n // 4)),
         "digital_tracking_l30": latency([tracking(30)] * max(3, n // 4)),
+        "optimised_filter": latency([OPTIMISED_FILTER] * 3),
     }
     results["cold_s"] = {
         "drive": cold(drives[0]),

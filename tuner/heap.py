@@ -5,7 +5,9 @@ By default glibc maps each from the kernel afresh (or regrows its heap) and give
 when freed, so every page faults in again: 709 000 minor faults in one optimised
 feed-forward tune of the README, about 2 us each on this project's machine, 40 % of the
 tune. Arrays up to 32 MB (glibc's largest setting) then come from the heap, and up to
-256 MB of its free top stays mapped: 51 000 faults, the same peak memory.
+256 MB of its free top stays mapped: 51 000 faults, the same peak memory. Dask's nanny sets
+MALLOC_TRIM_THRESHOLD_ for its workers, which counts as explicit here: the README says how
+to give them these thresholds instead.
 """
 
 from __future__ import annotations
