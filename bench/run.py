@@ -46,6 +46,7 @@ from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 from pathlib import Path
 from typing import Any
+from unittest import mock
 
 import httpx
 import numpy as np
@@ -638,23 +639,21 @@ def throughput(bodies: list[dict[str, Any]], dask: bool) -> dict[str, float]:
 
     out = {"local_workers_per_s": run(lambda d: create_app(d, workers=2))}
     if dask:
-        import dask as dask_config
+        from dask import config as dask_config
         from distributed import LocalCluster
 
         # the README's Dask set-up: the workers keep freed memory as tuner's own processes
         # do (tuner.heap), over the nanny's 64 KB trim threshold. The nanny also writes its
         # variables into this process's environment, where the later passes' workers would
         # inherit them: restored after.
-        environ = dict(os.environ)
+        nanny = "distributed.nanny.pre-spawn-environ"
+        settings = {f"{nanny}.{k}": v for k, v in DASK_WORKER_ENV.items()}
         with (
-            dask_config.config.set(
-                {f"distributed.nanny.pre-spawn-environ.{k}": v for k, v in DASK_WORKER_ENV.items()}
-            ),
+            mock.patch.dict(os.environ),
+            dask_config.set(settings),
             LocalCluster(n_workers=2, threads_per_worker=1, processes=True) as cluster,
         ):
             out["dask_per_s"] = run(lambda d: create_app(d, dask=cluster.scheduler_address))
-        os.environ.clear()
-        os.environ.update(environ)
     return out
 
 

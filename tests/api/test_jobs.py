@@ -10,6 +10,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+from unittest import mock
 
 import httpx
 import pytest
@@ -214,7 +215,12 @@ def test_a_dask_cluster_gives_the_same_results(service: tuple[str, Any], tmp_pat
     body = sweep([0.02, 0.05, 0.1], [1.2, 1.5])
     local_url, _ = service
     local_job = httpx.post(f"{local_url}/v1/jobs", json=body).json()
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True) as cluster:
+    # (the nanny writes its workers' variables, MALLOC_TRIM_THRESHOLD_ among them, into this
+    # process's environment, which later tests' worker processes would inherit)
+    with (
+        mock.patch.dict(os.environ),
+        LocalCluster(n_workers=2, threads_per_worker=1, processes=True) as cluster,
+    ):
         app = create_app(data_dir=tmp_path, dask=cluster.scheduler_address)
         with serving(app) as url:
             job = httpx.post(f"{url}/v1/jobs", json=body).json()
