@@ -17,6 +17,7 @@ from fastapi.testclient import TestClient
 import tuner
 from api.app import create_app
 from tests.independent import drive_scenarios_grid, fotd_pi_load_iae, fotd_pi_ms
+from tuner import scenarios
 from tuner.systems import FAMILIES
 
 
@@ -152,6 +153,28 @@ def test_the_robust_shadow_price_of_ms_is_the_slope_of_re_solves() -> None:
         assert r.status == "optimal" and r.objective and r.objective.value
         moved.append(r.objective.value)
     assert price == pytest.approx((moved[0] - moved[1]) / (2 * h), rel=0.05)
+
+
+def test_a_solve_short_of_its_tolerance_is_optimal_only_if_certified(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """SLSQP can stop at an optimum on its own finite differences' noise (this happened to
+    the re-solve at Ms = 1.39 above on one machine): the optimality check then decides; an
+    unverified request has nothing to decide by."""
+    solve = scenarios._Robust.solve
+
+    def short(self: Any, start: np.ndarray, evaluators: Any) -> tuple[np.ndarray, bool]:
+        return solve(self, start, evaluators)[0], False
+
+    monkeypatch.setattr(scenarios._Robust, "solve", short)
+    certified = tuner.tune(ISSUE_EXAMPLE)
+    assert certified.status == "optimal" and certified.verification
+    assert certified.verification.optimality and certified.verification.optimality.passed
+    assert "certifies the point" in certified.message
+    unverified = tuner.tune(ISSUE_EXAMPLE | {"options": {"verify": False}})
+    assert unverified.status == "failed"
+    assert unverified.message == "the robust solve did not converge"
+    assert unverified.gains == pytest.approx(certified.gains)
 
 
 def test_a_scenario_that_is_infeasible_alone_makes_the_request_infeasible() -> None:

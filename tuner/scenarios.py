@@ -376,7 +376,13 @@ class _Robust:
                 status = "failed"
                 message = f"the independent verification failed: {'; '.join(failed)}"
         if not converged and status == "optimal":
-            status, message = "failed", "the robust solve did not converge"
+            if verification is None:
+                status, message = "failed", "the robust solve did not converge"
+            else:  # SLSQP stalls on its finite differences' noise at an optimum, too
+                message += (
+                    "; SLSQP stopped short of its own tolerance, and the optimality check "
+                    "(first-order conditions and a local probe) certifies the point"
+                )
         objective = evaluations[0].report
         robust = bool(self.request.scenarios)
         if robust or objective is None:
