@@ -123,7 +123,7 @@ def test_a_streamed_body_over_the_limit_is_413(tmp_path: Path) -> None:
 def test_the_synchronous_deadline(tmp_path: Path) -> None:
     """Half the deadline for the search (then "timeout", pointing to the jobs API); no
     answer at all within the deadline: 504, with what to do instead."""
-    slow = {  # the optimised filter under an overshoot limit, l = 300: a search of ~10 s
+    slow = {  # the optimised filter under an overshoot limit, l = 300: a search of ~3 s
         "system": TRACKING | {"feedforward": "optimised", "l": 300},
         "objective": {
             "name": "tracking_error",
@@ -133,17 +133,19 @@ def test_the_synchronous_deadline(tmp_path: Path) -> None:
         "constraints": {"sigma_d": 0.2, "overshoot_max": 20.0},
         "options": {"max_wall_time": 60, "series": False},
     }
-    with serving(create_app(tmp_path, workers=0, settings=Settings(sync_deadline=4.0))) as url:
+    with serving(create_app(tmp_path, workers=0, settings=Settings(sync_deadline=1.0))) as url:
         r = httpx.post(url + "/v1/tune", json=slow, timeout=60)
         assert r.status_code == 200, r.text
         assert r.json()["status"] == "timeout" and "POST /v1/jobs" in r.json()["message"]
-        assert "at most 2 s" in r.json()["message"]
-    with serving(create_app(tmp_path, workers=0, settings=Settings(sync_deadline=0.5))) as url:
+        assert "at most 0.5 s" in r.json()["message"]
+    # (an analysis of ~0.3 s warm on this project's machine, 6x the deadline: at 0.5 s a
+    # faster machine answered in time)
+    with serving(create_app(tmp_path, workers=0, settings=Settings(sync_deadline=0.05))) as url:
         long_delay = TRACKING | {"l": 1000, "feedforward": "velocity"}  # roots of degree 1003
         analysis = {"system": long_delay, "gains": {"K": 0.01}, "horizon": 3000.0}
         r = httpx.post(url + "/v1/analyze", json=analysis, timeout=60)
         assert r.status_code == 504, r.text
-        assert "deadline of 0.5 s" in r.json()["detail"]
+        assert "deadline of 0.05 s" in r.json()["detail"]
         assert httpx.get(url + "/v1/health").status_code == 200
 
 
