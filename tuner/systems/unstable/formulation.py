@@ -278,7 +278,7 @@ class UnstableFormulation:
         lo, hi = np.concatenate([lo, c_lo]), np.concatenate([hi, c_hi])
         n_p = len(self.u_peaks)
         lo, hi = np.append(lo, [0.0] * n_p), np.append(hi, [ca.inf] * n_p)
-        return (np.append(lo, [math.log(grid[0])] * n_t), np.append(hi, [math.log(grid[-1])] * n_t))
+        return (np.append(lo, [math.log(grid[0])] * n_t), np.append(hi, [ca.inf] * n_t))
 
     def crossing_brackets(self) -> tuple[np.ndarray, np.ndarray]:
         """Bounds that keep each sign-change variable between the midpoints to its
@@ -314,10 +314,13 @@ class UnstableFormulation:
         return (self.m_grid(), times, self.tracked(x0))
 
     def tracked(self, x: np.ndarray) -> list[float]:
+        """The sharp peaks followed as variables, wherever they lie above the grid's start:
+        with gains up to 1e9 the inner loop's fast pair resonates far above the fixed grid
+        (7e7 in the object's time unit, damping 7e-6), where frequencies added round by
+        round chase the moving peak until IPOPT finds their rows inconsistent."""
         loop = self.numeric_loop(x)
-        grid = self.m_grid()
         w0 = abs(loop.num[-1] / loop.den[-1])
-        return resonances(loop.num, loop.den, self.limits.M_d * w0, (grid[0], grid[-1]))
+        return resonances(loop.num, loop.den, self.limits.M_d * w0, (self.m_grid()[0], math.inf))
 
     def worst(self, x: np.ndarray) -> tuple[float | None, ...]:
         loop = self.numeric_loop(x)
