@@ -618,6 +618,13 @@ def concurrency(bodies: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+# the README's Dask set-up: its workers keep freed memory as tuner's own processes do
+DASK_WORKER_ENV = {
+    "MALLOC_TRIM_THRESHOLD_": heap.TRIM_THRESHOLD,
+    "MALLOC_MMAP_THRESHOLD_": heap.MMAP_THRESHOLD,
+}
+
+
 def throughput(bodies: list[dict[str, Any]], dask: bool) -> dict[str, float]:
     from api.app import create_app
     from tests.api.servers import serving
@@ -655,12 +662,6 @@ def throughput(bodies: list[dict[str, Any]], dask: bool) -> dict[str, float]:
         ):
             out["dask_per_s"] = run(lambda d: create_app(d, dask=cluster.scheduler_address))
     return out
-
-
-DASK_WORKER_ENV = {
-    "MALLOC_TRIM_THRESHOLD_": heap.TRIM_THRESHOLD,
-    "MALLOC_MMAP_THRESHOLD_": heap.MMAP_THRESHOLD,
-}
 
 
 def main() -> None:

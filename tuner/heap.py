@@ -3,11 +3,11 @@
 An evaluation allocates and frees arrays of 0.1-10 MB (a tracking response is 74000 points).
 By default glibc maps each from the kernel afresh (or regrows its heap) and gives it back
 when freed, so every page faults in again: 709 000 minor faults in one optimised
-feed-forward tune of the README, about 2 us each on this project's machine, 40 % of the
-tune. Arrays up to 32 MB (glibc's largest setting) then come from the heap, and up to
-256 MB of its free top stays mapped: 51 000 faults, the same peak memory. Dask's nanny sets
-MALLOC_TRIM_THRESHOLD_ for its workers, which counts as explicit here: the README says how
-to give them these thresholds instead.
+feed-forward tune of the README, about 1 us each on this project's machine (0.64 s for
+658 000 fewer), 37 % of the tune. Arrays up to 32 MB (glibc's largest setting) then come
+from the heap, and up to 256 MB of its free top stays mapped: 51 000 faults, the same peak
+memory. Dask's nanny sets MALLOC_TRIM_THRESHOLD_ for its workers, which counts as explicit
+here: the README says how to give them these thresholds instead.
 """
 
 from __future__ import annotations
