@@ -8,6 +8,7 @@ shadow prices against re-solves; an infeasible scenario is named; bad scenarios 
 from __future__ import annotations
 
 import copy
+import math
 from typing import Any
 
 import numpy as np
@@ -16,7 +17,12 @@ from fastapi.testclient import TestClient
 
 import tuner
 from api.app import create_app
-from tests.independent import drive_scenarios_grid, fotd_pi_load_iae, fotd_pi_ms
+from tests.independent import (
+    drive_scenarios_grid,
+    fotd_pi_load_iae,
+    fotd_pi_ms,
+    tracking_brute_force,
+)
 from tuner import scenarios
 from tuner.systems import FAMILIES
 
@@ -140,6 +146,76 @@ def test_the_drive_with_tau_m_varied_against_a_brute_force(aggregate: str) -> No
     assert best <= result.objective.value * (1 + 1e-2)
 
 
+# issue 17's: the optimised filter's largest error, with the overshoot allowance of eq. 17
+FILTER: dict[str, Any] = {
+    "system": {
+        "type": "digital_tracking",
+        "T1": 0.1,
+        "T2": 0.02,
+        "T": 0.02,
+        "l": 30,
+        "feedforward": "optimised",
+    },
+    "objective": {
+        "name": "tracking_error",
+        "reference": {"type": "parabola", "acceleration": 30.0},
+        "measure": "max",
+        "horizon": 20.0,
+    },
+    "constraints": {"sigma_d": 0.2, "overshoot_max": 20.0},
+    "options": {"series": False},
+}
+
+
+def test_the_optimised_filter_over_a_near_copy_is_the_familys_own_optimum() -> None:
+    """The largest error has a kink wherever two of its peaks cross (at the optimum they
+    do): the robust solve bounds each peak, followed in time. Over the system and a copy
+    moved by 1e-9 it must reach the optimum of the family's own search (a scan of K with
+    the filter's convex problem solved exactly at each)."""
+    own = tuner.tune(FILTER)
+    assert own.status == "optimal" and own.objective and own.objective.value
+    request = copy.deepcopy(FILTER)
+    request["scenarios"] = [dict(FILTER["system"], T1=0.1 * (1 + 1e-9))]
+    result = tuner.tune(request)
+    _verified_robust(result, 2)
+    assert result.objective is not None
+    assert result.objective.value == pytest.approx(own.objective.value, rel=1e-5)
+    assert result.gains == pytest.approx(own.gains, rel=1e-3)
+
+
+def test_the_optimised_filter_over_a_slower_lag_against_independent_simulations() -> None:
+    request = copy.deepcopy(FILTER)
+    request["scenarios"] = [dict(FILTER["system"], T1=0.12)]
+    result = tuner.tune(request)
+    _verified_robust(result, 2)
+    assert result.gains is not None and result.objective and result.objective.value
+    K, c = result.gains["K"], (result.gains["c1"], result.gains["c2"])
+    # each system's largest error at the gains, simulated independently (no M filter)
+    errors = [
+        tracking_brute_force(
+            T1,
+            0.02,
+            0.02,
+            30,
+            {"tuned": lambda _: c},
+            "parabola",
+            30.0,
+            "max",
+            20.0,
+            math.inf,
+            (K, K * (1 + 1e-12)),  # one K: the tuned one
+            points=1,
+        )[0]
+        for T1 in (0.1, 0.12)
+    ]
+    assert max(errors) == pytest.approx(result.objective.value, rel=1e-6)
+    # no better than either system alone, each tuned by the family's own search
+    for system in (FILTER["system"], request["scenarios"][0]):
+        alone = tuner.tune(dict(FILTER, system=system))
+        assert alone.objective and alone.objective.value
+        assert result.objective.value >= alone.objective.value * (1 - 1e-9)
+
+
 def test_the_robust_shadow_price_of_ms_is_the_slope_of_re_solves() -> None:
     result = tuner.tune(THREE_PLANTS)
     price = next(c.shadow_price for c in result.constraints if c.name == "Ms")
@@ -163,8 +239,11 @@ def test_a_solve_short_of_its_tolerance_is_optimal_only_if_certified(
     unverified request has nothing to decide by."""
     solve = scenarios._Robust.solve
 
-    def short(self: Any, start: np.ndarray, evaluators: Any) -> tuple[np.ndarray, bool]:
-        return solve(self, start, evaluators)[0], False
+    def short(
+        self: Any, start: np.ndarray, evaluators: Any, reach: float = math.inf
+    ) -> tuple[np.ndarray, bool, bool]:
+        x, _, reached = solve(self, start, evaluators, reach)
+        return x, False, reached
 
     monkeypatch.setattr(scenarios._Robust, "solve", short)
     certified = tuner.tune(ISSUE_EXAMPLE)

@@ -74,18 +74,38 @@ class Evaluation:
     peak over frequency followed from where it stood at the evaluator's ``near``: the
     largest of several peaks has a kink where they cross); ``held``: how far beyond its
     limit the family's optimiser holds a constraint (the stability degree's stated
-    margin), in the constraint's units."""
+    margin), in the constraint's units; ``objective_pieces``, where the objective is a
+    largest-of (the largest error over time), smooth functions whose largest it is near the
+    evaluator's ``near``, a tuple for each peak there within reach of the largest: its
+    samples, the largest of them the peak followed as the gains move (the solver bounds
+    every sample instead of the kinked largest; the optimality check takes the peaks)."""
 
     objective: float
     report: ObjectiveValue | None
     constraints: list[ConstraintReport]
     held: dict[str, float] = field(default_factory=dict)
     pieces: list[ConstraintReport] | None = None
+    objective_pieces: tuple[tuple[float, ...], ...] | None = None
 
     @property
     def solved(self) -> list[ConstraintReport]:
         """What the solver holds: the pieces, or the reports themselves."""
         return self.constraints if self.pieces is None else self.pieces
+
+    @property
+    def solved_objective(self) -> tuple[float, ...]:
+        """What the solver bounds: every sample of the objective's pieces, or the objective."""
+        if self.objective_pieces is None:
+            return (self.objective,)
+        return tuple(v for peak in self.objective_pieces for v in peak)
+
+    @property
+    def objective_peaks(self) -> tuple[float, ...]:
+        """The objective's pieces as the optimality check takes them: each peak's largest
+        sample, or the objective itself."""
+        if self.objective_pieces is None:
+            return (self.objective,)
+        return tuple(max(peak) for peak in self.objective_pieces)
 
 
 @dataclass(frozen=True)

@@ -8,17 +8,24 @@ mean, or the system's own ("nominal").
 The solve is the core's, on each family's formulas (:meth:`Family.evaluator`): each system
 is tuned alone first (an infeasible one proves the whole request infeasible; the optima are
 the starts, the hardest first), then SLSQP solves the epigraph form (minimise t subject to
-J_i <= t) in the gains relative to their sizes, with central-difference Jacobians. A
-solution is re-evaluated with evaluators made at it (a family's discretisation is fixed
-where it is made) and solved again while the two disagree. The answer is verified as a tune
-is: each system analysed at the gains by its family (the block-diagram verification), and
-the optimality check (KKT and a probe, :mod:`tuner.optimality`) on the aggregated problem,
-whose objective's pieces are the systems within ``PIECE_RTOL`` of the largest.
+J_i <= t; for the mean, one t a system) in the gains relative to their sizes, with
+central-difference Jacobians. A largest-of objective (the largest error over time) enters
+as its pieces (``Evaluation.objective_pieces``: the samples about each of its peaks), each
+bounded by t, so that the solver sees no kink where two peaks trade places. A solution is
+re-evaluated with evaluators made at it (a family's discretisation is fixed, and its peaks
+are found, where it is made) and solved again, within ``RESOLVE_REACH`` of it, while the
+two disagree. Once a start has reached an admissible end, a further start (which would
+confirm it) gets ``CONFIRM_SHARE`` of the time that one took. The answer is verified as a
+tune is: each system analysed at the gains by its family (the block-diagram verification),
+and the optimality check (KKT and a probe, :mod:`tuner.optimality`) on the aggregated
+problem, whose objective's pieces are the systems' peaks within ``PIECE_RTOL`` of the
+largest (for the mean: the means of one peak a system).
 """
 
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -50,6 +57,8 @@ ACTIVE_RTOL = 1e-5  # a constraint this close (relative to its scale) to its lim
 LIMIT_RTOL = 1e-6  # a limit may be missed by this much (relative to its scale)
 AGREE_RTOL = 1e-6  # two solves agree / a re-made evaluator agrees within this
 MAX_REMAKES = 3  # evaluators re-made at a solution at most this often
+CONFIRM_SHARE = 1.0  # a start after an admissible end: this much of its time (at least 1 s)
+RESOLVE_REACH = 0.05  # a re-solve's gains within this of its start (relative to their sizes)
 SLSQP_ITERATIONS = 200
 ALONE_SHARE = 0.5  # of the budget, for tuning each system alone
 AGREEMENT_RTOL = 1e-4  # the solve's objective against the family's analysis (its own grid)
@@ -150,28 +159,51 @@ class _Robust:
 
         return lambda x: cached(tuple(float(v) for v in x))
 
-    def aggregated(self, evaluations: Sequence[Evaluation]) -> float:
-        values = [e.objective for e in evaluations]
+    def aggregated(self, evaluations: Sequence[Evaluation], solved: bool = False) -> float:
+        """The aggregate of the objectives, or with ``solved`` of what the solver bounds
+        (the largest of each one's pieces)."""
+        values = [max(e.solved_objective) if solved else e.objective for e in evaluations]
         if self.aggregate == "nominal":
             return values[0]
         return max(values) if self.aggregate == "worst" else float(np.mean(values))
 
     # --- the solve -----------------------------------------------------------------------
 
-    def solve(self, start: np.ndarray, evaluators: Sequence[Evaluator]) -> tuple[np.ndarray, bool]:
-        """SLSQP from a start: (the end point, converged)."""
+    def bounded(self) -> dict[int, int]:
+        """The epigraph variable that bounds each system's objective pieces (a system the
+        aggregate ignores has none): one for the largest or the nominal, one a system for
+        the mean."""
+        if self.aggregate == "worst":
+            return dict.fromkeys(self.distinct, 0)
+        if self.aggregate == "nominal":
+            return {0: 0}
+        return {i: k for k, i in enumerate(self.distinct)}
+
+    def solve(
+        self, start: np.ndarray, evaluators: Sequence[Evaluator], reach: float = math.inf
+    ) -> tuple[np.ndarray, bool, bool]:
+        """SLSQP from a start, on the epigraph form (minimise the aggregate of variables t
+        that bound every piece of each system's objective), within ``reach`` of the start
+        (relative to each gain's size): (the end point, converged, stopped at that reach)."""
         at = self.at(evaluators)
         lo, hi = self.box(evaluators)
         sizes = np.array([abs(v) or self.scales[n] for n, v in zip(self.names, start, strict=True)])
         start = np.clip(start, lo, hi)
+        near_lo, near_hi = start - reach * sizes, start + reach * sizes
+        lo, hi = np.maximum(lo, near_lo), np.minimum(hi, near_hi)
         limits = [
             lim for i in self.distinct for lim in _limits(at(start)[i], i, self.rate, solved=True)
         ]
         reference = abs(self.aggregated(at(start)))
         if not math.isfinite(reference) or reference == 0:
             reference = 1.0
-        worst = self.aggregate == "worst"
         n = len(self.names)
+        bounded = self.bounded()
+        weights = np.zeros(max(bounded.values()) + 1)
+        if self.aggregate == "mean":  # a copy of a system counts as often as it is given
+            np.add.at(weights, [bounded[i] for i in self.first], 1.0 / len(self.first))
+        else:
+            weights[0] = 1.0
 
         def x_of(z: np.ndarray) -> np.ndarray:
             return np.asarray(np.clip(z[:n] * sizes, lo, hi), dtype=float)
@@ -184,12 +216,12 @@ class _Robust:
             rows = [
                 _slack(lim, evaluations[lim.system].solved[k]) for k, lim in self._indexed(limits)
             ]
-            if worst:
-                rows += [z[n] - scaled(evaluations[i].objective) for i in self.distinct]
+            rows += [
+                z[n + k] - scaled(p)
+                for i, k in bounded.items()
+                for p in evaluations[i].solved_objective
+            ]
             return np.array(rows)
-
-        def objective(z: np.ndarray) -> float:
-            return float(z[n]) if worst else scaled(self.aggregated(at(x_of(z))))
 
         def jacobian(f: Callable[[np.ndarray], Any]) -> Callable[[np.ndarray], np.ndarray]:
             def d(z: np.ndarray) -> np.ndarray:
@@ -203,22 +235,24 @@ class _Robust:
 
             return d
 
-        z0 = start / sizes
-        bounds = list(zip(lo / sizes, hi / sizes, strict=True))
-        if worst:
-            z0 = np.append(z0, max(scaled(e.objective) for e in at(start)))
-            bounds.append((None, None))
+        t0 = np.full(len(weights), -math.inf)
+        for i, k in bounded.items():
+            t0[k] = max(t0[k], *(scaled(p) for p in at(start)[i].solved_objective))
+        z0 = np.r_[start / sizes, t0]
+        bounds = list(zip(lo / sizes, hi / sizes, strict=True)) + [(None, None)] * len(weights)
+        gradient = np.r_[np.zeros(n), weights]
         out = minimize(
-            objective,
+            lambda z: float(gradient @ z),
             z0,
-            jac=jacobian(objective),
+            jac=lambda z: gradient,
             bounds=bounds,
             constraints=[{"type": "ineq", "fun": constraints, "jac": jacobian(constraints)}],
             method="SLSQP",
             options={"maxiter": SLSQP_ITERATIONS, "ftol": 1e-12},
         )
         self.iterations += int(out.nit)
-        return x_of(out.x), bool(out.success)
+        x = x_of(out.x)
+        return x, bool(out.success), bool(np.any((x <= near_lo) | (x >= near_hi)))
 
     @staticmethod
     def _indexed(limits: list[_Limit]) -> list[tuple[int, _Limit]]:
@@ -243,16 +277,19 @@ class _Robust:
         """A solve from ``start`` whose evaluators, re-made at its end (a discretisation
         fixed there, the peaks there followed), agree with it and find it admissible."""
         evaluators = self.evaluators(self.gains(start))
-        x, converged = self.solve(start, evaluators)
+        x, converged, reached = self.solve(start, evaluators)
         for _ in range(MAX_REMAKES):
             remade = self.evaluators(self.gains(x))
-            before = self.aggregated(self.at(evaluators)(x))
+            # (a peak the pieces did not follow shows here: the re-made ones follow it)
+            before = self.aggregated(self.at(evaluators)(x), solved=True)
             after = self.at(remade)(x)
             evaluators = remade
             agree = abs(self.aggregated(after) - before) <= AGREE_RTOL * abs(before)
-            if agree and self.admissible(after):
+            if agree and not reached and self.admissible(after):
                 break
-            x, converged = self.solve(x, evaluators)
+            # near its end: a solve from an optimum whose rows changed can run far off (SLSQP
+            # weighs a row that was inactive by nothing in its line search)
+            x, converged, reached = self.solve(x, evaluators, RESOLVE_REACH)
         return x, evaluators, converged
 
     # --- the answer ----------------------------------------------------------------------
@@ -267,25 +304,28 @@ class _Robust:
         starts = self.starts(alone)
         best: tuple[float, np.ndarray, list[Evaluator], bool] | None = None
         tried = agreed = 0
-        try:
-            for start in starts[: self.request.options.starts]:
-                tried += 1
+        budget_end, took = self.deadline, 0.0
+        for start in starts[: self.request.options.starts]:
+            tried += 1
+            began = time.monotonic()
+            if best is not None:  # a start that would confirm the best: as long as it took
+                self.deadline = min(budget_end, began + max(CONFIRM_SHARE * took, 1.0))
+            try:
                 x, evaluators, converged = self.refined(start)
-                evaluations = self.at(evaluators)(x)
-                if not self.admissible(evaluations):
-                    continue
-                value = self.aggregated(evaluations)
-                if best is not None and abs(value - best[0]) <= AGREE_RTOL * abs(best[0]):
-                    agreed += 1
-                if best is None or value < best[0] or (converged and not best[3]):
-                    best = (value, x, evaluators, converged)
-                if agreed:
-                    break  # two solves reached the same optimum
-        except _OutOfTimeError:
-            if best is None:
-                return self.without_gains(
-                    "timeout", "the time budget ran out before a robust solve ended", t0, tried
-                )
+            except _OutOfTimeError:
+                break
+            finally:
+                self.deadline = budget_end
+            evaluations = self.at(evaluators)(x)
+            if not self.admissible(evaluations):
+                continue
+            value = self.aggregated(evaluations)
+            if best is not None and abs(value - best[0]) <= AGREE_RTOL * abs(best[0]):
+                agreed += 1
+            if best is None or value < best[0] or (converged and not best[3]):
+                best, took = (value, x, evaluators, converged), time.monotonic() - began
+            if agreed:
+                break  # two solves reached the same optimum
         if best is None:
             unsolved = "".join(
                 f"; {label} alone: {r.message}"
@@ -523,21 +563,35 @@ class _Robust:
         at = self.at(evaluators)
         evaluations = at(x)
 
-        def objective_of(i: int) -> Callable[[np.ndarray], float]:
-            return lambda y: at(y)[i].objective
-
         def aggregate(y: np.ndarray) -> float:
             return self.aggregated(at(y))
 
-        if self.aggregate == "worst":
-            largest = max(e.objective for e in evaluations)
-            pieces = tuple(
-                objective_of(i)
-                for i in self.distinct
-                if evaluations[i].objective >= largest * (1 - PIECE_RTOL)
-            )
+        def piece(y: np.ndarray, i: int, j: int) -> float:
+            return at(y)[i].objective_peaks[j]
+
+        def binding(systems: Sequence[int]) -> list[tuple[int, int]]:
+            """The objective's peaks on the systems within PIECE_RTOL of their largest."""
+            largest = max(evaluations[i].objective for i in systems)
+            return [
+                (i, j)
+                for i in systems
+                for j, v in enumerate(evaluations[i].objective_peaks)
+                if v >= largest * (1 - PIECE_RTOL)
+            ]
+
+        if self.aggregate == "mean":
+            # a mean of largest-ofs is the largest of the means of one piece a system (its
+            # subdifferential the sum of theirs)
+            weights = [self.first.count(i) / len(self.first) for i in self.distinct]
+
+            def mean_of(y: np.ndarray, chosen: tuple[tuple[int, int], ...]) -> float:
+                return sum(w * piece(y, i, j) for w, (i, j) in zip(weights, chosen, strict=True))
+
+            choices = itertools.product(*(binding([i]) for i in self.distinct))
+            pieces = tuple(functools.partial(mean_of, chosen=chosen) for chosen in choices)
         else:
-            pieces = (aggregate,)
+            systems = self.distinct if self.aggregate == "worst" else [0]
+            pieces = tuple(functools.partial(piece, i=i, j=j) for i, j in binding(systems))
         constraints = []
         for i in self.distinct:
             for k, lim in enumerate(_limits(evaluations[i], i, self.rate, solved=True)):

@@ -472,6 +472,16 @@ def sample_pieces(samples: np.ndarray, rtol: float) -> list[int]:
     return [int(i) for i in peaks if samples[i] >= floor]
 
 
+def peak_samples(peaks: list[int], n: int) -> list[np.ndarray]:
+    """The samples within SAMPLE_SPAN of the peaks, as runs of consecutive samples (windows
+    that overlap are one run): a sampled largest-of as smooth pieces for a solver, one a
+    sample (an epigraph over them has no kink where two samples trade places), the largest
+    of each run its peak followed."""
+    near = np.add.outer(np.asarray(peaks, dtype=int), np.arange(-SAMPLE_SPAN, SAMPLE_SPAN + 1))
+    samples = np.unique(near[(near >= 0) & (near < n)])
+    return np.split(samples, np.flatnonzero(np.diff(samples) > 1) + 1) if samples.size else []
+
+
 def followed(samples: np.ndarray, i: int) -> float:
     """The largest sample near i: a sampled peak followed as the gains move."""
     return float(np.max(samples[max(i - SAMPLE_SPAN, 0) : i + SAMPLE_SPAN + 1]))

@@ -40,6 +40,7 @@ from tuner.systems.tracking.models import (
     m_d_of,
 )
 from tuner.systems.tracking.verification import TrackingClaims, verify_tracking
+from tuner.verification import peak_samples, sample_pieces
 from tuner.vocabulary import (
     ConstraintReport,
     ObjectiveValue,
@@ -603,7 +604,9 @@ def evaluator(request: TuneRequest, near: dict[str, float]) -> Evaluator:
     tuning does; the feed-forward filter the system's own (the article's formula for its
     plant, or c1 and c2 among the gains when optimised). M also as pieces: the peaks of
     |Φ^k| at ``near`` within FOLLOWED_FRACTION of M_d (the largest always), each followed
-    in frequency (the largest of two has a kink where they cross)."""
+    in frequency (the largest of two has a kink where they cross); a largest error as
+    pieces too: the samples near its peaks at ``near`` within FOLLOWED_FRACTION of the
+    largest, so that each peak is followed in time."""
     system = cast(DigitalTrackingSystem, request.system)
     plant = plant_of(system)
     c = cast(TrackingConstraints, request.constraints)
@@ -615,25 +618,42 @@ def evaluator(request: TuneRequest, near: dict[str, float]) -> Evaluator:
     bounds |= request.bounds
     name = f"tracking_error ({spec.measure})"
     M_d = m_d_of(c)
-    followed: list[float] = []
+    resonances: list[float] = []  # the peaks of |Φ^k| followed
+    error_peaks: list[np.ndarray] = []  # of a largest error: the samples near each peak
     if 0 < near["K"] < K_cr:
         filt = feedforward_filter(system, plant, near)
         found = tr.peaks(plant, near["K"], filt)
-        followed = [w for v, w in found if v >= FOLLOWED_FRACTION * M_d] or [found[0][1]]
+        grid = tr.unit_circle(plant)
+        # one piece a peak (the same row twice degenerates the solver's subproblems): two
+        # of the grid's rivals zoom in on the same peak, and |Φ^k(1)| = 1 never binds, but
+        # its window can reach a narrow resonance that another piece follows
+        for v, w in found:
+            apart = all(abs(w - u) > grid[1] - grid[0] for u in resonances)
+            if v >= FOLLOWED_FRACTION * M_d and w > grid[0] and apart:
+                resonances.append(w)
+        resonances = resonances or [found[0][1]]
+        if spec.measure == "max":
+            e = tr.simulate(
+                plant, near["K"], filt, spec.reference.type, spec.reference.size, horizon
+            ).error
+            error_peaks = peak_samples(sample_pieces(np.abs(e), 1 - FOLLOWED_FRACTION), len(e))
 
     def evaluate_at(gains: dict[str, float]) -> Evaluation:
         K = gains["K"]
         filt = feedforward_filter(system, plant, gains)
         stable = float(np.max(np.abs(tr.closed_loop_poles(plant, K)))) < 1
         value = math.inf
+        objective_pieces = tuple((math.inf,) * len(peak) for peak in error_peaks)
         if stable:
             response = tr.simulate(
                 plant, K, filt, spec.reference.type, spec.reference.size, horizon
             )
             value = _measure(response, spec.measure)
+            error = np.abs(response.error)
+            objective_pieces = tuple(tuple(error[peak].tolist()) for peak in error_peaks)
         reports = _reports(system, plant, K, filt, K_cr, c, {}, gains, horizon)
         pieces = [r for r in reports if r.name != "oscillation index M"]
-        for theta in followed:
+        for theta in resonances:
             M = tr.local_peak(plant, K, filt, theta) if stable else math.inf
             pieces.append(
                 followed_peak_report(
@@ -645,7 +665,8 @@ def evaluator(request: TuneRequest, near: dict[str, float]) -> Evaluator:
             ObjectiveValue(name=name, value=value if math.isfinite(value) else None),
             reports,
             {"stability degree": STABILITY_MARGIN / plant.T},
-            pieces if followed else None,
+            pieces if resonances else None,
+            objective_pieces or None,
         )
 
     return Evaluator(bounds, evaluate_at)
