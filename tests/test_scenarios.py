@@ -216,6 +216,27 @@ def test_the_optimised_filter_over_a_slower_lag_against_independent_simulations(
         assert result.objective.value >= alone.objective.value * (1 - 1e-9)
 
 
+def test_an_overshoot_limit_that_binds_on_a_longer_delay() -> None:
+    """The step's overshoot is a largest-of too (its samples are its pieces): over the
+    system and a delay 3 periods longer, with 5 % allowed, it binds (on both)."""
+    request = copy.deepcopy(FILTER)
+    request["system"]["l"] = 10
+    request["constraints"]["overshoot_max"] = 5.0
+    request["scenarios"] = [dict(request["system"], l=13)]
+    result = tuner.tune(request)
+    _verified_robust(result, 2)
+    optimality = result.verification and result.verification.optimality
+    assert optimality and optimality.active == ["step overshoot"]
+    for scenario in result.scenarios:
+        overshoot = next(c for c in scenario.constraints if c.name == "step overshoot")
+        assert overshoot.value == pytest.approx(5.0, rel=1e-6)
+    assert result.objective and result.objective.value
+    for system in (request["system"], request["scenarios"][0]):
+        alone = tuner.tune(dict(request, system=system, scenarios=[]))
+        assert alone.objective and alone.objective.value
+        assert result.objective.value >= alone.objective.value * (1 - 1e-9)
+
+
 def test_the_robust_shadow_price_of_ms_is_the_slope_of_re_solves() -> None:
     result = tuner.tune(THREE_PLANTS)
     price = next(c.shadow_price for c in result.constraints if c.name == "Ms")

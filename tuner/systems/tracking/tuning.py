@@ -142,9 +142,17 @@ def _measure(response: tr.Response, measure: str) -> float:
     return float((response.t[1] - response.t[0]) * (e2.sum() - 0.5 * (e2[0] + e2[-1])))
 
 
+def _step(plant: tr.Plant, K: float, c: tuple[float, float], horizon: float) -> np.ndarray:
+    """The output's response to a unit step of the reference."""
+    return tr.simulate(plant, K, c, "step", 1.0, horizon).output
+
+
 def _overshoot(plant: tr.Plant, K: float, c: tuple[float, float], horizon: float) -> float:
-    y = tr.simulate(plant, K, c, "step", 1.0, horizon).output
-    return max(0.0, float(np.max(y)) - 1.0) * 100.0
+    return _overshoot_of(_step(plant, K, c, horizon))
+
+
+def _overshoot_of(step: np.ndarray) -> float:
+    return max(0.0, float(np.max(step)) - 1.0) * 100.0
 
 
 def _reports(
@@ -157,7 +165,9 @@ def _reports(
     bounds: dict[str, tuple[float, float]],
     gains: dict[str, float],
     horizon: float,
+    step: np.ndarray | None = None,
 ) -> list[ConstraintReport]:
+    """The constraints' reports; ``step``: the step response at (K, c) when known."""
     radius = float(np.max(np.abs(tr.closed_loop_poles(plant, K))))
     degree = -math.log(radius) / plant.T if radius > 0 else math.inf
     M = tr.oscillation_index(plant, K, c)[0] if radius < 1 else math.inf
@@ -189,7 +199,9 @@ def _reports(
             )
         )
     if constraints.overshoot_max is not None:
-        overshoot = _overshoot(plant, K, c, horizon) if radius < 1 else math.inf
+        overshoot = math.inf
+        if radius < 1:
+            overshoot = _overshoot_of(_step(plant, K, c, horizon) if step is None else step)
         reports.append(
             ConstraintReport(
                 name="step overshoot",
@@ -604,9 +616,9 @@ def evaluator(request: TuneRequest, near: dict[str, float]) -> Evaluator:
     tuning does; the feed-forward filter the system's own (the article's formula for its
     plant, or c1 and c2 among the gains when optimised). M also as pieces: the peaks of
     |Φ^k| at ``near`` within FOLLOWED_FRACTION of M_d (the largest always), each followed
-    in frequency (the largest of two has a kink where they cross); a largest error as
-    pieces too: the samples near its peaks at ``near`` within FOLLOWED_FRACTION of the
-    largest, so that each peak is followed in time."""
+    in frequency (the largest of two has a kink where they cross); a largest error and the
+    step's overshoot as pieces too: the samples near their peaks at ``near`` within
+    FOLLOWED_FRACTION of the largest, so that each peak is followed in time."""
     system = cast(DigitalTrackingSystem, request.system)
     plant = plant_of(system)
     c = cast(TrackingConstraints, request.constraints)
@@ -620,6 +632,7 @@ def evaluator(request: TuneRequest, near: dict[str, float]) -> Evaluator:
     M_d = m_d_of(c)
     resonances: list[float] = []  # the peaks of |Φ^k| followed
     error_peaks: list[np.ndarray] = []  # of a largest error: the samples near each peak
+    step_peaks: list[np.ndarray] = []  # of the step's overshoot: the samples near each peak
     if 0 < near["K"] < K_cr:
         filt = feedforward_filter(system, plant, near)
         found = tr.peaks(plant, near["K"], filt)
@@ -637,6 +650,10 @@ def evaluator(request: TuneRequest, near: dict[str, float]) -> Evaluator:
                 plant, near["K"], filt, spec.reference.type, spec.reference.size, horizon
             ).error
             error_peaks = peak_samples(sample_pieces(np.abs(e), 1 - FOLLOWED_FRACTION), len(e))
+        if c.overshoot_max is not None:
+            over = _step(plant, near["K"], filt, horizon) - 1.0
+            peaks = sample_pieces(over, 1 - FOLLOWED_FRACTION) if over.max() > 0 else []
+            step_peaks = peak_samples(peaks or [int(np.argmax(over))], len(over))
 
     def evaluate_at(gains: dict[str, float]) -> Evaluation:
         K = gains["K"]
@@ -651,8 +668,19 @@ def evaluator(request: TuneRequest, near: dict[str, float]) -> Evaluator:
             value = _measure(response, spec.measure)
             error = np.abs(response.error)
             objective_pieces = tuple(tuple(error[peak].tolist()) for peak in error_peaks)
-        reports = _reports(system, plant, K, filt, K_cr, c, {}, gains, horizon)
-        pieces = [r for r in reports if r.name != "oscillation index M"]
+        step = _step(plant, K, filt, horizon) if step_peaks and stable else None
+        reports = _reports(system, plant, K, filt, K_cr, c, {}, gains, horizon, step)
+        followed = {"oscillation index M"} | ({"step overshoot"} if step_peaks else set())
+        pieces = [r for r in reports if r.name not in followed]
+        if step_peaks:  # the overshoot as its samples (the largest of them has kinks)
+            overshoot = next(r for r in reports if r.name == "step overshoot")
+            for j in np.concatenate(step_peaks):
+                at_j = None if step is None else 100.0 * (float(step[j]) - 1.0)
+                pieces.append(
+                    overshoot.model_copy(
+                        update={"value": at_j, "description": "of the step at one sample"}
+                    )
+                )
         for theta in resonances:
             M = tr.local_peak(plant, K, filt, theta) if stable else math.inf
             pieces.append(
@@ -665,7 +693,7 @@ def evaluator(request: TuneRequest, near: dict[str, float]) -> Evaluator:
             ObjectiveValue(name=name, value=value if math.isfinite(value) else None),
             reports,
             {"stability degree": STABILITY_MARGIN / plant.T},
-            pieces if resonances else None,
+            pieces if resonances or step_peaks else None,
             objective_pieces or None,
         )
 
