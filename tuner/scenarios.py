@@ -290,6 +290,8 @@ class _Robust:
             # near its end: a solve from an optimum whose rows changed can run far off (SLSQP
             # weighs a row that was inactive by nothing in its line search)
             x, converged, reached = self.solve(x, evaluators, RESOLVE_REACH)
+        else:  # the answer's evaluators made at it (its peaks there)
+            evaluators = self.evaluators(self.gains(x))
         return x, evaluators, converged
 
     # --- the answer ----------------------------------------------------------------------
@@ -566,25 +568,28 @@ class _Robust:
         def aggregate(y: np.ndarray) -> float:
             return self.aggregated(at(y))
 
-        def piece(y: np.ndarray, i: int, j: int) -> float:
-            return at(y)[i].objective_peaks[j]
+        def piece(y: np.ndarray, i: int, j: int | None) -> float:
+            e = at(y)[i]
+            return e.objective if j is None else e.objective_peaks[j]
 
-        def binding(systems: Sequence[int]) -> list[tuple[int, int]]:
-            """The objective's peaks on the systems within PIECE_RTOL of their largest."""
-            largest = max(evaluations[i].objective for i in systems)
-            return [
-                (i, j)
-                for i in systems
-                for j, v in enumerate(evaluations[i].objective_peaks)
-                if v >= largest * (1 - PIECE_RTOL)
-            ]
+        def binding(systems: Sequence[int]) -> list[tuple[int, int | None]]:
+            """The objective's peaks on the systems within PIECE_RTOL of their largest (a
+            system's objective itself where none of its peaks reaches it: the peaks were
+            found before the last solve moved the gains)."""
+            floor = max(evaluations[i].objective for i in systems) * (1 - PIECE_RTOL)
+            out: list[tuple[int, int | None]] = []
+            for i in systems:
+                if evaluations[i].objective >= floor:
+                    peaks = enumerate(evaluations[i].objective_peaks)
+                    out += [(i, j) for j, v in peaks if v >= floor] or [(i, None)]
+            return out
 
         if self.aggregate == "mean":
             # a mean of largest-ofs is the largest of the means of one piece a system (its
             # subdifferential the sum of theirs)
             weights = [self.first.count(i) / len(self.first) for i in self.distinct]
 
-            def mean_of(y: np.ndarray, chosen: tuple[tuple[int, int], ...]) -> float:
+            def mean_of(y: np.ndarray, chosen: tuple[tuple[int, int | None], ...]) -> float:
                 return sum(w * piece(y, i, j) for w, (i, j) in zip(weights, chosen, strict=True))
 
             choices = itertools.product(*(binding([i]) for i in self.distinct))

@@ -16,6 +16,7 @@ from collections.abc import Callable
 
 import control as ct
 import numpy as np
+from scipy import ndimage
 from scipy.linalg import lapack, matrix_balance
 from scipy.optimize import minimize_scalar
 
@@ -39,11 +40,13 @@ __all__ = [
     "frequency_response",
     "frequency_series",
     "local_max",
+    "major_peaks",
     "matrices",
     "measured_peak",
     "measured_peaks",
     "peak_check",
     "peak_pieces",
+    "peak_samples",
     "pole_pieces",
     "powers_applied",
     "refined_peaks",
@@ -470,6 +473,15 @@ def sample_pieces(samples: np.ndarray, rtol: float) -> list[int]:
     peaks = np.flatnonzero((samples >= padded[:-2]) & (samples >= padded[2:]))
     floor = float(samples.max()) * (1 - rtol)
     return [int(i) for i in peaks if samples[i] >= floor]
+
+
+def major_peaks(samples: np.ndarray, rtol: float, spacing: int) -> list[int]:
+    """Indices of the samples within rtol of the largest that are the largest within
+    ``spacing`` samples either side: the peaks of a sampled response, not the ripple between
+    its sampling instants."""
+    neighbourhood = ndimage.maximum_filter1d(samples, 2 * spacing + 1, mode="nearest")
+    floor = float(samples.max()) * (1 - rtol)
+    return [int(i) for i in np.flatnonzero((samples >= neighbourhood) & (samples >= floor))]
 
 
 def peak_samples(peaks: list[int], n: int) -> list[np.ndarray]:

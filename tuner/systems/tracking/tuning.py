@@ -40,7 +40,7 @@ from tuner.systems.tracking.models import (
     m_d_of,
 )
 from tuner.systems.tracking.verification import TrackingClaims, verify_tracking
-from tuner.verification import peak_samples, sample_pieces
+from tuner.verification import major_peaks, peak_samples
 from tuner.vocabulary import (
     ConstraintReport,
     ObjectiveValue,
@@ -608,6 +608,12 @@ def _paper_result(
     )
 
 
+# the evaluator follows the peaks of a largest error (and of the step's overshoot) at least
+# this of the largest, each the largest within PEAK_SPACING samples (two periods: the error
+# ripples between the sampling instants); a peak below it that rises past the largest after
+# a solve is followed from the next evaluator on, while the others still are
+ERROR_FRACTION = 0.5
+PEAK_SPACING = 2 * tr.SUBSTEPS
 FOLLOWED_FRACTION = 0.9  # the evaluator follows the peaks of |Φ^k| at least this of M_d
 
 
@@ -618,7 +624,7 @@ def evaluator(request: TuneRequest, near: dict[str, float]) -> Evaluator:
     |Φ^k| at ``near`` within FOLLOWED_FRACTION of M_d (the largest always), each followed
     in frequency (the largest of two has a kink where they cross); a largest error and the
     step's overshoot as pieces too: the samples near their peaks at ``near`` within
-    FOLLOWED_FRACTION of the largest, so that each peak is followed in time."""
+    ERROR_FRACTION of the largest, so that each peak is followed in time."""
     system = cast(DigitalTrackingSystem, request.system)
     plant = plant_of(system)
     c = cast(TrackingConstraints, request.constraints)
@@ -649,10 +655,11 @@ def evaluator(request: TuneRequest, near: dict[str, float]) -> Evaluator:
             e = tr.simulate(
                 plant, near["K"], filt, spec.reference.type, spec.reference.size, horizon
             ).error
-            error_peaks = peak_samples(sample_pieces(np.abs(e), 1 - FOLLOWED_FRACTION), len(e))
+            peaks = major_peaks(np.abs(e), 1 - ERROR_FRACTION, PEAK_SPACING)
+            error_peaks = peak_samples(peaks, len(e))
         if c.overshoot_max is not None:
             over = _step(plant, near["K"], filt, horizon) - 1.0
-            peaks = sample_pieces(over, 1 - FOLLOWED_FRACTION) if over.max() > 0 else []
+            peaks = major_peaks(over, 1 - ERROR_FRACTION, PEAK_SPACING) if over.max() > 0 else []
             step_peaks = peak_samples(peaks or [int(np.argmax(over))], len(over))
 
     def evaluate_at(gains: dict[str, float]) -> Evaluation:
