@@ -611,7 +611,7 @@ def _paper_result(
 # the evaluator follows the peaks of a largest error (and of the step's overshoot) at least
 # this of the largest, each the largest within PEAK_SPACING samples (two periods: the error
 # ripples between the sampling instants); a peak below it that rises past the largest after
-# a solve is followed from the next evaluator on, while the others still are
+# a solve shows when the core re-makes the evaluator there, which then follows it
 ERROR_FRACTION = 0.5
 PEAK_SPACING = 2 * tr.SUBSTEPS
 FOLLOWED_FRACTION = 0.9  # the evaluator follows the peaks of |Φ^k| at least this of M_d
