@@ -169,15 +169,14 @@ class _Robust:
 
     # --- the solve -----------------------------------------------------------------------
 
-    def bounded(self) -> dict[int, int]:
-        """The epigraph variable that bounds each system's objective pieces (a system the
-        aggregate ignores has none): one for the largest or the nominal, one a system for
-        the mean."""
+    def bounded(self, pieced: set[int]) -> dict[int, int]:
+        """The epigraph variable that bounds each system's objective (or its pieces): one
+        for the largest; for the nominal and the mean, one a system whose objective comes
+        in pieces (``pieced``), the others' objectives entering the aggregate directly."""
         if self.aggregate == "worst":
             return dict.fromkeys(self.distinct, 0)
-        if self.aggregate == "nominal":
-            return {0: 0}
-        return {i: k for k, i in enumerate(self.distinct)}
+        counted = [0] if self.aggregate == "nominal" else self.distinct
+        return {i: k for k, i in enumerate(i for i in counted if i in pieced)}
 
     def solve(
         self, start: np.ndarray, evaluators: Sequence[Evaluator], reach: float = math.inf
@@ -198,12 +197,14 @@ class _Robust:
         if not math.isfinite(reference) or reference == 0:
             reference = 1.0
         n = len(self.names)
-        bounded = self.bounded()
-        weights = np.zeros(max(bounded.values()) + 1)
-        if self.aggregate == "mean":  # a copy of a system counts as often as it is given
-            np.add.at(weights, [bounded[i] for i in self.first], 1.0 / len(self.first))
-        else:
-            weights[0] = 1.0
+        pieced = {i for i in self.distinct if at(start)[i].objective_pieces is not None}
+        bounded = self.bounded(pieced)
+        m = len(set(bounded.values()))
+        # each system's weight in the aggregate (a copy counts as often as it is given)
+        counted = [0] if self.aggregate == "nominal" else self.first
+        weights = dict.fromkeys(counted, 0.0)
+        for i in counted:
+            weights[i] += 1.0 / len(counted)
 
         def x_of(z: np.ndarray) -> np.ndarray:
             return np.asarray(np.clip(z[:n] * sizes, lo, hi), dtype=float)
@@ -235,16 +236,24 @@ class _Robust:
 
             return d
 
-        t0 = np.full(len(weights), -math.inf)
+        def objective(z: np.ndarray) -> float:
+            if self.aggregate == "worst":
+                return float(z[n])
+            evaluations = at(x_of(z))
+            return sum(
+                w * (z[n + bounded[i]] if i in bounded else scaled(evaluations[i].objective))
+                for i, w in weights.items()
+            )
+
+        t0 = np.full(m, -math.inf)
         for i, k in bounded.items():
             t0[k] = max(t0[k], *(scaled(p) for p in at(start)[i].solved_objective))
         z0 = np.r_[start / sizes, t0]
-        bounds = list(zip(lo / sizes, hi / sizes, strict=True)) + [(None, None)] * len(weights)
-        gradient = np.r_[np.zeros(n), weights]
+        bounds = list(zip(lo / sizes, hi / sizes, strict=True)) + [(None, None)] * m
         out = minimize(
-            lambda z: float(gradient @ z),
+            objective,
             z0,
-            jac=lambda z: gradient,
+            jac=jacobian(objective),
             bounds=bounds,
             constraints=[{"type": "ineq", "fun": constraints, "jac": jacobian(constraints)}],
             method="SLSQP",
