@@ -8,15 +8,15 @@ mean, or the system's own ("nominal").
 The solve is the core's, on each family's formulas (:meth:`Family.evaluator`): each system
 is tuned alone first (an infeasible one proves the whole request infeasible; the optima are
 the starts, the hardest first), then SLSQP solves the epigraph form (minimise t subject to
-J_i <= t; for the mean, one t a system) in the gains relative to their sizes, with
-central-difference Jacobians. A largest-of objective (the largest error over time) enters
-as its pieces (``Evaluation.objective_pieces``: the samples about each of its peaks), each
-bounded by t, so that the solver sees no kink where two peaks trade places. A solution is
-re-evaluated with evaluators made at it (a family's discretisation is fixed, and its peaks
-are found, where it is made) and solved again, within ``RESOLVE_REACH`` of it, while the
-two disagree. Once a start has reached an admissible end, a further start (which would
-confirm it) gets ``CONFIRM_SHARE`` of the time that one took. The answer is verified as a
-tune is: each system analysed at the gains by its family (the block-diagram verification),
+J_i <= t; the mean and the nominal take a smooth J_i directly, a t for one in pieces) in the
+gains relative to their sizes, with central-difference Jacobians. A largest-of objective
+(the largest error over time) enters as its pieces (``Evaluation.objective_pieces``: the
+samples about each of its peaks), each bounded by t, so that the solver sees no kink where
+two peaks trade places. A solution is re-evaluated with evaluators made at it (a family's
+discretisation is fixed, and its peaks are found, where it is made) and solved again,
+within ``RESOLVE_REACH`` of it, while the two disagree. Once a start has reached an
+admissible end, a further start (which would confirm it) gets ``CONFIRM_SHARE`` of the time
+that one took. The answer is verified as a tune is: each system analysed at the gains by its family (the block-diagram verification),
 and the optimality check (KKT and a probe, :mod:`tuner.optimality`) on the aggregated
 problem, whose objective's pieces are the systems' peaks within ``PIECE_RTOL`` of the
 largest (for the mean: the means of one peak a system).
