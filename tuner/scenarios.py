@@ -16,10 +16,11 @@ two peaks trade places. A solution is re-evaluated with evaluators made at it (a
 discretisation is fixed, and its peaks are found, where it is made) and solved again,
 within ``RESOLVE_REACH`` of it, while the two disagree. Once a start has reached an
 admissible end, a further start (which would confirm it) gets ``CONFIRM_SHARE`` of the time
-that one took. The answer is verified as a tune is: each system analysed at the gains by its family (the block-diagram verification),
-and the optimality check (KKT and a probe, :mod:`tuner.optimality`) on the aggregated
-problem, whose objective's pieces are the systems' peaks within ``PIECE_RTOL`` of the
-largest (for the mean: the means of one peak a system).
+that one took. The answer is verified as a tune is: each system analysed at the gains by its
+family (the block-diagram verification), and the optimality check (KKT and a probe,
+:mod:`tuner.optimality`) on the aggregated problem, whose objective's pieces are the
+systems' peaks within ``PIECE_RTOL`` of the largest (for the mean: the means of one peak a
+system).
 """
 
 from __future__ import annotations
@@ -181,9 +182,10 @@ class _Robust:
     def solve(
         self, start: np.ndarray, evaluators: Sequence[Evaluator], reach: float = math.inf
     ) -> tuple[np.ndarray, bool, bool]:
-        """SLSQP from a start, on the epigraph form (minimise the aggregate of variables t
-        that bound every piece of each system's objective), within ``reach`` of the start
-        (relative to each gain's size): (the end point, converged, stopped at that reach)."""
+        """SLSQP from a start, on the epigraph form (minimise the aggregate, with variables t
+        bounding every piece of the objectives they stand for: see :meth:`bounded`), within
+        ``reach`` of the start (relative to each gain's size): (the end point, converged,
+        stopped at that reach)."""
         at = self.at(evaluators)
         lo, hi = self.box(evaluators)
         sizes = np.array([abs(v) or self.scales[n] for n, v in zip(self.names, start, strict=True)])
