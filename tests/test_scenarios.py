@@ -1,7 +1,8 @@
 """Robust tuning over scenarios: the issue's example returns a verified optimum with a report
 per system; FOTD PIs over uncertain gains and delays and the drive with τ_M varied are
 optimal against brute forces of the aggregate on independent formulas (every aggregate for
-the drive);
+the drive); the tracking system's optimised filter for its largest error (a largest-of,
+solved on its peaks' samples) against independent simulations and the family's own search;
 shadow prices against re-solves; an infeasible scenario is named; bad scenarios are 422s.
 (A sweep of robust requests as a batch job: tests/api/test_jobs.py.)"""
 
@@ -216,7 +217,7 @@ def test_the_optimised_filter_over_a_slower_lag_against_independent_simulations(
         assert result.objective.value >= alone.objective.value * (1 - 1e-9)
 
 
-def test_an_overshoot_limit_that_binds_on_a_longer_delay() -> None:
+def test_an_overshoot_limit_binds_over_a_longer_delay() -> None:
     """The step's overshoot is a largest-of too (its samples are its pieces): over the
     system and a delay 3 periods longer, with 5 % allowed, it binds (on both)."""
     request = copy.deepcopy(FILTER)
