@@ -132,6 +132,7 @@ class _Robust:
         self.distinct = sorted({systems.index(s) for s in systems})
         self.first = [systems.index(s) for s in systems]
         self.iterations = 0
+        self.ran_out = False  # the budget ended the search (its best end answers)
 
     # --- the functions -------------------------------------------------------------------
 
@@ -300,7 +301,10 @@ class _Robust:
                 break
             # near its end: a solve from an optimum whose rows changed can run far off (SLSQP
             # weighs a row that was inactive by nothing in its line search)
-            x, converged, reached = self.solve(x, evaluators, RESOLVE_REACH)
+            try:
+                x, converged, reached = self.solve(x, evaluators, RESOLVE_REACH)
+            except _OutOfTimeError:  # the last end stands, its evaluators made at it
+                return x, evaluators, False
         else:  # the answer's evaluators made at it (its peaks there)
             evaluators = self.evaluators(self.gains(x))
         return x, evaluators, converged
@@ -326,10 +330,11 @@ class _Robust:
             try:
                 x, evaluators, converged = self.refined(start)
             except _OutOfTimeError:
-                break
-            finally:
                 self.deadline = budget_end
+                break
+            self.deadline = math.inf  # an end is evaluated, whatever the time
             evaluations = self.at(evaluators)(x)
+            self.deadline = budget_end
             if not self.admissible(evaluations):
                 continue
             value = self.aggregated(evaluations)
@@ -339,6 +344,7 @@ class _Robust:
                 best, took = (value, x, evaluators, converged), time.monotonic() - began
             if agreed:
                 break  # two solves reached the same optimum
+        self.ran_out = time.monotonic() >= budget_end
         if best is None:
             unsolved = "".join(
                 f"; {label} alone: {r.message}"
@@ -436,6 +442,9 @@ class _Robust:
                     "; SLSQP stopped short of its own tolerance, and the optimality check "
                     "(first-order conditions and a local probe) certifies the point"
                 )
+        if status == "failed" and self.ran_out:  # its best end, not certified in the time
+            status = "timeout"
+            message = f"the time budget ran out before the robust solve ended: {message}"
         objective = evaluations[0].report
         robust = bool(self.request.scenarios)
         if robust or objective is None:
