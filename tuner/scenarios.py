@@ -113,6 +113,17 @@ def _agreement(solved: float, analysed: float | None) -> Check:
     )
 
 
+@dataclass(frozen=True)
+class _End:
+    """Where a start's solve ended: the gains, the evaluators made there and their
+    evaluations at the gains, and whether SLSQP converged."""
+
+    x: np.ndarray
+    evaluators: list[Evaluator]
+    evaluations: list[Evaluation]
+    converged: bool
+
+
 class _Robust:
     def __init__(self, family: Family, request: TuneRequest, within_budget: bool = False) -> None:
         """``within_budget``: the answer's verification too (else only the solve)."""
@@ -132,7 +143,7 @@ class _Robust:
         self.distinct = sorted({systems.index(s) for s in systems})
         self.first = [systems.index(s) for s in systems]
         self.iterations = 0
-        self.ran_out = False  # the budget ended the search (its best end answers)
+        self.caches: dict[int, tuple[Sequence[Evaluator], Callable[..., list[Evaluation]]]] = {}
 
     # --- the functions -------------------------------------------------------------------
 
@@ -151,14 +162,20 @@ class _Robust:
         return {n: float(v) for n, v in zip(self.names, x, strict=True)}
 
     def at(self, evaluators: Sequence[Evaluator]) -> Callable[[np.ndarray], list[Evaluation]]:
-        @functools.lru_cache(maxsize=4096)
-        def cached(key: tuple[float, ...]) -> list[Evaluation]:
-            if time.monotonic() >= self.deadline:
-                raise _OutOfTimeError
-            g = self.gains(np.array(key))
-            made = {i: evaluators[i].evaluate(g) for i in self.distinct}
-            return [made[i] for i in self.first]
+        """The evaluations at gains by these evaluators, each computed once: a solve's end
+        is looked at again by the re-make, the run and the answer."""
+        if id(evaluators) not in self.caches:  # (the value keeps the id from being reused)
 
+            @functools.lru_cache(maxsize=4096)
+            def evaluated(key: tuple[float, ...]) -> list[Evaluation]:
+                if time.monotonic() >= self.deadline:
+                    raise _OutOfTimeError
+                g = self.gains(np.array(key))
+                made = {i: evaluators[i].evaluate(g) for i in self.distinct}
+                return [made[i] for i in self.first]
+
+            self.caches[id(evaluators)] = (evaluators, evaluated)
+        cached = self.caches[id(evaluators)][1]
         return lambda x: cached(tuple(float(v) for v in x))
 
     def aggregated(self, evaluations: Sequence[Evaluation], solved: bool = False) -> float:
@@ -170,6 +187,12 @@ class _Robust:
         return max(values) if self.aggregate == "worst" else float(np.mean(values))
 
     # --- the solve -----------------------------------------------------------------------
+
+    def weights(self) -> dict[int, float]:
+        """Each system's weight in a mean or nominal aggregate (a copy counts as often as it
+        is given), by its first index."""
+        counted = [0] if self.aggregate == "nominal" else self.first
+        return {i: counted.count(i) / len(counted) for i in dict.fromkeys(counted)}
 
     def bounded(self, pieced: set[int]) -> dict[int, int]:
         """The epigraph variable that bounds each system's objective (or its pieces): one
@@ -203,11 +226,7 @@ class _Robust:
         pieced = {i for i in self.distinct if at(start)[i].objective_pieces is not None}
         bounded = self.bounded(pieced)
         m = len(set(bounded.values()))
-        # each system's weight in the aggregate (a copy counts as often as it is given)
-        counted = [0] if self.aggregate == "nominal" else self.first
-        weights = dict.fromkeys(counted, 0.0)
-        for i in counted:
-            weights[i] += 1.0 / len(counted)
+        weights = self.weights()
 
         def x_of(z: np.ndarray) -> np.ndarray:
             return np.asarray(np.clip(z[:n] * sizes, lo, hi), dtype=float)
@@ -285,7 +304,7 @@ class _Robust:
                     return False
         return all(math.isfinite(e.objective) for e in evaluations)
 
-    def refined(self, start: np.ndarray) -> tuple[np.ndarray, list[Evaluator], bool]:
+    def refined(self, start: np.ndarray) -> _End:
         """A solve from ``start`` whose evaluators, re-made at its end (a discretisation
         fixed there, the peaks there followed), agree with it and find it admissible."""
         evaluators = self.evaluators(self.gains(start))
@@ -304,10 +323,13 @@ class _Robust:
             try:
                 x, converged, reached = self.solve(x, evaluators, RESOLVE_REACH)
             except _OutOfTimeError:  # the last end stands, its evaluators made at it
-                return x, evaluators, False
-        else:  # the answer's evaluators made at it (its peaks there)
+                return _End(x, evaluators, after, False)
+        else:  # the answer's evaluators made at it (its peaks there), whatever the time
             evaluators = self.evaluators(self.gains(x))
-        return x, evaluators, converged
+            deadline, self.deadline = self.deadline, math.inf
+            after = self.at(evaluators)(x)
+            self.deadline = deadline
+        return _End(x, evaluators, after, converged)
 
     # --- the answer ----------------------------------------------------------------------
 
@@ -319,7 +341,7 @@ class _Robust:
             if result.status == "infeasible":  # (its compromise gains and reports its own)
                 return result.model_copy(update={"message": f"{label} alone: {result.message}"})
         starts = self.starts(alone)
-        best: tuple[float, np.ndarray, list[Evaluator], bool] | None = None
+        best: tuple[float, _End] | None = None
         tried = agreed = 0
         budget_end, took = self.deadline, 0.0
         for start in starts[: self.request.options.starts]:
@@ -328,23 +350,21 @@ class _Robust:
             if best is not None:  # a start that would confirm the best: as long as it took
                 self.deadline = min(budget_end, began + max(CONFIRM_SHARE * took, 1.0))
             try:
-                x, evaluators, converged = self.refined(start)
+                end = self.refined(start)
             except _OutOfTimeError:
-                self.deadline = budget_end
                 break
-            self.deadline = math.inf  # an end is evaluated, whatever the time
-            evaluations = self.at(evaluators)(x)
-            self.deadline = budget_end
-            if not self.admissible(evaluations):
+            finally:
+                self.deadline = budget_end
+            if not self.admissible(end.evaluations):
                 continue
-            value = self.aggregated(evaluations)
+            value = self.aggregated(end.evaluations)
             if best is not None and abs(value - best[0]) <= AGREE_RTOL * abs(best[0]):
                 agreed += 1
-            if best is None or value < best[0] or (converged and not best[3]):
-                best, took = (value, x, evaluators, converged), time.monotonic() - began
+            if best is None or value < best[0] or (end.converged and not best[1].converged):
+                best, took = (value, end), time.monotonic() - began
             if agreed:
                 break  # two solves reached the same optimum
-        self.ran_out = time.monotonic() >= budget_end
+        ran_out = time.monotonic() >= budget_end
         if best is None:
             unsolved = "".join(
                 f"; {label} alone: {r.message}"
@@ -365,7 +385,6 @@ class _Robust:
                 t0,
                 tried,
             )
-        value, x, evaluators, converged = best
         if not self.within_budget:  # the budget is the solve's: the answer's few evaluations
             self.deadline = math.inf
         stats = dict(
@@ -376,7 +395,7 @@ class _Robust:
             iterations=self.iterations,
             solve_time=time.perf_counter() - t0,
         )
-        return self.answer(x, evaluators, converged, stats)
+        return self.answer(best[1], stats, ran_out)
 
     def alone(self) -> list[TuneResult]:
         """Each system tuned alone (a copy is its original), unverified, in a fair share of
@@ -408,15 +427,16 @@ class _Robust:
             points.insert(0, np.array([given[n] for n in self.names]))
         return points
 
-    def answer(
-        self,
-        x: np.ndarray,
-        evaluators: list[Evaluator],
-        converged: bool,
-        stats: dict[str, Any],
-    ) -> TuneResult:
+    def answer(self, end: _End, stats: dict[str, Any], ran_out: bool) -> TuneResult:
+        """The verified answer at a start's end; ``ran_out``: the budget ended the search
+        (an end it cut short, not certified, is a "timeout")."""
+        x, evaluators, evaluations, converged = (
+            end.x,
+            end.evaluators,
+            end.evaluations,
+            end.converged,
+        )
         gains = self.gains(x)
-        evaluations = self.at(evaluators)(x)
         value = self.aggregated(evaluations)
         t1 = time.perf_counter()
         per_system = self.per_system(x, evaluations, evaluators)
@@ -442,7 +462,7 @@ class _Robust:
                     "; SLSQP stopped short of its own tolerance, and the optimality check "
                     "(first-order conditions and a local probe) certifies the point"
                 )
-        if status == "failed" and self.ran_out:  # its best end, not certified in the time
+        if status == "failed" and ran_out:  # its best end, not certified in the time
             status = "timeout"
             message = f"the time budget ran out before the robust solve ended: {message}"
         objective = evaluations[0].report
@@ -607,7 +627,7 @@ class _Robust:
         if self.aggregate == "mean":
             # a mean of largest-ofs is the largest of the means of one piece a system (its
             # subdifferential the sum of theirs)
-            weights = [self.first.count(i) / len(self.first) for i in self.distinct]
+            weights = [self.weights()[i] for i in self.distinct]
 
             def mean_of(y: np.ndarray, chosen: tuple[tuple[int, int | None], ...]) -> float:
                 return sum(w * piece(y, i, j) for w, (i, j) in zip(weights, chosen, strict=True))
