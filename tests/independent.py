@@ -162,34 +162,60 @@ def drive_scenarios_grid(
     return np.array(kes), ok
 
 
-def fotd_pi_load_iae(
-    K: float, T: float, L: float, kp: np.ndarray, ki: np.ndarray, h: float, horizon: float
+def fotd_iae(
+    K: float,
+    T: float,
+    L: float,
+    kp: np.ndarray,
+    ki: np.ndarray,
+    h: float,
+    horizon: float,
+    kd: np.ndarray | float = 0.0,
+    Tf: float = 1.0,
+    load: bool = True,
 ) -> np.ndarray:
-    """IAE of a unit load step at the input of K e^{-Ls}/(Ts + 1) under kp + ki/s, for many
-    (kp, ki) at once: the plant exact under a held input over steps h (L a multiple of h),
-    the integral of the error by the trapezoid rule."""
+    """IAE of a unit load step at the input (or of a set-point step) of K e^{-Ls}/(Ts + 1)
+    under kp + ki/s + kd s/(Tf s + 1) on the error, for many gains at once: the plant exact
+    under a held input over steps h (L a multiple of h), the derivative's filter under the
+    error held, the integrals by the trapezoid rule."""
     m = round(L / h)
     a = math.exp(-h / T)
-    y = np.zeros(np.shape(kp))
-    z = np.zeros(np.shape(kp))
-    past = [np.zeros(np.shape(kp)) for _ in range(m)]  # u(t - L), oldest first
-    iae = np.zeros(np.shape(kp))
+    b = math.exp(-h / Tf)
+    shape = np.broadcast(kp, ki, kd).shape
+    y = np.zeros(shape)
+    z = np.zeros(shape)
+    lagged = np.zeros(shape)  # the derivative filter's state (the error through 1/(Tf s + 1))
+    past = [np.zeros(shape) for _ in range(m)]  # u(t - L), oldest first
+    iae = np.zeros(shape)
+    r, d = (0.0, 1.0) if load else (1.0, 0.0)
     for _ in range(round(horizon / h)):
-        u = -kp * y + ki * z
+        e = r - y
+        u = kp * e + ki * z + kd * (e - lagged) / Tf
         past.append(u)
-        y_next = a * y + K * (1 - a) * (past.pop(0) + 1.0)
-        z = z - h * (y + y_next) / 2
-        iae += h * (abs(y) + abs(y_next)) / 2
+        y_next = a * y + K * (1 - a) * (past.pop(0) + d)
+        e_next = r - y_next
+        z = z + h * (e + e_next) / 2
+        lagged = b * lagged + (1 - b) * e
+        iae += h * (abs(e) + abs(e_next)) / 2
         y = y_next
     return iae
 
 
-def fotd_pi_ms(K: float, T: float, L: float, kp: np.ndarray, ki: np.ndarray) -> np.ndarray:
-    """max |1/(1 + C P)| on a dense grid, for many (kp, ki) at once."""
+def fotd_ms(
+    K: float,
+    T: float,
+    L: float,
+    kp: np.ndarray,
+    ki: np.ndarray,
+    kd: np.ndarray | float = 0.0,
+    Tf: float = 1.0,
+) -> np.ndarray:
+    """max |1/(1 + C P)| on a dense grid, for many gains at once."""
     w = np.logspace(-3, 2, 6000) / (T + L)
     s = 1j * w
     P = K * np.exp(-L * s) / (T * s + 1)
-    C = np.asarray(kp)[..., None] + np.asarray(ki)[..., None] / s
+    kd = np.asarray(kd)[..., None]
+    C = np.asarray(kp)[..., None] + np.asarray(ki)[..., None] / s + kd * s / (Tf * s + 1)
     return np.max(np.abs(1 / (1 + C * P)), axis=-1)
 
 

@@ -19,6 +19,7 @@ from scipy.optimize import brentq, minimize_scalar
 
 import tuner
 from api.app import app
+from tests import independent as ref
 from tests.examples import AH_BATCH, MS, loop_request
 from tuner.systems.loop import blocks
 from tuner.systems.loop import frequency as fr
@@ -103,6 +104,44 @@ def test_pi_optimum_agrees_with_a_brute_force_on_the_ms_boundary(name: str, hori
     # measured: 8e-5 (FOTD, the brute force's own step and golden-section tolerance) and 1e-7
     assert result.objective.value <= brute * (1 + 1e-6)
     assert result.objective.value == pytest.approx(brute, rel=5e-4)
+
+
+def test_a_set_point_pid_whose_optimum_cancels_the_plant_pole_is_a_verified_optimum() -> None:
+    """The set-point IAE on 1/(5s + 1)·e^{-0.2s} under Ms 1.6 puts the PID's zero on the
+    plant's pole: the slow mode left has a residue of ~1e-7 whose sign flips the error's
+    tail, a kink where IPOPT cannot meet its tolerance (this answered "failed"). The IAE is
+    re-simulated by the independent simulator (Richardson over two steps), and no admissible
+    gains within 1 % (their Ms on a dense grid) do better on it. Closer in, that simulator's
+    own step moves the cancellation (its held error shifts the zero by O(h)), and differences
+    below ~1e-4 are its, not the gains'."""
+    request = {
+        "system": {
+            "type": "loop",
+            "plant": {"num": [1.0], "den": [5.0, 1.0], "delay": 0.2},
+            "controller": {"form": "pid"},
+        },
+        "objective": {"name": "iae", "input": "setpoint"},
+        "constraints": {"Ms": 1.6},
+        "options": {"series": False},
+    }
+    result = _tune(request)
+    assert result.status == "optimal", result.message
+    assert result.verification is not None and result.verification.passed
+    g = result.gains
+    assert g is not None and result.objective is not None and result.objective.value
+    zeros = np.roots([g["kp"] * g["Tf"] + g["kd"], g["kp"] + g["ki"] * g["Tf"], g["ki"]])
+    assert np.min(np.abs(zeros + 0.2)) < 1e-5  # the cancellation
+
+    def iae(kp: Any, ki: Any, kd: Any, h: float) -> np.ndarray:
+        return ref.fotd_iae(1.0, 5.0, 0.2, kp, ki, h, 20.0, kd, g["Tf"], load=False)
+
+    fine, coarse = (float(iae(g["kp"], g["ki"], g["kd"], h)) for h in (2.5e-4, 5e-4))
+    assert result.objective.value == pytest.approx(2 * fine - coarse, rel=1e-5)
+    rng = np.random.default_rng(0)
+    kp, ki, kd = (g[n] * (1 + 1e-2 * rng.uniform(-1, 1, 60)) for n in ("kp", "ki", "kd"))
+    admissible = ref.fotd_ms(1.0, 5.0, 0.2, kp, ki, kd, g["Tf"]) <= 1.6
+    assert admissible.sum() >= 10
+    assert np.all(iae(kp, ki, kd, 2.5e-4)[admissible] >= fine * (1 - 1e-6))
 
 
 def test_the_issue_request_over_http_is_a_verified_optimal_pid() -> None:

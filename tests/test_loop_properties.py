@@ -26,7 +26,7 @@ from hypothesis import Phase, given, settings
 from hypothesis import strategies as st
 
 import tuner
-from tests.independent import fotd_pi_load_iae, fotd_pi_ms
+from tests.independent import fotd_iae, fotd_ms
 
 BUDGET = 60.0  # s (the most a request may ask)
 BRUTE_RTOL = 2e-3  # the brute force's grid
@@ -78,13 +78,13 @@ def _brute_force_not_better(request: dict[str, Any], result: tuner.TuneResult) -
     h = L / max(1, round(L / min(L / 8, horizon / 4000)))
     assert result.gains is not None
     kp0, ki0 = result.gains["kp"], result.gains["ki"]
-    mine = float(fotd_pi_load_iae(K, 1.0, L, np.array(kp0), np.array(ki0), h, horizon))
+    mine = float(fotd_iae(K, 1.0, L, np.array(kp0), np.array(ki0), h, horizon))
     kp_span, ki_span = (0.0, 2.0 * kp0), (0.0, 2.0 * ki0)
     best = np.inf
     for _ in range(3):
         kp, ki = np.meshgrid(np.linspace(*kp_span, 31), np.linspace(*ki_span, 31))
-        iae = fotd_pi_load_iae(K, 1.0, L, kp, ki, h, horizon)
-        ms = fotd_pi_ms(K, 1.0, L, kp, ki)
+        iae = fotd_iae(K, 1.0, L, kp, ki, h, horizon)
+        ms = fotd_ms(K, 1.0, L, kp, ki)
         iae = np.where(ms <= Ms, iae, np.inf)
         i = np.unravel_index(np.argmin(iae), iae.shape)
         best = min(best, float(iae[i]))

@@ -219,6 +219,29 @@ def assert_counts_agree(plant: Plant, controller: Controller, roots: np.ndarray)
     assert unstable == np.sum(roots.real > 0) or (unstable > len(roots) and levels[-1] > 0)
 
 
+@pytest.mark.parametrize("delay", [0.0, 0.2])
+@pytest.mark.parametrize("gap", [2e-7, 2e-6])
+def test_a_line_beside_a_nearly_cancelled_pole_counts_the_root_beside_it(
+    delay: float, gap: float
+) -> None:
+    """A PI zero `gap` right of the pole of 1/(5s + 1) leaves a closed-loop root beside it,
+    and a line 1e-9 right of the pole (an open-loop pole on it, indented round) has that root
+    right of it: |L| is large on the indentation's circle and still 1 + L = 0
+    inside it, so only the winding of 1 + L round the whole circle proves it empty. Without
+    delay the roots are python-control's closed-loop poles; with one, ``rightmost_roots``."""
+    plant = Plant((1.0,), (5.0, 1.0), delay)
+    kp = 12.0
+    controller = Controller(kp=kp, ki=kp * (0.2 - gap))
+    if delay:
+        roots = rightmost_roots(*characteristic(plant, controller), count=6, time_unit=5.2)
+    else:
+        loop = ct.feedback(ct.tf([kp, kp * (0.2 - gap)], [1.0, 0.0]) * ct.tf([1.0], [5.0, 1.0]))
+        roots = np.asarray(loop.poles())
+    assert np.any((roots.real > -0.2) & (roots.real < -0.2 + 2 * gap))
+    sigma = -0.2 + 1e-9
+    assert unstable_count(plant, controller, sigma) == np.sum(roots.real > sigma)
+
+
 def test_rightmost_roots_and_the_nyquist_count_agree_on_random_loops() -> None:
     verdicts = set()
     for plant, controller in random_loops(seed=2026, n=80):

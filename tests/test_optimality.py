@@ -116,6 +116,36 @@ def test_a_largest_of_objective_passes_at_its_kink() -> None:
     assert not check_optimality(moved)[0].passed
 
 
+def kinked(x0: float) -> Problem:
+    """min |x - 1 - 3e-5| + y^2 + 1: a kink 3e-5 from x0 = 1, far on the scale of a
+    finite-difference step and within Goldstein's sampling radius."""
+
+    def f(v: np.ndarray) -> float:
+        return abs(float(v[0]) - 1 - 3e-5) + float(v[1] ** 2) + 1.0
+
+    return Problem(
+        names=("x", "y"),
+        x=np.array([x0, 0.0]),
+        lower=np.full(2, -5.0),
+        upper=np.full(2, 5.0),
+        sizes=np.ones(2),
+        objective=f,
+        pieces=(f,),
+        constraints=(),
+        admissible=lambda v: True,
+    )
+
+
+def test_a_kink_beside_the_gains_passes_goldstein_s_test_and_a_point_further_off_fails() -> None:
+    """The gradient at x = 1 is (-1, 0), not 0; the gradients sampled 1e-4 either side are
+    (-1, 0) and (1, 0), whose hull holds 0. At x = 1.01 they are all (1, 0)."""
+    check, report = check_optimality(kinked(1.0))
+    assert check.passed, report.detail
+    assert report.kkt_residual is not None and report.kkt_residual < 1e-9
+    assert "Goldstein" in report.detail
+    assert not check_optimality(kinked(1.01))[0].passed
+
+
 # --- the families' optima, and perturbed answers ----------------------------------------------
 
 

@@ -20,8 +20,8 @@ import tuner
 from api.app import create_app
 from tests.independent import (
     drive_scenarios_grid,
-    fotd_pi_load_iae,
-    fotd_pi_ms,
+    fotd_iae,
+    fotd_ms,
     tracking_brute_force,
 )
 from tuner import scenarios
@@ -98,13 +98,13 @@ def test_worst_case_pi_over_fotd_plants_against_a_brute_force(
     assert result.gains is not None and result.objective and result.objective.value
     kp0, ki0 = result.gains["kp"], result.gains["ki"]
     # the optimum re-simulated independently
-    mine = max(float(fotd_pi_load_iae(K, 1.0, L, kp0, ki0, 0.01, 80.0)) for K, L in plants)
+    mine = max(float(fotd_iae(K, 1.0, L, kp0, ki0, 0.01, 80.0)) for K, L in plants)
     assert mine == pytest.approx(result.objective.value, rel=1e-4)
-    assert max(float(fotd_pi_ms(K, 1.0, L, kp0, ki0)) for K, L in plants) <= 1.4 * (1 + 1e-6)
+    assert max(float(fotd_ms(K, 1.0, L, kp0, ki0)) for K, L in plants) <= 1.4 * (1 + 1e-6)
     # no admissible point of a grid around it does better
     kp, ki = np.meshgrid(kp0 * np.linspace(0.9, 1.1, 31), ki0 * np.linspace(0.97, 1.03, 31))
-    worst = np.max([fotd_pi_load_iae(K, 1.0, L, kp, ki, 0.01, 80.0) for K, L in plants], axis=0)
-    ms = np.max([fotd_pi_ms(K, 1.0, L, kp, ki) for K, L in plants], axis=0)
+    worst = np.max([fotd_iae(K, 1.0, L, kp, ki, 0.01, 80.0) for K, L in plants], axis=0)
+    ms = np.max([fotd_ms(K, 1.0, L, kp, ki) for K, L in plants], axis=0)
     best = float(np.min(worst[ms <= 1.4]))
     assert best >= mine * (1 - 1e-4)
     assert best <= mine * (1 + 5e-3)  # and the grid reaches near it

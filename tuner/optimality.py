@@ -10,7 +10,11 @@ and a test that a point meets every constraint. From these alone:
 - first order (KKT): gradients by finite differences in relative coordinates of the gains;
   the objective's gradient must be a non-negative combination of the gradients of the active
   pieces and bounds (non-negative least squares), with a residual below ``KKT_TOL``; the
-  multipliers, mapped to objective units per unit of each limit, are reported;
+  multipliers, mapped to objective units per unit of each limit, are reported. Where the
+  objective has a kink beside the gains (the gradient at them does not pass), the gradients
+  sampled ``SAMPLE_RADIUS`` either side along each gain take its place: 0 in their convex
+  hull plus the constraints' cone is Goldstein's first-order condition, optimality to
+  within that distance of the gains;
 - a local probe (at most ``PROBE_GAINS`` free gains): points a step ``PROBE_STEP`` along the
   active boundary (brought back onto it by Newton steps) and into the interior; no point that
   meets every constraint may be better than the gains by more than ``PROBE_TOL``.
@@ -21,7 +25,7 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.optimize import nnls
@@ -40,6 +44,10 @@ PROBE_GAINS = 3
 PROBE_STEP = 1e-3  # relative
 PROBE_TOL = 1e-7  # relative improvement that counts as better (far above rounding)
 MINIMAX_WEIGHT = 1e3  # the row that makes the weights of a largest-of objective add up to 1
+# where the objective has a kink at the gains, its gradients are sampled this far either side
+# of them along each gain (relative): the first-order condition is then Goldstein's, 0 in the
+# convex hull of the gradients within that distance
+SAMPLE_RADIUS = 1e-4
 
 
 @dataclass(frozen=True)
@@ -95,20 +103,22 @@ class Problem:
         return np.flatnonzero(self.upper > self.lower)
 
 
-def _gradient(problem: Problem, f: Function, f0: float) -> np.ndarray:
-    """df/du over the free gains: central differences, one-sided at a bound or where the
-    other side cannot be evaluated."""
+def _gradient(problem: Problem, f: Function, f0: float, central: bool = True) -> np.ndarray:
+    """df/du over the free gains: central differences (or forward ones), one-sided at a bound
+    or where the other side cannot be evaluated."""
     free = problem.free
     out = np.full(len(free), math.nan)
-    for k, i in enumerate(free):
-        step = np.zeros(len(free))
-        step[k] = STEP
-        values = []
-        for sign in (1.0, -1.0):
-            x = problem.at(sign * step)
-            inside = problem.lower[i] <= x[i] <= problem.upper[i]
-            values.append(f(x) if inside else math.nan)
-        up, down = values
+
+    def moved(k: int, sign: float) -> float:
+        u = np.zeros(len(free))
+        u[k] = sign * STEP
+        x = problem.at(u)
+        inside = problem.lower[free[k]] <= x[free[k]] <= problem.upper[free[k]]
+        return f(x) if inside else math.nan
+
+    for k in range(len(free)):
+        up = moved(k, 1.0)
+        down = moved(k, -1.0) if central or not math.isfinite(up) else math.nan
         if math.isfinite(up) and math.isfinite(down):
             out[k] = (up - down) / (2 * STEP)
         elif math.isfinite(up):
@@ -175,6 +185,22 @@ def _multipliers(
     mu, lam = weights[:n_pieces], weights[n_pieces:]
     residual = float(np.linalg.norm(objective_rows.T @ mu + active.T @ lam))
     return mu, lam, residual
+
+
+def _sampled_gradients(problem: Problem) -> np.ndarray:
+    """The objective's gradients (forward differences: the kink is far from the samples on
+    the scale of a step) at the points SAMPLE_RADIUS either side of the gains along each
+    free gain that stay in the box (rows)."""
+    rows = []
+    for k in range(len(problem.free)):
+        for sign in (1.0, -1.0):
+            u = np.zeros(len(problem.free))
+            u[k] = sign * SAMPLE_RADIUS
+            moved = replace(problem, x=problem.at(u))
+            x = moved.x
+            if np.all(x >= problem.lower) and np.all(x <= problem.upper):
+                rows.append(_gradient(moved, problem.objective, problem.objective(x), False))
+    return np.array(rows).reshape(-1, len(problem.free))
 
 
 def _probe(problem: Problem, active: _Active, f0: float) -> tuple[int, float]:
@@ -258,6 +284,13 @@ def check_optimality(problem: Problem, limits: Sequence[str] = ()) -> tuple[Chec
         )
         return _as_check(report), report
     _, lam, residual = _multipliers(pieces, active.rows)
+    sampled = False
+    if residual > KKT_TOL:
+        near = _sampled_gradients(problem) / scale
+        if np.all(np.isfinite(near)):
+            _, lam_near, residual_near = _multipliers(np.vstack([pieces, near]), active.rows)
+            if residual_near < residual:
+                sampled, lam, residual = True, lam_near, residual_near
     multipliers = {name: 0.0 for name in limits}
     for name, value, slope in zip(active.names, lam, active.slopes, strict=True):
         multipliers[name] = multipliers.get(name, 0.0) + float(value) * scale * abs(slope)
@@ -269,6 +302,11 @@ def check_optimality(problem: Problem, limits: Sequence[str] = ()) -> tuple[Chec
         improvement = best if probe_points else None
     probe_ok = improvement is None or improvement <= PROBE_TOL
     said = [f"KKT residual {residual:.2e} (≤ {KKT_TOL:g})"]
+    if sampled:
+        said.append(
+            f"Goldstein's: the objective's gradients sampled {SAMPLE_RADIUS:g} either side "
+            "along each gain (a kink of it within that distance)"
+        )
     if active.names:
         said.append(f"active: {', '.join(dict.fromkeys(active.names))}")
     if probed:

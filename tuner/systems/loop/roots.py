@@ -37,7 +37,6 @@ _SECTORS = 120  # annuli of the root-location bound, geometric over three decade
 
 _ON_LINE_RTOL = 1e-7  # an open-loop pole this close to the line is indented around
 _INDENT_RTOL = 1e-4  # radius of the first indentation, relative to |pole| + 1/τ
-_INDENT_LOOP_GAIN = 4.0  # |L| on an indentation at least this: no root of χ inside
 _TAIL = 0.5  # beyond the path's end |L| <= |L(∞)| + 0.5·(1 - |L(∞)|) < 1
 _TINY = 1e-10  # |1 + L| / (1 + |L|) below this: a root of χ on the line
 _CHORD = 0.5  # neighbouring samples of 1 + L differ by at most this fraction of their size
@@ -503,19 +502,25 @@ def _indentations(offsets: np.ndarray, tau: float) -> list[tuple[float, float]]:
 
 
 def _indentation(
-    one_plus_loop: Callable[[np.ndarray], np.ndarray],
+    around: Callable[[complex, float], Callable[[np.ndarray], np.ndarray]],
     centre: complex,
     radius: float,
     smallest: float,
+    poles: np.ndarray,
 ) -> float:
     """A radius, at most the given one and more than smallest, of a half circle to the right
-    of the open-loop pole at centre on which |L| >= 4: then no root of χ lies inside it."""
-    phi = np.linspace(-np.pi / 2, np.pi / 2, 17)
+    of the open-loop pole at centre with no root of χ inside: 1 + L winds round 0 along the
+    whole circle once clockwise for each open-loop pole within it (the argument principle).
+    A large |L| on the circle is not enough: a zero beside the pole makes |L| large there
+    and still 1 + L = 0 between them."""
+    full = np.linspace(-np.pi, np.pi, 17)
     while radius > smallest:
-        if (
-            np.min(np.abs(one_plus_loop(centre + radius * np.exp(1j * phi)) - 1))
-            >= _INDENT_LOOP_GAIN
-        ):
+        inside = int(np.sum(np.abs(poles - centre) < radius))
+        try:
+            winding = _phase_change(around(centre, radius), full) / (2 * np.pi)
+        except ValueError:  # a root of χ on the circle
+            winding = math.nan
+        if abs(winding + inside) <= 1e-6:
             return radius
         radius *= 0.1
     raise ValueError(
@@ -612,7 +617,7 @@ def unstable_count(plant: Plant, controller: AnyController, sigma: float = 0.0) 
         scale = c + 1 / tau
         centre = complex(sigma, c)
         radius = _indentation(
-            one_plus_loop, centre, _INDENT_RTOL * scale, 2 * spread + 1e-12 * scale
+            around, centre, _INDENT_RTOL * scale, 2 * spread + 1e-12 * scale, poles
         )
         if c == 0:
             arc = np.linspace(0.0, np.pi / 2, 5)

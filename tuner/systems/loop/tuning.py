@@ -676,12 +676,19 @@ class _Tuning:
                 end_grid, spent = grid, True
             except ValueError:
                 return design  # the end point is unstable or does not settle
+            previous = design
             design = evaluate(self.system, gains, self.objective, end_grid)
             design = replace(design, converged=out.converged, origin=name)
             if grid is None or end_grid is None or out.timed_out or spent:
                 return design
             if not out.converged and gains == start:  # the solve got nowhere
                 return design
+            if (
+                not out.converged
+                and previous is not None
+                and design.objective >= previous.objective * (1 - GRID_RTOL)
+            ):  # nor did another round: a kink of the objective holds the solves
+                return min(previous, design, key=lambda d: d.objective)
             if end_grid.count > NLP_MAX_STEPS:  # the solve's own grid stands
                 return design
             if out.converged:
@@ -711,6 +718,7 @@ class _Tuning:
         )
         tried = 0
         reached = list(designs)
+        ends: list[Design] = []  # the local solves' end points that meet every limit
         for name, start in starts.items():
             if time.monotonic() >= self.deadline or tried >= self.request.options.starts:
                 break
@@ -720,8 +728,9 @@ class _Tuning:
                 reached.append(end)
                 if meets(end, self.c, self.bounds):
                     candidates.append(end)
-            if len(self._agreeing(candidates)) >= 2:
-                break  # two local solves reached the same optimum
+                    ends.append(end)
+            if len(self._agreeing(candidates)) >= 2 or len(self._agreeing(ends, False)) >= 2:
+                break  # two local solves reached the same optimum, or stopped at one point
         # the budget ran out before two converged solves agreed: whatever the best point
         # found turns out to be, more time would have tried more starts
         short_of_time = time.monotonic() >= self.deadline and len(self._agreeing(candidates)) < 2
@@ -751,17 +760,28 @@ class _Tuning:
             best_converged = min(converged, key=lambda d: d.objective)
             if best_converged.objective <= best.objective * (1 + GRID_RTOL):
                 best = best_converged
-        stats["starts_agreed"] = len(self._agreeing(candidates))
+        # IPOPT cannot meet its tolerance at a kink of the objective (a near pole-zero
+        # cancellation leaves a slow mode of tiny residue, whose sign flips the error's
+        # tail): starts that stop there together are claimed optimal, and the verifier's
+        # first-order condition (Goldstein's, at a kink) decides
+        stalled = self._agreeing(ends, False)
+        kink = not best.converged and len(stalled) >= 2 and best in stalled
+        stats["starts_agreed"] = len(stalled) if kink else len(self._agreeing(candidates))
         margin = self.margin_scaled / self.loop.unit
         constraint_reports = reports(self.system, best, self.c, self.bounds, margin)
         t1 = time.perf_counter()
         verification = None
         if self.request.options.verify:
-            claims = self.claims(best, optimal=best.converged, margin=margin)
+            claims = self.claims(best, optimal=best.converged or kink, margin=margin)
             verification = verify_loop(self.system, best.gains, claims, self.request.options)
         stats["solve_time"] = t1 - t0
         status, message = "optimal", found_message("gains", constraint_reports)
-        if not best.converged:
+        if kink and verification is not None and verification.passed:
+            message += (
+                f"; {len(stalled)} local solves stopped short of IPOPT's tolerance at these "
+                "gains, a kink of the objective, where the verifier's first-order test holds"
+            )
+        elif not best.converged:
             status = "timeout" if time.monotonic() >= self.deadline else "failed"
             message = (
                 f"no local solve converged to a certified optimum; the gains are {best.origin}: "
@@ -787,13 +807,14 @@ class _Tuning:
         )
 
     @staticmethod
-    def _agreeing(candidates: list[Design]) -> list[Design]:
-        """The converged end points within AGREE_RTOL of the best converged one."""
-        converged = [d for d in candidates if d.converged]
-        if not converged:
+    def _agreeing(candidates: list[Design], converged: bool = True) -> list[Design]:
+        """The converged end points (or those that stopped short) within AGREE_RTOL of the
+        best of them."""
+        pool = [d for d in candidates if d.converged == converged]
+        if not pool:
             return []
-        best = min(d.objective for d in converged)
-        return [d for d in converged if d.objective - best <= AGREE_RTOL * abs(best)]
+        best = min(d.objective for d in pool)
+        return [d for d in pool if d.objective - best <= AGREE_RTOL * abs(best)]
 
     def claims(self, design: Design, optimal: bool, margin: float) -> LoopClaims:
         return LoopClaims(
