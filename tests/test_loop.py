@@ -5,6 +5,7 @@ and impossible limits refused with their cause."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import time
@@ -106,42 +107,56 @@ def test_pi_optimum_agrees_with_a_brute_force_on_the_ms_boundary(name: str, hori
     assert result.objective.value == pytest.approx(brute, rel=5e-4)
 
 
-def test_a_set_point_pid_whose_optimum_cancels_the_plant_pole_is_a_verified_optimum() -> None:
-    """The set-point IAE on 1/(5s + 1)·e^{-0.2s} under Ms 1.6 puts the PID's zero on the
-    plant's pole: the slow mode left has a residue of ~1e-7 whose sign flips the error's
-    tail, a kink where IPOPT cannot meet its tolerance (this answered "failed"). The IAE is
-    re-simulated by the independent simulator (Richardson over two steps), and no admissible
-    gains within 1 % (their Ms on a dense grid) do better on it. Closer in, that simulator's
-    own step moves the cancellation (its held error shifts the zero by O(h)), and differences
-    below ~1e-4 are its, not the gains'."""
+@pytest.mark.parametrize(
+    ("K", "T", "L", "Ms", "form"), [(1.0, 5.0, 0.2, 1.6, "pid"), (1.77, 10.8, 0.149, 2.0, "pi")]
+)
+def test_a_set_point_optimum_that_cancels_the_plant_pole_is_a_verified_optimum(
+    K: float, T: float, L: float, Ms: float, form: str
+) -> None:
+    """The set-point IAE on K/(Ts + 1)·e^{-Ls} puts the controller's zero on the plant's
+    pole: off it the slow mode's residue, whose sign flips the error's tail, makes a kink
+    where no start meets IPOPT's tolerance (the PID answered "failed", the PI "timeout").
+    The zero is on the pole; the IAE is re-simulated by the independent simulator
+    (Richardson's rule), and no admissible gains within 1 % (their Ms on a dense grid) do
+    better on it. Closer in, that simulator's own step moves the cancellation (its held
+    error shifts the zero by O(h)): differences below ~1e-4 are its, not the gains'."""
     request = {
         "system": {
             "type": "loop",
-            "plant": {"num": [1.0], "den": [5.0, 1.0], "delay": 0.2},
-            "controller": {"form": "pid"},
+            "plant": {"num": [K], "den": [T, 1.0], "delay": L},
+            "controller": {"form": form},
         },
         "objective": {"name": "iae", "input": "setpoint"},
-        "constraints": {"Ms": 1.6},
+        "constraints": {"Ms": Ms},
         "options": {"series": False},
     }
     result = _tune(request)
     assert result.status == "optimal", result.message
     assert result.verification is not None and result.verification.passed
-    g = result.gains
-    assert g is not None and result.objective is not None and result.objective.value
-    zeros = np.roots([g["kp"] * g["Tf"] + g["kd"], g["kp"] + g["ki"] * g["Tf"], g["ki"]])
-    assert np.min(np.abs(zeros + 0.2)) < 1e-5  # the cancellation
+    g = {"kd": 0.0, "Tf": 1.0} | dict(result.gains or {})
+    assert result.objective is not None and result.objective.value
+    numerator = [g["kp"] * g["Tf"] + g["kd"], g["kp"] + g["ki"] * g["Tf"], g["ki"]]
+    assert np.min(np.abs(np.roots(numerator) + 1 / T)) < 1e-5 / T  # the cancellation
 
-    def iae(kp: Any, ki: Any, kd: Any, h: float) -> np.ndarray:
-        return ref.fotd_iae(1.0, 5.0, 0.2, kp, ki, h, 20.0, kd, g["Tf"], load=False)
+    def iae(kp: Any, ki: Any, kd: Any, h: float, horizon: float) -> np.ndarray:
+        return ref.fotd_iae(K, T, L, kp, ki, h, horizon, kd, g["Tf"], load=False)
 
-    fine, coarse = (float(iae(g["kp"], g["ki"], g["kd"], h)) for h in (2.5e-4, 5e-4))
-    assert result.objective.value == pytest.approx(2 * fine - coarse, rel=1e-5)
+    # the simulator is first order in h with a large constant (its held input under the
+    # proportional kick): Richardson's rule twice over h, h/2, h/4; on the cancellation
+    # the error has settled by 2T
+    runs = [float(iae(g["kp"], g["ki"], g["kd"], h, 2 * T)) for h in (5e-4, 2.5e-4, 1.25e-4)]
+    once = [2 * fine - coarse for coarse, fine in itertools.pairwise(runs)]
+    assert result.objective.value == pytest.approx((4 * once[1] - once[0]) / 3, rel=1e-5)
     rng = np.random.default_rng(0)
-    kp, ki, kd = (g[n] * (1 + 1e-2 * rng.uniform(-1, 1, 60)) for n in ("kp", "ki", "kd"))
-    admissible = ref.fotd_ms(1.0, 5.0, 0.2, kp, ki, kd, g["Tf"]) <= 1.6
+    names = ("kp", "ki", "kd") if form == "pid" else ("kp", "ki")
+    moved = {n: g[n] * (1 + 1e-2 * rng.uniform(-1, 1, 30)) for n in names}
+    kp, ki, kd = (np.r_[g[n], moved.get(n, np.zeros(30))] for n in ("kp", "ki", "kd"))
+    admissible = ref.fotd_ms(K, T, L, kp, ki, kd, g["Tf"]) <= Ms
     assert admissible.sum() >= 10
-    assert np.all(iae(kp, ki, kd, 2.5e-4)[admissible] >= fine * (1 - 1e-6))
+    horizon = 5 * (T + L)  # off the cancellation the slow mode's tail counts
+    coarse, fine = (iae(kp, ki, kd, h, horizon) for h in (5e-4, 2.5e-4))
+    probed = 2 * fine - coarse  # the tuned gains first
+    assert np.all(probed[1:][admissible[1:]] >= probed[0] * (1 - 1e-6))
 
 
 def test_the_issue_request_over_http_is_a_verified_optimal_pid() -> None:

@@ -137,11 +137,12 @@ def kinked(x0: float) -> Problem:
 
 
 def test_a_kink_beside_the_gains_passes_goldstein_s_test_and_a_point_further_off_fails() -> None:
-    """The gradient at x = 1 is (-1, 0), not 0; the gradients sampled 1e-4 either side are
-    (-1, 0) and (1, 0), whose hull holds 0. At x = 1.01 they are all (1, 0)."""
+    """The gradient at x = 1 is (-1, 0), not 0; the gradients sampled 1e-4 either way along
+    it are (-1, 0) and (1, 0) (to the forward differences' 1e-6), whose hull holds 0. At
+    x = 1.01 they are all (1, 0)."""
     check, report = check_optimality(kinked(1.0))
     assert check.passed, report.detail
-    assert report.kkt_residual is not None and report.kkt_residual < 1e-9
+    assert report.kkt_residual is not None and report.kkt_residual < 2e-6
     assert "Goldstein" in report.detail
     assert not check_optimality(kinked(1.01))[0].passed
 

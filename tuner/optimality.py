@@ -11,10 +11,10 @@ and a test that a point meets every constraint. From these alone:
   the objective's gradient must be a non-negative combination of the gradients of the active
   pieces and bounds (non-negative least squares), with a residual below ``KKT_TOL``; the
   multipliers, mapped to objective units per unit of each limit, are reported. Where the
-  objective has a kink beside the gains (the gradient at them does not pass), the gradients
-  sampled ``SAMPLE_RADIUS`` either side along each gain take its place: 0 in their convex
-  hull plus the constraints' cone is Goldstein's first-order condition, optimality to
-  within that distance of the gains;
+  objective has a kink beside the gains (the gradient at them does not pass), it is sampled
+  too ``SAMPLE_RADIUS`` either way along the Lagrangian's gradient, across the kink: 0 in
+  the convex hull of the gradients plus the constraints' cone is Goldstein's first-order
+  condition, optimality to within that distance of the gains;
 - a local probe (at most ``PROBE_GAINS`` free gains): points a step ``PROBE_STEP`` along the
   active boundary (brought back onto it by Newton steps) and into the interior; no point that
   meets every constraint may be better than the gains by more than ``PROBE_TOL``.
@@ -44,9 +44,9 @@ PROBE_GAINS = 3
 PROBE_STEP = 1e-3  # relative
 PROBE_TOL = 1e-7  # relative improvement that counts as better (far above rounding)
 MINIMAX_WEIGHT = 1e3  # the row that makes the weights of a largest-of objective add up to 1
-# where the objective has a kink at the gains, its gradients are sampled this far either side
-# of them along each gain (relative): the first-order condition is then Goldstein's, 0 in the
-# convex hull of the gradients within that distance
+# where the objective has a kink beside the gains, its gradients are sampled this far from
+# them (relative): the first-order condition is then Goldstein's, 0 in the convex hull of the
+# gradients within that distance
 SAMPLE_RADIUS = 1e-4
 
 
@@ -187,20 +187,17 @@ def _multipliers(
     return mu, lam, residual
 
 
-def _sampled_gradients(problem: Problem) -> np.ndarray:
+def _sampled_gradients(problem: Problem, direction: np.ndarray) -> np.ndarray:
     """The objective's gradients (forward differences: the kink is far from the samples on
-    the scale of a step) at the points SAMPLE_RADIUS either side of the gains along each
-    free gain that stay in the box (rows)."""
+    the scale of a step) at the points SAMPLE_RADIUS either way along ``direction`` (the
+    Lagrangian's gradient at the gains: where the first-order condition fails, a kink it
+    misses lies across that way), brought back into the box (rows)."""
     rows = []
-    for k in range(len(problem.free)):
-        for sign in (1.0, -1.0):
-            u = np.zeros(len(problem.free))
-            u[k] = sign * SAMPLE_RADIUS
-            moved = replace(problem, x=problem.at(u))
-            x = moved.x
-            if np.all(x >= problem.lower) and np.all(x <= problem.upper):
-                rows.append(_gradient(moved, problem.objective, problem.objective(x), False))
-    return np.array(rows).reshape(-1, len(problem.free))
+    for sign in (1.0, -1.0):
+        x = np.clip(problem.at(sign * SAMPLE_RADIUS * direction), problem.lower, problem.upper)
+        f0 = problem.objective(x)
+        rows.append(_gradient(replace(problem, x=x), problem.objective, f0, False))
+    return np.array(rows)
 
 
 def _probe(problem: Problem, active: _Active, f0: float) -> tuple[int, float]:
@@ -283,10 +280,11 @@ def check_optimality(problem: Problem, limits: Sequence[str] = ()) -> tuple[Chec
             detail="a gradient could not be evaluated on either side of the gains",
         )
         return _as_check(report), report
-    _, lam, residual = _multipliers(pieces, active.rows)
+    mu, lam, residual = _multipliers(pieces, active.rows)
     sampled = False
     if residual > KKT_TOL:
-        near = _sampled_gradients(problem) / scale
+        lagrangian = pieces.T @ mu + active.rows.T @ lam
+        near = _sampled_gradients(problem, lagrangian / np.linalg.norm(lagrangian)) / scale
         if np.all(np.isfinite(near)):
             _, lam_near, residual_near = _multipliers(np.vstack([pieces, near]), active.rows)
             if residual_near < residual:
@@ -304,8 +302,8 @@ def check_optimality(problem: Problem, limits: Sequence[str] = ()) -> tuple[Chec
     said = [f"KKT residual {residual:.2e} (≤ {KKT_TOL:g})"]
     if sampled:
         said.append(
-            f"Goldstein's: the objective's gradients sampled {SAMPLE_RADIUS:g} either side "
-            "along each gain (a kink of it within that distance)"
+            f"Goldstein's: the objective's gradients sampled {SAMPLE_RADIUS:g} either way "
+            "along the Lagrangian's gradient (a kink of it within that distance)"
         )
     if active.names:
         said.append(f"active: {', '.join(dict.fromkeys(active.names))}")

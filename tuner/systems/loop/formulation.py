@@ -149,6 +149,8 @@ class LoopFormulation:
     peaks: dict[str, list[float]] = field(default_factory=dict)  # followed log-frequencies
     phase_crossings: list[float] = field(default_factory=list)  # log-frequencies
     gain_crossings: list[float] = field(default_factory=list)
+    # a real pole of the (scaled) plant that the controller's zero is held on: Nc there = 0
+    zero_on: float | None = None
 
     # --- the variables -----------------------------------------------------------------
 
@@ -217,6 +219,7 @@ class LoopFormulation:
             len(self.gain_crossings),
             tuple(v is not None for v in _limit_values(self.limits)),
             p.integrators,
+            self.zero_on is not None,
         )
         return ("loop", *structure, sizes[: len(KINDS)])
 
@@ -225,8 +228,9 @@ class LoopFormulation:
         # one symbol per variable: a followed peak's conditions differentiate by its own
         xs = [ca.MX.sym(f"x{i}") for i in range(self.n_base)]
         x = ca.vertcat(*xs)
-        # delay, degree, log limits (6), J0, the natural gain, a fixed Tf, b and c
-        head = ca.MX.sym("head", 13)
+        # delay, degree, log limits (6), J0, the natural gain, a fixed Tf, b and c, the pole
+        # the controller's zero is held on
+        head = ca.MX.sym("head", 14)
         delay, degree = head[0], head[1]
         num = ca.MX.sym("num", len(p.num))
         den = ca.MX.sym("den", len(p.den))
@@ -240,8 +244,10 @@ class LoopFormulation:
         def L_at(w: Any) -> tuple[Any, Any]:
             return fr.sx_open_loop(n_list, d_list, delay, self._controller_at(g, w), w)
 
-        # the rightmost roots: chi = 0 there, and left of the line
         Nc, Dc = self.model.polynomials(g)
+        if self.zero_on is not None:
+            rows.append((_complex_polyval(Nc, head[13], 0.0)[0], 0.0, 0.0))
+        # the rightmost roots: chi = 0 there, and left of the line
         P_, Q_ = poly_mul(d_list, Dc), poly_mul(n_list, Nc)
         i = self.n_gains
         for _ in self.roots:
@@ -367,6 +373,7 @@ class LoopFormulation:
             self.J0,
             self.loop.gain,
             *(self.fixed.get(n, 0.0) for n in ("Tf", "b", "c")),
+            0.0 if self.zero_on is None else self.zero_on,
         ]
         fixed = [w for s in sets[: len(KINDS)] for w in s]
         step = self.grid.step if self.grid is not None else 1.0

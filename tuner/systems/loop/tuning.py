@@ -579,7 +579,9 @@ class _Tuning:
         self.grid: sim.Grid | None = None  # the objective's grid of the last end point
         self.grids: dict[tuple[tuple[str, float], ...], sim.Grid] = {}
 
-    def formulation(self, start: dict[str, float], grid: sim.Grid | None) -> LoopFormulation:
+    def formulation(
+        self, start: dict[str, float], grid: sim.Grid | None, zero_on: float | None = None
+    ) -> LoopFormulation:
         s, sys = self.loop, self.system
         tuned = sys.gains()
         lo = [self._x(n, self.bounds[n][0]) for n in tuned]
@@ -605,6 +607,7 @@ class _Tuning:
             np.array(lo),
             np.array(hi),
             scaled_grid,
+            zero_on=None if zero_on is None else zero_on * s.unit,
         )
         if grid is not None:
             value = _objective_value(sys, start, self.objective, grid)
@@ -646,7 +649,9 @@ class _Tuning:
     def objective_on(self, gains: dict[str, float], grid: sim.Grid | None) -> float:
         return _objective_value(self.system, gains, self.objective, grid)
 
-    def solve_from(self, name: str, start: dict[str, float]) -> Design | None:
+    def solve_from(
+        self, name: str, start: dict[str, float], zero_on: float | None = None
+    ) -> Design | None:
         """One exchange run from a start, on the grid of the previous end point (the first:
         the start's own). The end point's own grid then gives its objective; where that
         differs from the solve's by more than GRID_RTOL, or where the solve stopped short of
@@ -662,7 +667,7 @@ class _Tuning:
                 return None  # the start's error does not settle, or no time is left
         design = None
         for _ in range(MAX_GRIDS):
-            form = self.formulation(start, grid)
+            form = self.formulation(start, grid, zero_on)
             if not math.isfinite(form.J0):
                 return design
             x0 = form.x_of_gains(self.loop.gains_of(start, self.system.controller))
@@ -719,6 +724,10 @@ class _Tuning:
         tried = 0
         reached = list(designs)
         ends: list[Design] = []  # the local solves' end points that meet every limit
+        pole = self.pole_to_hold()
+        held: Design | None = None  # the solve with the controller's zero on that pole
+        held_check = None  # its verification, where it was the best end
+        held_seconds = 0.0  # (its time is the verification's)
         for name, start in starts.items():
             if time.monotonic() >= self.deadline or tried >= self.request.options.starts:
                 break
@@ -731,6 +740,33 @@ class _Tuning:
                     ends.append(end)
             if len(self._agreeing(candidates)) >= 2 or len(self._agreeing(ends, False)) >= 2:
                 break  # two local solves reached the same optimum, or stopped at one point
+            if end is None or end.converged or pole is None or held is not None:
+                continue
+            # a start that stopped short near a set-point optimum: there the zero often
+            # cancels the plant's slow pole, a kink of the objective no smooth solve
+            # settles on; on the cancellation the problem is smooth again
+            on_pole = self.on_pole(end.gains, pole)
+            if on_pole is None or time.monotonic() >= self.deadline:
+                continue
+            origin = f"{end.origin}'s end with the zero held on the plant's pole at {pole:.6g}"
+            held = self.solve_from(origin, on_pole, zero_on=pole)
+            if held is None or not meets(held, self.c, self.bounds):
+                continue
+            if (
+                held.converged
+                and self.request.options.verify
+                and held.objective <= min(e.objective for e in ends) * (1 + GRID_RTOL)
+            ):  # optimal on the cancellation: whether beside it too, the verifier decides
+                margin = self.margin_scaled / self.loop.unit
+                claims = self.claims(held, optimal=True, margin=margin)
+                clock = time.perf_counter()
+                held_check = verify_loop(self.system, held.gains, claims, self.request.options)
+                held_seconds = time.perf_counter() - clock
+            if held_check is None or not held_check.passed:
+                held = replace(held, converged=False)  # an admissible point, no optimum
+            # (a local optimum: the starts go on until two of them agree)
+            reached.append(held)
+            candidates.append(held)
         # the budget ran out before two converged solves agreed: whatever the best point
         # found turns out to be, more time would have tried more starts
         short_of_time = time.monotonic() >= self.deadline and len(self._agreeing(candidates)) < 2
@@ -771,15 +807,23 @@ class _Tuning:
         constraint_reports = reports(self.system, best, self.c, self.bounds, margin)
         t1 = time.perf_counter()
         verification = None
-        if self.request.options.verify:
+        if best is held and held.converged:
+            verification = held_check
+        elif self.request.options.verify:
             claims = self.claims(best, optimal=best.converged or kink, margin=margin)
             verification = verify_loop(self.system, best.gains, claims, self.request.options)
-        stats["solve_time"] = t1 - t0
+        stats["solve_time"] = t1 - t0 - held_seconds
         status, message = "optimal", found_message("gains", constraint_reports)
         if kink and verification is not None and verification.passed:
             message += (
                 f"; {len(stalled)} local solves stopped short of IPOPT's tolerance at these "
                 "gains, a kink of the objective, where the verifier's first-order test holds"
+            )
+        elif best is held and held.converged:
+            message += (
+                f"; the controller's zero cancels the plant's pole at {pole:.6g}, a kink of "
+                "the objective: optimal on the cancellation and, by the verifier's "
+                "first-order test, beside it"
             )
         elif not best.converged:
             status = "timeout" if time.monotonic() >= self.deadline else "failed"
@@ -801,10 +845,37 @@ class _Tuning:
             constraints=constraint_reports,
             paper=None,
             verification=verification,
-            solver=SolverStats(**stats, verify_time=time.perf_counter() - t1),
+            solver=SolverStats(**stats, verify_time=time.perf_counter() - t1 + held_seconds),
             baselines=baselines,
             forms=forms(self.system.controller, best.gains),
         )
+
+    def pole_to_hold(self) -> float | None:
+        """The plant's slowest real stable pole, where a PID's zero may sit at the optimum
+        of a set-point objective (None: no such pole, or no integral gain to move)."""
+        model = self.system.controller
+        if _input(self.objective) != "setpoint" or not model.pid or "ki" not in model.gains():
+            return None
+        real = [float(p.real) for p in self.plant.poles if p.imag == 0 and p.real < 0]
+        return max(real, default=None)
+
+    def on_pole(self, gains: dict[str, float], pole: float) -> dict[str, float] | None:
+        """The gains with ki moved to put a zero of the controller on the pole (the
+        numerator is affine in a nonzero ki), or None where that ki leaves the box."""
+        ki = gains["ki"]
+        if ki <= 0:
+            return None
+
+        def numerator(value: float) -> float:
+            controller = self.system.controller_of(gains | {"ki": value})
+            return float(np.polyval(controller.num, pole))
+
+        slope = numerator(2 * ki) - numerator(ki)
+        if slope == 0:
+            return None
+        on_pole = ki - numerator(ki) / slope
+        lo, hi = self.bounds["ki"]
+        return gains | {"ki": on_pole} if lo < on_pole <= hi else None
 
     @staticmethod
     def _agreeing(candidates: list[Design], converged: bool = True) -> list[Design]:
