@@ -14,7 +14,9 @@ then variables the problem follows itself, re-picked each round:
   (|L| = 1: |1 + L| >= 2 sin(φ_min/2)) for the margins.
 
 The objective is the simulation's CasADi function (tuner.systems.loop.simulation) of the
-IAE, ISE or ITAE, or, for the IE of a load step, 1/ki exactly. After each solve the true
+IAE, ISE or ITAE, or, for the IE of a load step, 1/ki exactly. With ``zero_on``, the
+controller's numerator is held at zero on that real pole of the plant (a cancellation,
+where a set-point objective has a kink: on it the problem is smooth). After each solve the true
 peaks (dense grid, refined), the crossovers and the rightmost roots are found again; a
 violated peak adds its frequency, a violated root or margin, or a followed peak that has
 vanished (no local maximum at its frequency any more), re-picks the followed ones.
