@@ -46,6 +46,7 @@ from tuner.vocabulary import (
     SolverStats,
     StepErrorObjective,
     TuneResult,
+    Verification,
 )
 
 if TYPE_CHECKING:
@@ -79,6 +80,9 @@ OBJECTIVE_RTOL = 1e-5
 STABILISE_TF = 0.05  # the filter of the starts and of the stabilising search, in units of τ
 STABILISE_EVALS = 400  # the search's evaluations of the rightmost root
 STABILISED = -0.05  # ... it stops at this rightmost real part (in units of 1/τ)
+# a plant pole this many times slower than the rest of the plant (its delay and other time
+# constants): a set-point optimum is sought on its cancellation before the starts
+LAG_DOMINANT = 20.0
 
 
 def natural_sizes(system: LoopSystem) -> dict[str, float]:
@@ -726,8 +730,18 @@ class _Tuning:
         ends: list[Design] = []  # the local solves' end points that meet every limit
         pole = self.pole_to_hold()
         held: Design | None = None  # the solve with the controller's zero on that pole
-        held_check = None  # its verification, where it was the best end
+        held_check: Verification | None = None  # its verification as an optimum
         held_seconds = 0.0  # (its time is the verification's)
+        first = next(iter(starts.items()), None)
+        if pole is not None and first is not None and self.lag_dominant(pole):
+            # a lag-dominant plant's set-point optimum most often cancels its pole
+            held, held_check, held_seconds = self.held_solve(
+                f"{first[0]}'s start", first[1], pole, math.inf
+            )
+        held_tried = held is not None
+        if held is not None:
+            reached.append(held)
+            candidates.append(held)
         for name, start in starts.items():
             if time.monotonic() >= self.deadline or tried >= self.request.options.starts:
                 break
@@ -740,33 +754,26 @@ class _Tuning:
                     ends.append(end)
             if len(self._agreeing(candidates)) >= 2 or len(self._agreeing(ends, False)) >= 2:
                 break  # two local solves reached the same optimum, or stopped at one point
-            if end is None or end.converged or pole is None or held is not None:
+            if (
+                held is not None
+                and held.converged
+                and end in ends
+                and abs(end.objective - held.objective) <= AGREE_RTOL * held.objective
+            ):
+                break  # a start stopped short at the verified optimum on the cancellation
+            if end is None or end.converged or pole is None or held_tried:
                 continue
             # a start that stopped short near a set-point optimum: there the zero often
             # cancels the plant's slow pole, a kink of the objective no smooth solve
             # settles on; on the cancellation the problem is smooth again
-            on_pole = self.on_pole(end.gains, pole)
-            if on_pole is None or time.monotonic() >= self.deadline:
-                continue
-            origin = f"{end.origin}'s end with the zero held on the plant's pole at {pole:.6g}"
-            held = self.solve_from(origin, on_pole, zero_on=pole)
-            if held is None or not meets(held, self.c, self.bounds):
-                continue
-            if (
-                held.converged
-                and self.request.options.verify
-                and held.objective <= min(e.objective for e in ends) * (1 + GRID_RTOL)
-            ):  # optimal on the cancellation: whether beside it too, the verifier decides
-                margin = self.margin_scaled / self.loop.unit
-                claims = self.claims(held, optimal=True, margin=margin)
-                clock = time.perf_counter()
-                held_check = verify_loop(self.system, held.gains, claims, self.request.options)
-                held_seconds = time.perf_counter() - clock
-            if held_check is None or not held_check.passed:
-                held = replace(held, converged=False)  # an admissible point, no optimum
-            # (a local optimum: the starts go on until two of them agree)
-            reached.append(held)
-            candidates.append(held)
+            held_tried = True
+            bar = min((e.objective for e in ends), default=math.inf)
+            held, held_check, held_seconds = self.held_solve(
+                f"{end.origin}'s end", end.gains, pole, bar
+            )
+            if held is not None:  # (a local optimum: the starts go on until two agree)
+                reached.append(held)
+                candidates.append(held)
         # the budget ran out before two converged solves agreed: whatever the best point
         # found turns out to be, more time would have tried more starts
         short_of_time = time.monotonic() >= self.deadline and len(self._agreeing(candidates)) < 2
@@ -849,6 +856,40 @@ class _Tuning:
             baselines=baselines,
             forms=forms(self.system.controller, best.gains),
         )
+
+    def held_solve(
+        self, origin: str, gains: dict[str, float], pole: float, bar: float
+    ) -> tuple[Design | None, Verification | None, float]:
+        """The solve from the gains moved onto the pole with the controller's zero held
+        there (smooth, where a set-point objective has a kink), verified as an optimum
+        where it converged no worse than ``bar``: (its end, or None where it has none that
+        meets every limit; the verification; its seconds). Unverified, or failing, the end
+        is an admissible point and no more (not converged)."""
+        on_pole = self.on_pole(gains, pole)
+        if on_pole is None or time.monotonic() >= self.deadline:
+            return None, None, 0.0
+        origin += f" with the zero held on the plant's pole at {pole:.6g}"
+        held = self.solve_from(origin, on_pole, zero_on=pole)
+        if held is None or not meets(held, self.c, self.bounds):
+            return None, None, 0.0
+        check, seconds = None, 0.0
+        if (
+            held.converged
+            and self.request.options.verify
+            and held.objective <= bar * (1 + GRID_RTOL)
+        ):  # optimal on the cancellation: whether beside it too, the verifier decides
+            clock = time.perf_counter()
+            claims = self.claims(held, optimal=True, margin=self.margin_scaled / self.loop.unit)
+            check = verify_loop(self.system, held.gains, claims, self.request.options)
+            seconds = time.perf_counter() - clock
+        if check is None or not check.passed:
+            held = replace(held, converged=False)
+        return held, check, seconds
+
+    def lag_dominant(self, pole: float) -> bool:
+        """The pole's time constant at least LAG_DOMINANT times the rest of the plant's."""
+        own = 1.0 / abs(pole)
+        return own >= LAG_DOMINANT * (self.plant.time_unit - own)
 
     def pole_to_hold(self) -> float | None:
         """The plant's slowest real stable pole, where a PID's zero may sit at the optimum
