@@ -12,9 +12,10 @@ and a test that a point meets every constraint. From these alone:
   pieces and bounds (non-negative least squares), with a residual below ``KKT_TOL``; the
   multipliers, mapped to objective units per unit of each limit, are reported. Where the
   objective has a kink beside the gains (the gradient at them does not pass), it is sampled
-  too ``SAMPLE_RADIUS`` either way along the Lagrangian's gradient, across the kink: 0 in
-  the convex hull of the gradients plus the constraints' cone is Goldstein's first-order
-  condition, optimality to within that distance of the gains;
+  too ``SAMPLE_RADIUS`` either way along the Lagrangian's gradient, across the kink, and
+  again along what the hull of the gradients still misses (``SAMPLE_ROUNDS`` times at
+  most): 0 in the convex hull of the gradients plus the constraints' cone is Goldstein's
+  first-order condition, optimality to within that distance of the gains;
 - a local probe (at most ``PROBE_GAINS`` free gains): points a step ``PROBE_STEP`` along the
   active boundary (brought back onto it by Newton steps) and into the interior; no point that
   meets every constraint may be better than the gains by more than ``PROBE_TOL``.
@@ -48,6 +49,7 @@ MINIMAX_WEIGHT = 1e3  # the row that makes the weights of a largest-of objective
 # them (relative): the first-order condition is then Goldstein's, 0 in the convex hull of the
 # gradients within that distance
 SAMPLE_RADIUS = 1e-4
+SAMPLE_ROUNDS = 3  # ... at most this many times, each across what the hull still misses
 
 
 @dataclass(frozen=True)
@@ -281,14 +283,17 @@ def check_optimality(problem: Problem, limits: Sequence[str] = ()) -> tuple[Chec
         )
         return _as_check(report), report
     mu, lam, residual = _multipliers(pieces, active.rows)
-    sampled = False
-    if residual > KKT_TOL:
-        lagrangian = pieces.T @ mu + active.rows.T @ lam
+    hull, rounds = pieces, 0
+    while residual > KKT_TOL and rounds < SAMPLE_ROUNDS:
+        # a kink the gradients miss lies across the Lagrangian's gradient: sample there
+        rounds += 1
+        lagrangian = hull.T @ mu + active.rows.T @ lam
         near = _sampled_gradients(problem, lagrangian / np.linalg.norm(lagrangian)) / scale
-        if np.all(np.isfinite(near)):
-            _, lam_near, residual_near = _multipliers(np.vstack([pieces, near]), active.rows)
-            if residual_near < residual:
-                sampled, lam, residual = True, lam_near, residual_near
+        if not np.all(np.isfinite(near)):
+            break
+        hull = np.vstack([hull, near])
+        mu, lam, residual = _multipliers(hull, active.rows)
+    sampled = rounds > 0
     multipliers = {name: 0.0 for name in limits}
     for name, value, slope in zip(active.names, lam, active.slopes, strict=True):
         multipliers[name] = multipliers.get(name, 0.0) + float(value) * scale * abs(slope)
@@ -303,7 +308,8 @@ def check_optimality(problem: Problem, limits: Sequence[str] = ()) -> tuple[Chec
     if sampled:
         said.append(
             f"Goldstein's: the objective's gradients sampled {SAMPLE_RADIUS:g} either way "
-            "along the Lagrangian's gradient (a kink of it within that distance)"
+            f"along the Lagrangian's gradient, {rounds} times (a kink of it within that "
+            "distance)"
         )
     if active.names:
         said.append(f"active: {', '.join(dict.fromkeys(active.names))}")
