@@ -738,7 +738,7 @@ class _Tuning:
             held, held_check, held_seconds = self.held_solve(
                 f"{first[0]}'s start", first[1], pole, math.inf
             )
-        held_tried = held is not None
+        hold_left = held is None  # one solve on the cancellation that reaches it, at most
         if held is not None:
             reached.append(held)
             candidates.append(held)
@@ -761,12 +761,12 @@ class _Tuning:
                 and abs(end.objective - held.objective) <= AGREE_RTOL * held.objective
             ):
                 break  # a start stopped short at the verified optimum on the cancellation
-            if end is None or end.converged or pole is None or held_tried:
+            if end is None or end.converged or pole is None or not hold_left:
                 continue
             # a start that stopped short near a set-point optimum: there the zero often
             # cancels the plant's slow pole, a kink of the objective no smooth solve
             # settles on; on the cancellation the problem is smooth again
-            held_tried = True
+            hold_left = False
             bar = min((e.objective for e in ends), default=math.inf)
             held, held_check, held_seconds = self.held_solve(
                 f"{end.origin}'s end", end.gains, pole, bar
@@ -897,7 +897,8 @@ class _Tuning:
         model = self.system.controller
         if _input(self.objective) != "setpoint" or not model.pid or "ki" not in model.gains():
             return None
-        real = [float(p.real) for p in self.plant.poles if p.imag == 0 and p.real < 0]
+        poles = self.plant.poles
+        real = [float(p.real) for p in poles if abs(p.imag) <= 1e-9 * abs(p) and p.real < 0]
         return max(real, default=None)
 
     def on_pole(self, gains: dict[str, float], pole: float) -> dict[str, float] | None:
