@@ -133,9 +133,13 @@ def test_a_set_point_optimum_that_cancels_the_plant_pole_is_a_verified_optimum(
     result = _tune(request)
     assert result.status == "optimal", result.message
     assert result.verification is not None and result.verification.passed
-    g = {"kd": 0.0, "Tf": 1.0} | dict(result.gains or {})
+    g = {"kd": 0.0, "Tf": 1.0} | dict(result.gains or {})  # (a PI's filter is inert)
     assert result.objective is not None and result.objective.value
-    numerator = [g["kp"] * g["Tf"] + g["kd"], g["kp"] + g["ki"] * g["Tf"], g["ki"]]
+    numerator = (
+        [g["kp"] * g["Tf"] + g["kd"], g["kp"] + g["ki"] * g["Tf"], g["ki"]]
+        if form == "pid"
+        else [g["kp"], g["ki"]]
+    )
     assert np.min(np.abs(np.roots(numerator) + 1 / T)) < 1e-5 / T  # the cancellation
 
     def iae(kp: Any, ki: Any, kd: Any, h: float, horizon: float) -> np.ndarray:

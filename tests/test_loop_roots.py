@@ -226,9 +226,9 @@ def test_a_line_beside_a_nearly_cancelled_pole_counts_the_root_beside_it(
 ) -> None:
     """A PI zero `gap` right of the pole of 1/(5s + 1) leaves a closed-loop root beside it,
     and a line 1e-9 right of the pole (an open-loop pole on it, indented round) has that root
-    right of it: |L| is large on the indentation's circle and still 1 + L = 0
-    inside it, so only the winding of 1 + L round the whole circle proves it empty. Without
-    delay the roots are python-control's closed-loop poles; with one, ``rightmost_roots``."""
+    right of it: |L| is large on the indentation's circle and still 1 + L = 0 inside it, so
+    only the winding of 1 + L round the whole circle proves it empty. Without delay the
+    roots are python-control's closed-loop poles; with one, ``rightmost_roots``."""
     plant = Plant((1.0,), (5.0, 1.0), delay)
     kp = 12.0
     controller = Controller(kp=kp, ki=kp * (0.2 - gap))
