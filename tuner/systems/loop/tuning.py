@@ -893,9 +893,15 @@ class _Tuning:
 
     def pole_to_hold(self) -> float | None:
         """The plant's slowest real stable pole, where a PID's zero may sit at the optimum
-        of a set-point objective (None: no such pole, or no integral gain to move)."""
+        of a set-point IAE or ITAE, at a kink of |e| (None: no such pole, no integral gain
+        to move, or a smooth objective: the ISE's e² has no kink there)."""
         model = self.system.controller
-        if _input(self.objective) != "setpoint" or not model.pid or "ki" not in model.gains():
+        if (
+            _input(self.objective) != "setpoint"
+            or self.objective.name not in ("iae", "itae")
+            or not model.pid
+            or "ki" not in model.gains()
+        ):
             return None
         poles = self.plant.poles
         real = [float(p.real) for p in poles if abs(p.imag) <= 1e-9 * abs(p) and p.real < 0]
