@@ -579,6 +579,7 @@ class _Tuning:
         self.sign, self.stabilised = side(self.system, self.deadline)
         self.bounds = default_bounds(self.system, dict(request.bounds), self.sign)
         self.margin_scaled = stability_margins(self.c.eta * self.loop.unit)[0]
+        self.margin = self.margin_scaled / self.loop.unit  # the same in the plant's time
         self.rounds = self.iterations = 0
         self.grid: sim.Grid | None = None  # the objective's grid of the last end point
         self.grids: dict[tuple[tuple[str, float], ...], sim.Grid] = {}
@@ -810,14 +811,13 @@ class _Tuning:
         stalled = self._agreeing(ends, False)
         kink = not best.converged and len(stalled) >= 2 and best in stalled
         stats["starts_agreed"] = len(stalled) if kink else len(self._agreeing(candidates))
-        margin = self.margin_scaled / self.loop.unit
-        constraint_reports = reports(self.system, best, self.c, self.bounds, margin)
+        constraint_reports = reports(self.system, best, self.c, self.bounds, self.margin)
         t1 = time.perf_counter()
         verification = None
         if best is held and held.converged:
             verification = held_check
         elif self.request.options.verify:
-            claims = self.claims(best, optimal=best.converged or kink, margin=margin)
+            claims = self.claims(best, optimal=best.converged or kink, margin=self.margin)
             verification = verify_loop(self.system, best.gains, claims, self.request.options)
         stats["solve_time"] = t1 - t0 - held_seconds
         status, message = "optimal", found_message("gains", constraint_reports)
@@ -879,7 +879,7 @@ class _Tuning:
             and held.objective <= bar * (1 + GRID_RTOL)
         ):  # optimal on the cancellation: whether beside it too, the verifier decides
             clock = time.perf_counter()
-            claims = self.claims(held, optimal=True, margin=self.margin_scaled / self.loop.unit)
+            claims = self.claims(held, optimal=True, margin=self.margin)
             check = verify_loop(self.system, held.gains, claims, self.request.options)
             seconds = time.perf_counter() - clock
         if check is None or not check.passed:
@@ -1091,7 +1091,7 @@ def evaluator(request: TuneRequest, near: dict[str, float]) -> Evaluator:
         grid = tuning.grid_for(near)
     except ValueError:  # unstable there: no objective until a stable point is given
         grid = None
-    margin = tuning.margin_scaled / tuning.loop.unit
+    margin = tuning.margin
     unknown = grid is None and tuning.objective.name != "ie"
     tracked = [] if unknown else _tracked_peaks(system, c, near)
 
