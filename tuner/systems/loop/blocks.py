@@ -14,7 +14,8 @@ formulas.
   a time: the block's outputs are the sampled free motion plus a Toeplitz matrix of Markov
   parameters times its inputs.
   The zero-order hold's error is first order in h: Richardson's rule over the steps 2h, h
-  and h/2 gives the integrals to about the cube of it.
+  and h/2 gives the integrals to about the cube of it. After a simulation cut short, the
+  modes of the roots left undecayed, with their residues, continue the error exactly.
 - Frequency responses: the blocks' responses times e^{-jωL} on a dense grid, refined locally
   at the peaks of |S|, |T|, |C·S| and at the crossovers of the margins.
 - Roots of χ = D·Dc + N·Nc·e^{-sL} from the blocks' polynomials: claimed roots refined by
@@ -57,6 +58,7 @@ __all__ = [
     "roots_in",
     "simulate",
     "simulate_at",
+    "tail",
 ]
 
 REFINE_RTOL = 1e-3  # the step is halved until the IAE moves by less than this
@@ -66,6 +68,9 @@ BUFFERED = 32  # a delay of at most this many steps simulated with its samples a
 BLOCK_MAX = 512  # longer ones: steps taken at once (at most one delay's worth)
 POINTS_PER_DECADE = 300  # the dense grid's
 CONTOUR_POINTS = 64
+TAIL_SETTLED = 1e-14  # a response's tail after its simulation: followed until decayed to this
+TAIL_POINTS = 2000  # ... sampled this often per time constant of its fastest mode
+TAIL_MAX_POINTS = 2**20
 
 
 @dataclass(frozen=True, eq=False)
@@ -354,6 +359,45 @@ def extrapolated(
     return value if math.isfinite(value) else math.inf
 
 
+def tail(b: Blocks, roots: np.ndarray, load: bool, start: float) -> Response | None:
+    """The error of the continuous loop after ``start`` where only the given roots of χ
+    are left undecayed (the others decayed before ``start``: the caller's count): the
+    modes Re Σ r_j·e^{p_j·t} with the residues r_j of E(s) at the roots, sampled finely
+    enough for the trapezoid (TAIL_POINTS per time constant of the fastest, until the
+    slowest has decayed to TAIL_SETTLED). None where the step leaves a steady error (E has
+    a pole at 0), or two roots are too close for their residues (a near double root)."""
+    N, D, _, Dc = b.polynomials()
+    _, slope = chi_of(b)(roots)
+    apart = np.abs(roots[:, None] - roots[None, :])
+    np.fill_diagonal(apart, np.inf)
+    if np.any(apart <= 1e-6 * np.abs(roots)[:, None]) or np.any(slope == 0):
+        return None
+
+    def numerator(s: np.ndarray) -> np.ndarray:
+        """E(s)·s·χ(s): the error's transform over the step 1/s, times χ."""
+        delay = np.exp(-s * b.delay)
+        if load:  # E = -P·e^{-sL}/(1 + L) · 1/s
+            return -np.polyval(N, s) * np.polyval(Dc, s) * delay
+        own = np.polyval(D, s)  # E = (1 - P·F·e^{-sL})/(1 + L) · 1/s
+        if b.setpoint is not None:
+            F = b.setpoint
+            f = np.polyval(np.ravel(F.num), s) / np.polyval(np.ravel(F.den), s)
+            own = own - np.polyval(N, s) * f * delay
+        return np.polyval(Dc, s) * own
+
+    if numerator(np.zeros(1))[0] != 0:  # (an integrator in Dc or D makes it exactly 0)
+        return None
+    residues = numerator(roots) / (roots * slope)
+    rates = -roots.real
+    span = math.log(1 / TAIL_SETTLED) / float(np.min(rates))
+    count = math.ceil(span * float(np.max(np.abs(roots))) * TAIL_POINTS)
+    if count > TAIL_MAX_POINTS:
+        return None
+    t = start + np.linspace(0.0, span, count + 1)
+    e = (np.exp(np.outer(t, roots)) @ residues).real
+    return Response(t, e, e, e, span / count)
+
+
 # --- frequency responses -----------------------------------------------------------------
 
 
@@ -447,9 +491,11 @@ class Circle:
     radius: float
 
 
-def circles(roots: np.ndarray, others: np.ndarray, rate: float) -> list[Circle]:
+def circles(
+    roots: np.ndarray, others: np.ndarray, rate: float, least: float = 1e-3
+) -> list[Circle]:
     """Circles around clusters of the roots (each with its conjugate), each clear of the
-    other roots."""
+    other roots, of radius at least ``least``·(|centre| + rate) where they are clear."""
     everything = np.r_[roots, np.conj(roots)]
     groups: list[list[complex]] = []
     for r in everything:
@@ -457,12 +503,12 @@ def circles(roots: np.ndarray, others: np.ndarray, rate: float) -> list[Circle]:
         groups = [g for g in groups if g not in joined] + [[r, *[q for g in joined for q in g]]]
     out: list[Circle] = []
     for g in groups:
-        members = np.unique(np.round(np.array(g), 15))
+        members = np.unique(np.array(g))
         centre = complex(np.mean(members))
         spread = float(np.max(np.abs(members - centre)))
-        rest = np.array([x for x in np.r_[everything, others] if x not in members])
+        rest = np.array([x for x in np.r_[everything, others] if not np.any(x == members)])
         clear = float(np.min(np.abs(rest - centre))) if len(rest) else math.inf
-        radius = min(max(4 * spread, 1e-3 * (abs(centre) + rate)), 0.5 * clear)
+        radius = min(max(4 * spread, least * (abs(centre) + rate)), 0.5 * clear)
         if not any(abs(c.centre - centre) < 1e-12 * rate for c in out):
             out.append(Circle(centre, radius))
     return out

@@ -9,8 +9,10 @@ loop rebuilt from its blocks with python-control (tuner.systems.loop.blocks).
 - The load and set-point steps simulated (exact zero-order hold, the delay a buffer of
   samples), their metrics, and the objective from them within 1 %.
 - Optimality: the verifier's own simulation (Richardson over the steps 2h, h, h/2, kept
-  fixed), the clusters of roots near the stability-degree line from contour integrals, the
-  peaks followed from their frequencies, the margins from their crossovers.
+  fixed; where the rightmost roots are far slower than the rest, cut when the rest have
+  decayed and continued by the slow roots' modes in closed form), the clusters of roots
+  near the stability-degree line from contour integrals, the peaks followed from their
+  frequencies, the margins from their crossovers.
 """
 
 from __future__ import annotations
@@ -52,6 +54,8 @@ __all__ = ["LoopClaims", "verify_loop"]
 PEAK_RTOL = 1e-3  # measured peaks and margins against the claimed ones
 BRACKETS = (1e-6, 1e-5, 1e-4)  # the brackets of the stability degree tried (relative)
 SETTLED = 1e-6  # the horizon: the slowest root decayed to this
+CUT_GAP = 10.0  # slow roots this many times slower than the rest: their modes in closed form
+CUT_GAIN = 4.0  # ... where that shortens the simulations at least this many times
 KINDS = ("S", "T", "CS", "Md")
 NAMES = {"S": "Ms", "T": "Mt", "CS": "Mks", "Md": "oscillation index M"}
 WHAT = {"S": "|S(jω)|", "T": "|T(jω)|", "CS": "|C(jω)·S(jω)|", "Md": "|T(jω)|/|T(0)|"}
@@ -324,8 +328,18 @@ def loop_optimality(
     def at(x: np.ndarray) -> bl.Blocks:
         return blocks_at(tuple(float(v) for v in x))
 
+    cut = _cut(plant, controller(x0), roots, claims.objective, horizon)
+
     def objective(x: np.ndarray) -> float:
-        return bl.extrapolated(at(x), load, horizon, h, objective_name)
+        b = at(x)
+        # the simulations at 2h, h and h/2 all end at a whole number of 2h, where the tail
+        # takes over
+        end = 2 * h * math.ceil(cut.horizon / (2 * h)) if cut is not None else horizon
+        tail = None if cut is None else cut.tail(plant, controller(x), b, load, end)
+        if tail is None:
+            return bl.extrapolated(b, load, horizon, h, objective_name)
+        simulated = bl.extrapolated(b, load, end - h / 4, h, objective_name)
+        return simulated + tail.integrals()[objective_name]
 
     near = roots[-roots.real - eta <= 2 * claims.margin + 1e-4 * eta + 1e-9 * rate]
     circles = bl.circles(near, roots[~np.isin(roots, near)], rate)
@@ -396,6 +410,69 @@ def loop_optimality(
     ]
     reported = ["stability degree", *(NAMES[k] for k in peak_limits), *margins_limited]
     return check_optimality(problem, reported)
+
+
+@dataclass(frozen=True)
+class _Cut:
+    """A simulation cut short of its slow roots' decay: it runs until the other roots of χ
+    (left of Re s = -line) have decayed, and the slow roots' modes (found in their circles)
+    continue it in closed form (``blocks.tail``). A slow pole the controller's zero nearly
+    cancels takes hundreds of time constants of the fast loop to decay, at the fast loop's
+    step: the optimality check's dozens of simulations would otherwise all run that long."""
+
+    horizon: float
+    line: float
+    circles: list[bl.Circle]
+    count: int
+
+    def tail(
+        self, plant: Plant, c: AnyController, b: bl.Blocks, load: bool, start: float
+    ) -> bl.Response | None:
+        """The tail after ``start`` (at least ``horizon``) at gains near the design's,
+        where the slow roots are still the only ones right of the line (the Nyquist
+        count) and all in the circles; else None."""
+        chi = bl.chi_of(b)
+        slow = np.concatenate([bl.roots_in(chi, circle) for circle in self.circles])
+        if len(slow) != self.count or np.any(slow.real <= -self.line):
+            return None
+        try:
+            if unstable_count(plant, c, -self.line) != self.count:
+                return None
+        except ValueError:
+            return None
+        return bl.tail(b, slow, load, start)
+
+
+def _cut(
+    plant: Plant,
+    c: AnyController,
+    roots: np.ndarray,
+    objective: StepErrorObjective,
+    horizon: float,
+) -> _Cut | None:
+    """The cut where the rightmost roots are at least CUT_GAP times slower than the next
+    (counted right of a line at half the next one's rate, by the Nyquist criterion), and it
+    shortens the horizon at least CUT_GAIN times; None: no such gap, a given horizon (the
+    integral ends there) or the IE (a signed integral, no tail to add)."""
+    if objective.horizon is not None or objective.name == "ie" or len(roots) < 2:
+        return None
+    ordered = roots[np.argsort(-roots.real, kind="stable")]
+    rates = -ordered.real
+    gaps = [k for k in range(1, len(rates)) if rates[k] >= CUT_GAP * rates[k - 1] > 0]
+    if not gaps:
+        return None
+    k = gaps[0]
+    line = 0.5 * float(rates[k])
+    short = plant.delay + (math.log(1 / SETTLED) + 2) / line
+    if short * CUT_GAIN > horizon:
+        return None
+    try:
+        if unstable_count(plant, c, -line) != k:
+            return None
+    except ValueError:
+        return None
+    circles = bl.circles(ordered[:k], ordered[k:], 0.0, least=0.1)
+    return _Cut(short, line, circles, k)
 
 
 def _response_at(

@@ -1,0 +1,80 @@
+"""The verifier's blocks: the circles round root clusters, and a slow mode continued in
+closed form after a shortened simulation, against exact integrals."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from tuner.systems.loop import blocks as bl
+from tuner.systems.loop import verification as V
+from tuner.systems.loop.plant import Controller, Plant
+from tuner.systems.loop.roots import rightmost_roots
+from tuner.vocabulary import StepErrorObjective
+
+
+def test_a_circle_is_clear_of_the_other_roots_not_of_its_own() -> None:
+    """A root that rounding to 15 decimals moves was once counted among the others, and
+    its circle shrank to 1e-16: no root inside it."""
+    root = np.array([-0.014628977341938864 + 0j])
+    other = np.array([-0.3 + 0.1234567890123456789j])
+    (circle,) = bl.circles(root, other, 1.0)
+    assert circle.radius == pytest.approx(1e-3 * (abs(root[0]) + 1.0))
+    chi = lambda s: ((s - root[0]) * (s - other[0]), 2 * s - root[0] - other[0])  # noqa: E731
+    assert_allclose(bl.roots_in(chi, circle), root, rtol=1e-12)
+
+
+def _cut(plant: Plant, c: Controller, load: bool) -> tuple[bl.Blocks, V._Cut, float, float]:
+    """The blocks, the cut of the IAE's simulation, its full horizon and the step h."""
+    b = bl.blocks(plant, c)
+    N, D, Nc, Dc = b.polynomials()
+    roots = rightmost_roots(np.polymul(D, Dc), np.polymul(N, Nc), plant.delay, 6)
+    objective = StepErrorObjective(name="iae", input="load" if load else "setpoint")
+    horizon = V.horizon_of(b, objective, -roots[0].real)
+    cut = V._cut(plant, c, roots, objective, horizon)
+    assert cut is not None
+    return b, cut, horizon, bl.simulate(b, load, horizon)[0].step
+
+
+def _continued(b: bl.Blocks, cut: V._Cut, plant: Plant, c: Controller, load: bool, h: float):
+    end = 2 * h * math.ceil(cut.horizon / (2 * h))
+    tail = cut.tail(plant, c, b, load, end)
+    assert tail is not None
+    return lambda name: bl.extrapolated(b, load, end - h / 4, h, name) + tail.integrals()[name]
+
+
+@pytest.mark.parametrize("ki", [0.01, 0.002])
+def test_a_slow_mode_continues_the_simulation_in_closed_form(ki: float) -> None:
+    """A PI's slow integral on 1/(100s + 1)·e^{-s}: a real root near -ki/kp, 100 to 500
+    times slower than the next. The simulation is cut where the others have decayed and
+    the slow mode continues it: the load step's error keeps its sign, so its IAE is its
+    IE, 1/ki exactly (the integral action's identity); its ISE and ITAE are those of the
+    simulation over the whole horizon (a different computation, 60-300 times longer)."""
+    plant, c = Plant(num=(1.0,), den=(100.0, 1.0), delay=1.0), Controller(kp=10.0, ki=ki)
+    b, cut, horizon, h = _cut(plant, c, load=True)
+    assert cut.count == 1 and cut.horizon * 50 <= horizon
+    whole = bl.simulate_at(b, True, horizon, h)
+    assert np.all(whole.e <= 0)  # one sign: IAE = |IE|
+    continued = _continued(b, cut, plant, c, True, h)
+    assert_allclose(continued("iae"), 1 / ki, rtol=1e-7)
+    for name in ("ise", "itae"):
+        assert_allclose(continued(name), bl.extrapolated(b, True, horizon, h, name), rtol=2e-5)
+
+
+def test_a_cancelled_mode_leaves_no_tail() -> None:
+    """The PI's zero on the plant's pole: the closed loop keeps the root -1/T, and the
+    set-point error has no residue there. The tail adds nothing; the IAE is the
+    simulation's over the whole horizon."""
+    T = 50.0
+    plant = Plant(num=(2.0,), den=(T, 1.0), delay=0.5)
+    c = Controller(kp=5.0, ki=5.0 / T)
+    b, cut, horizon, h = _cut(plant, c, load=False)
+    end = 2 * h * math.ceil(cut.horizon / (2 * h))
+    tail = cut.tail(plant, c, b, False, end)
+    assert tail is not None
+    assert tail.integrals()["iae"] <= 1e-12
+    continued = _continued(b, cut, plant, c, False, h)
+    assert_allclose(continued("iae"), bl.extrapolated(b, False, horizon, h, "iae"), rtol=1e-6)
