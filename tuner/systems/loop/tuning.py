@@ -83,6 +83,7 @@ STABILISED = -0.05  # ... it stops at this rightmost real part (in units of 1/τ
 # a plant pole this many times slower than the rest of the plant (its delay and other time
 # constants): a set-point optimum is sought on its cancellation before the starts
 LAG_DOMINANT = 20.0
+HELD_SHARE = 0.5  # ... and the first solve there on such a plant spends at most this share
 
 
 def natural_sizes(system: LoopSystem) -> dict[str, float]:
@@ -655,19 +656,25 @@ class _Tuning:
         return _objective_value(self.system, gains, self.objective, grid)
 
     def solve_from(
-        self, name: str, start: dict[str, float], zero_on: float | None = None
+        self,
+        name: str,
+        start: dict[str, float],
+        zero_on: float | None = None,
+        deadline: float | None = None,
     ) -> Design | None:
         """One exchange run from a start, on the grid of the previous end point (the first:
         the start's own). The end point's own grid then gives its objective; where that
         differs from the solve's by more than GRID_RTOL, or where the solve stopped short of
         convergence, the NLP is solved again on it from there (at most MAX_GRIDS solves).
         Past the deadline, the end point's objective is the one on the solve's grid (its own
-        grid's search, dozens of simulations of a stiff loop, would overrun the budget)."""
+        grid's search, dozens of simulations of a stiff loop, would overrun the budget); the
+        deadline is the tune's unless ``deadline`` is given."""
+        until = self.deadline if deadline is None else deadline
         if self.objective.name == "ie":
             grid = None
         else:
             try:
-                grid = self.grid or self.grid_for(start, self.deadline)
+                grid = self.grid or self.grid_for(start, until)
             except (ValueError, sim.OutOfTimeError):
                 return None  # the start's error does not settle, or no time is left
         design = None
@@ -676,12 +683,12 @@ class _Tuning:
             if not math.isfinite(form.J0):
                 return design
             x0 = form.x_of_gains(self.loop.gains_of(start, self.system.controller))
-            out = exchange(form, x0, self.deadline)
+            out = exchange(form, x0, until)
             self.rounds += out.rounds
             self.iterations += out.iterations
             gains = self.gains_of(form, out.x)
             try:
-                end_grid, spent = self.grid_for(gains, self.deadline), False
+                end_grid, spent = self.grid_for(gains, until), False
             except sim.OutOfTimeError:
                 end_grid, spent = grid, True
             except ValueError:
@@ -735,9 +742,12 @@ class _Tuning:
         held_seconds = 0.0  # (its time is the verification's)
         first = next(iter(starts.items()), None)
         if pole is not None and first is not None and self.lag_dominant(pole):
-            # a lag-dominant plant's set-point optimum most often cancels its pole
+            # a lag-dominant plant's set-point optimum most often cancels its pole; the
+            # solve there gets a share of the budget, so that a start is still tried where
+            # that solve ends away from the limits
+            share = HELD_SHARE * max(self.deadline - time.monotonic(), 0.0)
             held, held_check, held_seconds = self.held_solve(
-                f"{first[0]}'s start", first[1], pole, math.inf
+                f"{first[0]}'s start", first[1], pole, math.inf, time.monotonic() + share
             )
         hold_left = held is None  # one solve on the cancellation that reaches it, at most
         if held is not None:
@@ -762,19 +772,30 @@ class _Tuning:
                 and abs(end.objective - held.objective) <= AGREE_RTOL * held.objective
             ):
                 break  # a start stopped short at the verified optimum on the cancellation
-            if end is None or end.converged or pole is None or not hold_left:
+            verified = held is not None and held.converged
+            if end is None or end.converged or pole is None or not (hold_left or verified):
                 continue
             # a start that stopped short near a set-point optimum: there the zero often
             # cancels the plant's slow pole, a kink of the objective no smooth solve
-            # settles on; on the cancellation the problem is smooth again
+            # settles on; on the cancellation the problem is smooth again. Once an end
+            # there is verified, the solve there from each such start is the second local
+            # solve that agrees with it, or is verified where it is better
             hold_left = False
-            bar = min((e.objective for e in ends), default=math.inf)
-            held, held_check, held_seconds = self.held_solve(
-                f"{end.origin}'s end", end.gains, pole, bar
-            )
-            if held is not None:  # (a local optimum: the starts go on until two agree)
-                reached.append(held)
-                candidates.append(held)
+            if held is not None and verified:
+                bar = held.objective * (1 - AGREE_RTOL)
+            else:
+                bar = min((e.objective for e in ends), default=math.inf) * (1 + GRID_RTOL)
+            again, check, seconds = self.held_solve(f"{end.origin}'s end", end.gains, pole, bar)
+            if again is None:
+                continue
+            reached.append(again)
+            candidates.append(again)  # (a local optimum: the starts go on until two agree)
+            if held is not None and verified:
+                if abs(again.objective - held.objective) <= AGREE_RTOL * held.objective:
+                    break
+                if not again.converged:
+                    continue
+            held, held_check, held_seconds = again, check, seconds
         # the budget ran out before two converged solves agreed: whatever the best point
         # found turns out to be, more time would have tried more starts
         short_of_time = time.monotonic() >= self.deadline and len(self._agreeing(candidates)) < 2
@@ -858,25 +879,29 @@ class _Tuning:
         )
 
     def held_solve(
-        self, origin: str, gains: dict[str, float], pole: float, bar: float
+        self,
+        origin: str,
+        gains: dict[str, float],
+        pole: float,
+        bar: float,
+        deadline: float | None = None,
     ) -> tuple[Design | None, Verification | None, float]:
         """The solve from the gains moved onto the pole with the controller's zero held
-        there (smooth, where a set-point objective has a kink), verified as an optimum
-        where it converged no worse than ``bar``: (its end, or None where it has none that
-        meets every limit; the verification; its seconds). Unverified, or failing, the end
-        is an admissible point and no more (not converged)."""
+        there (smooth, where a set-point objective has a kink), stopped at ``deadline``
+        (the tune's if None), verified as an optimum where it converged no worse than
+        ``bar``: (its end, or None where it has none that meets every limit; the
+        verification; its seconds). Unverified, or failing, the end is an admissible point
+        and no more (not converged)."""
         on_pole = self.on_pole(gains, pole)
         if on_pole is None or time.monotonic() >= self.deadline:
             return None, None, 0.0
         origin += f" with the zero held on the plant's pole at {pole:.6g}"
-        held = self.solve_from(origin, on_pole, zero_on=pole)
+        held = self.solve_from(origin, on_pole, zero_on=pole, deadline=deadline)
         if held is None or not meets(held, self.c, self.bounds):
             return None, None, 0.0
         check, seconds = None, 0.0
         if (
-            held.converged
-            and self.request.options.verify
-            and held.objective <= bar * (1 + GRID_RTOL)
+            held.converged and self.request.options.verify and held.objective <= bar
         ):  # optimal on the cancellation: whether beside it too, the verifier decides
             clock = time.perf_counter()
             claims = self.claims(held, optimal=True, margin=self.margin)
@@ -918,7 +943,7 @@ class _Tuning:
             controller = self.system.controller_of(gains | {"ki": value})
             return float(np.polyval(controller.num, pole))
 
-        slope = numerator(2 * ki) - numerator(ki)
+        slope = (numerator(2 * ki) - numerator(ki)) / ki  # per unit of ki
         if slope == 0:
             return None
         on_pole = ki - numerator(ki) / slope
