@@ -3,8 +3,6 @@ closed form after a shortened simulation, against exact integrals."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
@@ -28,22 +26,17 @@ def test_a_circle_is_clear_of_the_other_roots_not_of_its_own() -> None:
 
 
 def _cut(plant: Plant, c: Controller, load: bool) -> tuple[bl.Blocks, V._Cut, float, float]:
-    """The blocks, the cut of the IAE's simulation, its full horizon and the step h."""
+    """The blocks, the cut of the IAE's simulation, its full horizon and the step h of the
+    simulation over it."""
     b = bl.blocks(plant, c)
     N, D, Nc, Dc = b.polynomials()
     roots = rightmost_roots(np.polymul(D, Dc), np.polymul(N, Nc), plant.delay, 6)
     objective = StepErrorObjective(name="iae", input="load" if load else "setpoint")
     horizon = V.horizon_of(b, objective, -roots[0].real)
-    cut = V._cut(plant, c, roots, objective, horizon)
+    h = bl.simulate(b, load, horizon)[0].step
+    cut = V._cut(plant, c, roots, objective, horizon, h, load)
     assert cut is not None
-    return b, cut, horizon, bl.simulate(b, load, horizon)[0].step
-
-
-def _continued(b: bl.Blocks, cut: V._Cut, plant: Plant, c: Controller, load: bool, h: float):
-    end = 2 * h * math.ceil(cut.horizon / (2 * h))
-    tail = cut.tail(plant, c, b, load, end)
-    assert tail is not None
-    return lambda name: bl.extrapolated(b, load, end - h / 4, h, name) + tail.integrals()[name]
+    return b, cut, horizon, h
 
 
 @pytest.mark.parametrize("ki", [0.01, 0.002])
@@ -58,10 +51,10 @@ def test_a_slow_mode_continues_the_simulation_in_closed_form(ki: float) -> None:
     assert cut.count == 1 and cut.horizon * 50 <= horizon
     whole = bl.simulate_at(b, True, horizon, h)
     assert np.all(whole.e <= 0)  # one sign: IAE = |IE|
-    continued = _continued(b, cut, plant, c, True, h)
-    assert_allclose(continued("iae"), 1 / ki, rtol=1e-7)
+    assert_allclose(cut.integral(plant, c, b, True, "iae"), 1 / ki, rtol=1e-7)
     for name in ("ise", "itae"):
-        assert_allclose(continued(name), bl.extrapolated(b, True, horizon, h, name), rtol=2e-5)
+        whole_value = bl.extrapolated(b, True, horizon, h, name)
+        assert_allclose(cut.integral(plant, c, b, True, name), whole_value, rtol=2e-5)
 
 
 def test_a_cancelled_mode_leaves_no_tail() -> None:
@@ -72,9 +65,8 @@ def test_a_cancelled_mode_leaves_no_tail() -> None:
     plant = Plant(num=(2.0,), den=(T, 1.0), delay=0.5)
     c = Controller(kp=5.0, ki=5.0 / T)
     b, cut, horizon, h = _cut(plant, c, load=False)
-    end = 2 * h * math.ceil(cut.horizon / (2 * h))
-    tail = cut.tail(plant, c, b, False, end)
+    tail = cut.tail(plant, c, b, False, cut.horizon)
     assert tail is not None
     assert tail.integrals()["iae"] <= 1e-12
-    continued = _continued(b, cut, plant, c, False, h)
-    assert_allclose(continued("iae"), bl.extrapolated(b, False, horizon, h, "iae"), rtol=1e-6)
+    whole_value = bl.extrapolated(b, False, horizon, h, "iae")
+    assert_allclose(cut.integral(plant, c, b, False, "iae"), whole_value, rtol=1e-6)

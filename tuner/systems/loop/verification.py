@@ -56,6 +56,8 @@ BRACKETS = (1e-6, 1e-5, 1e-4)  # the brackets of the stability degree tried (rel
 SETTLED = 1e-6  # the horizon: the slowest root decayed to this
 CUT_GAP = 10.0  # slow roots this many times slower than the rest: their modes in closed form
 CUT_GAIN = 4.0  # ... where that shortens the simulations at least this many times
+CUT_HALVINGS = 4  # ... and their step is halved up to this often
+CUT_STEPS = 2**15  # ... while the finest simulation has at most this many steps
 KINDS = ("S", "T", "CS", "Md")
 NAMES = {"S": "Ms", "T": "Mt", "CS": "Mks", "Md": "oscillation index M"}
 WHAT = {"S": "|S(jω)|", "T": "|T(jω)|", "CS": "|C(jω)·S(jω)|", "Md": "|T(jω)|/|T(0)|"}
@@ -328,18 +330,12 @@ def loop_optimality(
     def at(x: np.ndarray) -> bl.Blocks:
         return blocks_at(tuple(float(v) for v in x))
 
-    cut = _cut(plant, controller(x0), roots, claims.objective, horizon)
+    cut = _cut(plant, controller(x0), roots, claims.objective, horizon, h, load)
 
     def objective(x: np.ndarray) -> float:
-        b = at(x)
-        # the simulations at 2h, h and h/2 all end at a whole number of 2h, where the tail
-        # takes over
-        end = 2 * h * math.ceil(cut.horizon / (2 * h)) if cut is not None else horizon
-        tail = None if cut is None else cut.tail(plant, controller(x), b, load, end)
-        if tail is None:
-            return bl.extrapolated(b, load, horizon, h, objective_name)
-        simulated = bl.extrapolated(b, load, end - h / 4, h, objective_name)
-        return simulated + tail.integrals()[objective_name]
+        if cut is None:
+            return bl.extrapolated(at(x), load, horizon, h, objective_name)
+        return cut.integral(plant, controller(x), at(x), load, objective_name)
 
     near = roots[-roots.real - eta <= 2 * claims.margin + 1e-4 * eta + 1e-9 * rate]
     circles = bl.circles(near, roots[~np.isin(roots, near)], rate)
@@ -424,6 +420,21 @@ class _Cut:
     line: float
     circles: list[bl.Circle]
     count: int
+    step: float
+
+    def integral(
+        self, plant: Plant, c: AnyController, b: bl.Blocks, load: bool, name: str
+    ) -> float:
+        """The objective: Richardson's rule over the simulations at 2h, h and h/2 (all
+        ending at a whole number of 2h), and the tail from there; NaN where the slow roots
+        have left their circles or other roots have crossed the line (no consistent value:
+        the check leaves that point out)."""
+        h = self.step
+        end = 2 * h * math.ceil(self.horizon / (2 * h))
+        tail = self.tail(plant, c, b, load, end)
+        if tail is None:
+            return math.nan
+        return bl.extrapolated(b, load, end - h / 4, h, name) + tail.integrals()[name]
 
     def tail(
         self, plant: Plant, c: AnyController, b: bl.Blocks, load: bool, start: float
@@ -449,11 +460,17 @@ def _cut(
     roots: np.ndarray,
     objective: StepErrorObjective,
     horizon: float,
+    h: float,
+    load: bool,
 ) -> _Cut | None:
     """The cut where the rightmost roots are at least CUT_GAP times slower than the next
     (counted right of a line at half the next one's rate, by the Nyquist criterion), and it
     shortens the horizon at least CUT_GAIN times; None: no such gap, a given horizon (the
-    integral ends there) or the IE (a signed integral, no tail to add)."""
+    integral ends there), the IE (a signed integral, no tail to add), or no tail at the
+    design. The shorter simulations afford a finer step: h halved up to CUT_HALVINGS
+    times while the finest of the three has at most CUT_STEPS steps (the step of the
+    design's refined simulation resolves its IAE to 0.1 %; the check's differences need
+    more, and a stiff PID's Richardson value at h can be 3e-4 off)."""
     if objective.horizon is not None or objective.name == "ie" or len(roots) < 2:
         return None
     ordered = roots[np.argsort(-roots.real, kind="stable")]
@@ -472,7 +489,14 @@ def _cut(
     except ValueError:
         return None
     circles = bl.circles(ordered[:k], ordered[k:], 0.0, least=0.1)
-    return _Cut(short, line, circles, k)
+    step = h
+    for _ in range(CUT_HALVINGS):
+        if short / (step / 4) > CUT_STEPS:
+            break
+        step /= 2
+    cut = _Cut(short, line, circles, k, step)
+    at_design = cut.integral(plant, c, bl.blocks(plant, c), load, objective.name)
+    return cut if math.isfinite(at_design) else None
 
 
 def _response_at(
