@@ -248,7 +248,11 @@ class LoopFormulation:
 
         Nc, Dc = self.model.polynomials(g)
         if self.zero_on is not None:
-            rows.append((_complex_polyval(Nc, head[13], 0.0)[0], 0.0, 0.0))
+            # C = Nc/Dc, not Nc: a PID's Nc = (Tf·s + 1)(kp·s + ki) + kd·s² also vanishes
+            # with the filter's pole on the plant's as kd goes to 0, where the row of Nc
+            # loses its rank (IPOPT: Error_In_Step_Computation); C's row keeps ∂/∂ki = 1/p
+            zero = _complex_polyval(Nc, head[13], 0.0)[0]
+            rows.append((zero / _complex_polyval(Dc, head[13], 0.0)[0], 0.0, 0.0))
         # the rightmost roots: chi = 0 there, and left of the line
         P_, Q_ = poly_mul(d_list, Dc), poly_mul(n_list, Nc)
         i = self.n_gains
