@@ -711,6 +711,7 @@ def grid(
     rtol: float = 1e-4,
     accurate: tuple[str, ...] = OBJECTIVES,
     deadline: float = math.inf,
+    unit: float | None = None,
 ) -> Grid:
     """A step and a horizon for the loop: the error settled by the end, the objectives
     ``accurate`` (all four by default) to about ``rtol``, the delay a whole number of steps.
@@ -741,6 +742,9 @@ def grid(
         Which of "iae", "ise", "itae", "ie" must meet ``rtol``.
     deadline : float
         A ``time.monotonic()`` instant: no simulation of the search starts after it.
+    unit : float, optional
+        The time unit the first horizon is ten of (the plant's by default): shorter for a
+        loop whose controller cancels the plant's slow pole, which then never shows.
 
     Returns
     -------
@@ -818,7 +822,7 @@ def grid(
             _, g, coarse = max(found, key=lambda f: f[0] / (f[1].count - g.count))
         raise ValueError(f"the objectives did not converge to rtol = {rtol} on a graded grid")
 
-    length = horizon if horizon is not None else 10.0 * plant.time_unit
+    length = horizon if horizon is not None else 10.0 * (unit or plant.time_unit)
     final = _final_error(plant, controller, input)
     for _ in range(MAX_DOUBLINGS if horizon is None else 1):
         g = on(length, fast)

@@ -583,7 +583,7 @@ class _Tuning:
         self.margin = self.margin_scaled / self.loop.unit  # the same in the plant's time
         self.rounds = self.iterations = 0
         self.grid: sim.Grid | None = None  # the objective's grid of the last end point
-        self.grids: dict[tuple[tuple[str, float], ...], sim.Grid] = {}
+        self.grids: dict[tuple[Any, ...], sim.Grid] = {}
 
     def formulation(
         self, start: dict[str, float], grid: sim.Grid | None, zero_on: float | None = None
@@ -634,12 +634,20 @@ class _Tuning:
         g = {n: float(v) for n, v in form.gains_of_x(x).items() if n in self.system.gains()}
         return self.loop.physical(g, self.system.controller)
 
-    def grid_for(self, gains: dict[str, float], deadline: float = math.inf) -> sim.Grid | None:
+    def grid_for(
+        self, gains: dict[str, float], deadline: float = math.inf, cancelled: float | None = None
+    ) -> sim.Grid | None:
         """The objective's grid at the gains (once per gains: a rule's design is also a
-        start), its search stopped at ``deadline`` (sim.OutOfTimeError)."""
+        start), its search stopped at ``deadline`` (sim.OutOfTimeError). With the
+        controller's zero held on the plant's pole ``cancelled``, the search for the
+        horizon starts from the rest of the plant's time unit: the pole's mode is absent,
+        and on a lag-dominant plant the horizon of its decay is a hundred times the loop's."""
         if self.objective.name == "ie":
             return None
-        key = tuple(sorted(gains.items()))
+        unit = None
+        if cancelled is not None and self.plant.time_unit - 1 / abs(cancelled) > 0:
+            unit = self.plant.time_unit - 1 / abs(cancelled)
+        key = (*sorted(gains.items()), unit)
         if key not in self.grids:
             self.grids[key] = sim.grid(
                 self.plant,
@@ -649,6 +657,7 @@ class _Tuning:
                 rtol=OBJECTIVE_RTOL,
                 accurate=(self.objective.name,),
                 deadline=deadline,
+                unit=unit,
             )
         return self.grids[key]
 
@@ -661,11 +670,12 @@ class _Tuning:
         start: dict[str, float],
         zero_on: float | None = None,
         deadline: float | None = None,
+        grids: int = MAX_GRIDS,
     ) -> Design | None:
         """One exchange run from a start, on the grid of the previous end point (the first:
         the start's own). The end point's own grid then gives its objective; where that
         differs from the solve's by more than GRID_RTOL, or where the solve stopped short of
-        convergence, the NLP is solved again on it from there (at most MAX_GRIDS solves).
+        convergence, the NLP is solved again on it from there (at most ``grids`` solves).
         Past the deadline, the end point's objective is the one on the solve's grid (its own
         grid's search, dozens of simulations of a stiff loop, would overrun the budget); the
         deadline is the tune's unless ``deadline`` is given."""
@@ -674,11 +684,14 @@ class _Tuning:
             grid = None
         else:
             try:
-                grid = self.grid or self.grid_for(start, until)
+                if zero_on is None:
+                    grid = self.grid or self.grid_for(start, until)
+                else:
+                    grid = self.grid_for(start, until, zero_on)
             except (ValueError, sim.OutOfTimeError):
                 return None  # the start's error does not settle, or no time is left
         design = None
-        for _ in range(MAX_GRIDS):
+        for _ in range(grids):
             form = self.formulation(start, grid, zero_on)
             if not math.isfinite(form.J0):
                 return design
@@ -688,7 +701,7 @@ class _Tuning:
             self.iterations += out.iterations
             gains = self.gains_of(form, out.x)
             try:
-                end_grid, spent = self.grid_for(gains, until), False
+                end_grid, spent = self.grid_for(gains, until, zero_on), False
             except sim.OutOfTimeError:
                 end_grid, spent = grid, True
             except ValueError:
@@ -711,7 +724,8 @@ class _Tuning:
             if out.converged:
                 on_grid = self.objective_on(gains, grid)
                 if abs(on_grid - design.objective) <= GRID_RTOL * design.objective:
-                    self.grid = grid
+                    if zero_on is None:  # (a free start's own grid must show the pole)
+                        self.grid = grid
                     return design
             # a solve that stopped short (its iterations spent far from the start, whose grid
             # need not resolve the loop there) goes on from its end point on that point's
@@ -757,7 +771,15 @@ class _Tuning:
             if time.monotonic() >= self.deadline or tried >= self.request.options.starts:
                 break
             tried += 1
-            end = self.solve_from(name, start)
+            if held is not None and held.converged:
+                # with an optimum on the cancellation verified, a start gets one solve: where
+                # it stops short there and is no better, the solve on the cancellation from
+                # its end (below) goes on from there; where it is better, it goes on itself
+                end = self.solve_from(name, start, grids=1)
+                if end is not None and end.objective < held.objective * (1 - AGREE_RTOL):
+                    end = self.solve_from(name, end.gains, grids=MAX_GRIDS - 1) or end
+            else:
+                end = self.solve_from(name, start)
             if end is not None:
                 reached.append(end)
                 if meets(end, self.c, self.bounds):
