@@ -17,7 +17,7 @@ from pydantic import ValidationError
 import tuner
 from tests import independent as ref
 from tests.examples import BEARING, TRACKING
-from tuner.optimality import Piece, Problem, check_optimality
+from tuner.optimality import KKT_TOL, Piece, Problem, check_optimality
 from tuner.systems.drive.loop import default_bounds as drive_bounds
 from tuner.systems.drive.verification import Claims, drive_optimality
 from tuner.systems.tracking import plant as tr
@@ -398,7 +398,18 @@ def test_random_tracking_optima_pass_and_perturbed_answers_fail(
     horizon = default_horizon(req.system)
     filt = tr.feedforward(feedforward, plant, K)
     check, _ = tracking_optimality(plant, K, filt, claims, horizon, tr.closed_loop_poles(plant, K))
-    assert not check.passed, check.detail
+    # an objective nearly flat in K (an ideal feed-forward leaves little to the loop) is as
+    # good 10 % off: e.g. T1 = T2 = 0.125, l = 0, acceleration, ramp ISE 5.3e-6 worse, a
+    # first-order gain of 1e-4 per unit, within KKT_TOL. Where the objective is a quadratic
+    # in K, its relative slope at 0.9·K is about 18 times the relative loss: the check must
+    # reject the gains where that slope is more than ten times KKT_TOL
+    perturbed = tuner.analyze(
+        req.model_dump(include={"system", "objective", "options"}) | {"gains": {"K": K}}
+    )
+    assert perturbed.objective is not None and result.objective is not None
+    worse = perturbed.objective.value / result.objective.value - 1
+    if worse > 10 * KKT_TOL / 18:
+        assert not check.passed, check.detail
 
 
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
