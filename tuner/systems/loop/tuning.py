@@ -795,13 +795,18 @@ class _Tuning:
             ):
                 break  # a start stopped short at the verified optimum on the cancellation
             verified = held is not None and held.converged
-            if end is None or end.converged or pole is None or not (hold_left or verified):
+            if end is None or pole is None or not (hold_left or verified):
+                continue
+            if end.converged and not (
+                held is not None and verified and end.objective > held.objective * (1 + AGREE_RTOL)
+            ):
                 continue
             # a start that stopped short near a set-point optimum: there the zero often
             # cancels the plant's slow pole, a kink of the objective no smooth solve
             # settles on; on the cancellation the problem is smooth again. Once an end
-            # there is verified, the solve there from each such start is the second local
-            # solve that agrees with it, or is verified where it is better
+            # there is verified, the solve there from each start that stopped short, or
+            # converged to a worse local optimum, is the second local solve that agrees
+            # with it, or is verified where it is better
             hold_left = False
             if held is not None and verified:
                 bar = held.objective * (1 - AGREE_RTOL)
