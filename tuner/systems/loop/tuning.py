@@ -469,6 +469,11 @@ def _starts(
     return {name: g for name, g in out.items() if _abscissa(system, g) < 0}
 
 
+def _agree(end: Design, other: Design) -> bool:
+    """The two end points' objectives within AGREE_RTOL (of the other's)."""
+    return abs(end.objective - other.objective) <= AGREE_RTOL * abs(other.objective)
+
+
 def _clip(g: dict[str, float], bounds: dict[str, tuple[float, float]]) -> dict[str, float]:
     return {n: float(np.clip(v, *bounds[n])) for n, v in g.items()}
 
@@ -771,12 +776,13 @@ class _Tuning:
             if time.monotonic() >= self.deadline or tried >= self.request.options.starts:
                 break
             tried += 1
-            if held is not None and held.converged:
+            known = held if held is not None and held.converged else None  # verified there
+            if known is not None:
                 # with an optimum on the cancellation verified, a start gets one solve: where
                 # it stops short there and is no better, the solve on the cancellation from
                 # its end (below) goes on from there; where it is better, it goes on itself
                 end = self.solve_from(name, start, grids=1)
-                if end is not None and end.objective < held.objective * (1 - AGREE_RTOL):
+                if end is not None and end.objective < known.objective * (1 - AGREE_RTOL):
                     end = self.solve_from(name, end.gains, grids=MAX_GRIDS - 1) or end
             else:
                 end = self.solve_from(name, start)
@@ -787,19 +793,11 @@ class _Tuning:
                     ends.append(end)
             if len(self._agreeing(candidates)) >= 2 or len(self._agreeing(ends, False)) >= 2:
                 break  # two local solves reached the same optimum, or stopped at one point
-            if (
-                held is not None
-                and held.converged
-                and end in ends
-                and abs(end.objective - held.objective) <= AGREE_RTOL * held.objective
-            ):
+            if known is not None and end in ends and _agree(end, known):
                 break  # a start stopped short at the verified optimum on the cancellation
-            verified = held is not None and held.converged
-            if end is None or pole is None or not (hold_left or verified):
+            if end is None or pole is None or not (hold_left or known is not None):
                 continue
-            if end.converged and not (
-                held is not None and verified and end.objective > held.objective * (1 + AGREE_RTOL)
-            ):
+            if end.converged and (known is None or end.objective <= known.objective):
                 continue
             # a start that stopped short near a set-point optimum: there the zero often
             # cancels the plant's slow pole, a kink of the objective no smooth solve
@@ -808,8 +806,8 @@ class _Tuning:
             # converged to a worse local optimum, is the second local solve that agrees
             # with it, or is verified where it is better
             hold_left = False
-            if held is not None and verified:
-                bar = held.objective * (1 - AGREE_RTOL)
+            if known is not None:
+                bar = known.objective * (1 - AGREE_RTOL)
             else:
                 bar = min((e.objective for e in ends), default=math.inf) * (1 + GRID_RTOL)
             again, check, seconds = self.held_solve(f"{end.origin}'s end", end.gains, pole, bar)
@@ -817,12 +815,10 @@ class _Tuning:
                 continue
             reached.append(again)
             candidates.append(again)  # (a local optimum: the starts go on until two agree)
-            if held is not None and verified:
-                if abs(again.objective - held.objective) <= AGREE_RTOL * held.objective:
-                    break
-                if not again.converged:
-                    continue
-            held, held_check, held_seconds = again, check, seconds
+            if known is not None and _agree(again, known):
+                break
+            if known is None or again.converged:
+                held, held_check, held_seconds = again, check, seconds
         # the budget ran out before two converged solves agreed: whatever the best point
         # found turns out to be, more time would have tried more starts
         short_of_time = time.monotonic() >= self.deadline and len(self._agreeing(candidates)) < 2
