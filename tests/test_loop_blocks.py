@@ -67,6 +67,6 @@ def test_a_cancelled_mode_leaves_no_tail() -> None:
     b, cut, horizon, h = _cut(plant, c, load=False)
     tail = cut.tail(plant, c, b, False, cut.horizon)
     assert tail is not None
-    assert tail.integrals()["iae"] <= 1e-12
+    assert tail["iae"] <= 1e-12
     whole_value = bl.extrapolated(b, False, horizon, h, "iae")
     assert_allclose(cut.integral(plant, c, b, False, "iae"), whole_value, rtol=1e-6)

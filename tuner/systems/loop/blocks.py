@@ -26,6 +26,7 @@ formulas.
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -33,6 +34,7 @@ from dataclasses import dataclass
 import control as ct
 import numpy as np
 from scipy.linalg import expm, toeplitz
+from scipy.optimize import brentq
 
 from tuner.systems.loop.frequency import Margins, grid, margins_of
 from tuner.systems.loop.plant import AnyController, Controller, Plant
@@ -69,7 +71,7 @@ BLOCK_MAX = 512  # longer ones: steps taken at once (at most one delay's worth)
 POINTS_PER_DECADE = 300  # the dense grid's
 CONTOUR_POINTS = 64
 TAIL_SETTLED = 1e-14  # a response's tail after its simulation: followed until decayed to this
-TAIL_POINTS = 2000  # ... sampled this often per time constant of its fastest mode
+TAIL_POINTS = 20  # ... its sign changes sought this often a time constant of its fastest mode
 TAIL_MAX_POINTS = 2**20
 
 
@@ -359,13 +361,15 @@ def extrapolated(
     return value if math.isfinite(value) else math.inf
 
 
-def tail(b: Blocks, roots: np.ndarray, load: bool, start: float) -> Response | None:
-    """The error of the continuous loop after ``start`` where only the given roots of χ
-    are left undecayed (the others decayed before ``start``: the caller's count): the
-    modes Re Σ r_j·e^{p_j·t} with the residues r_j of E(s) at the roots, sampled finely
-    enough for the trapezoid (TAIL_POINTS per time constant of the fastest, until the
-    slowest has decayed to TAIL_SETTLED). None where the step leaves a steady error (E has
-    a pole at 0), or two roots are too close for their residues (a near double root)."""
+def tail(b: Blocks, roots: np.ndarray, load: bool, start: float) -> dict[str, float] | None:
+    """The integrals (IAE, ISE, ITAE, IE, as ``Response.integrals``) of the continuous
+    loop's error after ``start`` where only the given roots of χ are left undecayed (the
+    others decayed before ``start``: the caller's count): e = Re Σ r_j·e^{p_j·t}, r_j the
+    residues of E(s) at the roots, integrated in closed form between its sign changes
+    (found on TAIL_POINTS samples per time constant of the fastest mode, until the
+    slowest has decayed to TAIL_SETTLED, each refined by Brent's method). None where the
+    step leaves a steady error (E has a pole at 0), or two roots are too close for their
+    residues (a near double root)."""
     N, D, _, Dc = b.polynomials()
     _, slope = chi_of(b)(roots)
     apart = np.abs(roots[:, None] - roots[None, :])
@@ -387,15 +391,42 @@ def tail(b: Blocks, roots: np.ndarray, load: bool, start: float) -> Response | N
 
     if numerator(np.zeros(1))[0] != 0:  # (an integrator in Dc or D makes it exactly 0)
         return None
-    residues = numerator(roots) / (roots * slope)
-    rates = -roots.real
-    span = math.log(1 / TAIL_SETTLED) / float(np.min(rates))
-    count = math.ceil(span * float(np.max(np.abs(roots))) * TAIL_POINTS)
+    r = numerator(roots) / (roots * slope)
+    p = roots
+    span = math.log(1 / TAIL_SETTLED) / float(np.min(-p.real))
+    count = math.ceil(span * float(np.max(np.abs(p))) * TAIL_POINTS)
     if count > TAIL_MAX_POINTS:
         return None
+
+    def e(t: float) -> float:
+        return float((np.exp(p * t) @ r).real)
+
+    def integral(a: float, z: float) -> float:  # ∫ e dt over [a, z]
+        ends = np.exp(p * z) if math.isfinite(z) else 0.0
+        return float((r * (ends - np.exp(p * a)) / p).sum().real)
+
+    def moment(a: float, z: float) -> float:  # ∫ t·e dt over [a, z]
+        def antiderivative(t: float) -> complex:
+            return complex((r * np.exp(p * t) * (t / p - 1 / p**2)).sum())
+
+        return (
+            -antiderivative(a) if not math.isfinite(z) else antiderivative(z) - antiderivative(a)
+        ).real
+
     t = start + np.linspace(0.0, span, count + 1)
-    e = (np.exp(np.outer(t, roots)) @ residues).real
-    return Response(t, e, e, e, span / count)
+    samples = (np.exp(np.outer(t, p)) @ r).real
+    changes = np.flatnonzero(samples[:-1] * samples[1:] < 0)
+    zeros = [brentq(e, t[k], t[k + 1], xtol=1e-15 * t[k + 1]) for k in changes]
+    bounds = [start, *zeros, math.inf]
+    pairs = list(itertools.pairwise(bounds))
+    products = r[:, None] * r[None, :]
+    sums = p[:, None] + p[None, :]
+    return {
+        "iae": sum(abs(integral(a, z)) for a, z in pairs),
+        "ise": float((products * -np.exp(sums * start) / sums).sum().real),
+        "itae": sum(abs(moment(a, z)) for a, z in pairs),
+        "ie": integral(start, math.inf),
+    }
 
 
 # --- frequency responses -----------------------------------------------------------------

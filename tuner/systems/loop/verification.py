@@ -434,14 +434,14 @@ class _Cut:
         tail = self.tail(plant, c, b, load, end)
         if tail is None:
             return math.nan
-        return bl.extrapolated(b, load, end - h / 4, h, name) + tail.integrals()[name]
+        return bl.extrapolated(b, load, end - h / 4, h, name) + tail[name]
 
     def tail(
         self, plant: Plant, c: AnyController, b: bl.Blocks, load: bool, start: float
-    ) -> bl.Response | None:
-        """The tail after ``start`` (at least ``horizon``) at gains near the design's,
-        where the slow roots are still the only ones right of the line (the Nyquist
-        count) and all in the circles; else None."""
+    ) -> dict[str, float] | None:
+        """The tail's integrals after ``start`` (at least ``horizon``) at gains near the
+        design's, where the slow roots are still the only ones right of the line (the
+        Nyquist count) and all in the circles; else None."""
         chi = bl.chi_of(b)
         slow = np.concatenate([bl.roots_in(chi, circle) for circle in self.circles])
         if len(slow) != self.count or np.any(slow.real <= -self.line):
@@ -470,7 +470,8 @@ def _cut(
     design. The shorter simulations afford a finer step: h halved up to CUT_HALVINGS
     times while the finest of the three has at most CUT_STEPS steps (the step of the
     design's refined simulation resolves its IAE to 0.1 %; the check's differences need
-    more, and a stiff PID's Richardson value at h can be 3e-4 off)."""
+    more, and a stiff PID's Richardson value at h can be 3e-4 off), and no more than the
+    uncut simulations would have."""
     if objective.horizon is not None or objective.name == "ie" or len(roots) < 2:
         return None
     ordered = roots[np.argsort(-roots.real, kind="stable")]
@@ -491,7 +492,7 @@ def _cut(
     circles = bl.circles(ordered[:k], ordered[k:], 0.0, least=0.1)
     step = h
     for _ in range(CUT_HALVINGS):
-        if short / (step / 4) > CUT_STEPS:
+        if short / (step / 4) > min(CUT_STEPS, 2 * horizon / h):  # (the uncut ones' steps)
             break
         step /= 2
     cut = _Cut(short, line, circles, k, step)
