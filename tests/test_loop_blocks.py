@@ -34,7 +34,7 @@ def _cut(plant: Plant, c: Controller, load: bool) -> tuple[bl.Blocks, V._Cut, fl
     objective = StepErrorObjective(name="iae", input="load" if load else "setpoint")
     horizon = V.horizon_of(b, objective, -roots[0].real)
     h = bl.simulate(b, load, horizon)[0].step
-    cut = V._cut(plant, c, roots, objective, horizon, h, load)
+    cut = V._cut(plant, c, roots, objective, horizon, h)
     assert cut is not None
     return b, cut, horizon, h
 

@@ -649,9 +649,8 @@ class _Tuning:
         and on a lag-dominant plant the horizon of its decay is a hundred times the loop's."""
         if self.objective.name == "ie":
             return None
-        unit = None
-        if cancelled is not None and self.plant.time_unit - 1 / abs(cancelled) > 0:
-            unit = self.plant.time_unit - 1 / abs(cancelled)
+        rest = None if cancelled is None else self.plant.time_unit - 1 / abs(cancelled)
+        unit = rest if rest is not None and rest > 0 else None
         key = (*sorted(gains.items()), unit)
         if key not in self.grids:
             self.grids[key] = sim.grid(

@@ -330,12 +330,21 @@ def loop_optimality(
     def at(x: np.ndarray) -> bl.Blocks:
         return blocks_at(tuple(float(v) for v in x))
 
-    cut = _cut(plant, controller(x0), roots, claims.objective, horizon, h, load)
+    cut = _cut(plant, controller(x0), roots, claims.objective, horizon, h)
+
+    @functools.lru_cache(maxsize=256)
+    def continued(key: tuple[float, ...]) -> float:
+        assert cut is not None
+        x = np.array(key)
+        return cut.integral(plant, controller(x), at(x), load, objective_name)
+
+    if cut is not None and not math.isfinite(continued(tuple(float(v) for v in x0))):
+        cut = None  # no tail at the design (a steady error, a near double root)
 
     def objective(x: np.ndarray) -> float:
         if cut is None:
             return bl.extrapolated(at(x), load, horizon, h, objective_name)
-        return cut.integral(plant, controller(x), at(x), load, objective_name)
+        return continued(tuple(float(v) for v in x))
 
     near = roots[-roots.real - eta <= 2 * claims.margin + 1e-4 * eta + 1e-9 * rate]
     circles = bl.circles(near, roots[~np.isin(roots, near)], rate)
@@ -446,12 +455,17 @@ class _Cut:
         slow = np.concatenate([bl.roots_in(chi, circle) for circle in self.circles])
         if len(slow) != self.count or np.any(slow.real <= -self.line):
             return None
-        try:
-            if unstable_count(plant, c, -self.line) != self.count:
-                return None
-        except ValueError:
+        if not _counted(plant, c, -self.line, self.count):
             return None
         return bl.tail(b, slow, load, start)
+
+
+def _counted(plant: Plant, c: AnyController, sigma: float, count: int) -> bool:
+    """Exactly ``count`` roots right of Re s = sigma, by the Nyquist criterion."""
+    try:
+        return unstable_count(plant, c, sigma) == count
+    except ValueError:
+        return False
 
 
 def _cut(
@@ -461,17 +475,16 @@ def _cut(
     objective: StepErrorObjective,
     horizon: float,
     h: float,
-    load: bool,
 ) -> _Cut | None:
     """The cut where the rightmost roots are at least CUT_GAP times slower than the next
     (counted right of a line at half the next one's rate, by the Nyquist criterion), and it
     shortens the horizon at least CUT_GAIN times; None: no such gap, a given horizon (the
-    integral ends there), the IE (a signed integral, no tail to add), or no tail at the
-    design. The shorter simulations afford a finer step: h halved up to CUT_HALVINGS
-    times while the finest of the three has at most CUT_STEPS steps (the step of the
-    design's refined simulation resolves its IAE to 0.1 %; the check's differences need
-    more, and a stiff PID's Richardson value at h can be 3e-4 off), and no more than the
-    uncut simulations would have."""
+    integral ends there) or the IE (a signed integral, no tail to add). The shorter
+    simulations afford a finer step: h halved up to CUT_HALVINGS times while the finest of
+    the three has at most CUT_STEPS steps (the step of the design's refined simulation
+    resolves its IAE to 0.1 %; the check's differences need more, and a stiff PID's
+    Richardson value at h can be 3e-4 off), and no more than the uncut simulations would
+    have."""
     if objective.horizon is not None or objective.name == "ie" or len(roots) < 2:
         return None
     ordered = roots[np.argsort(-roots.real, kind="stable")]
@@ -484,10 +497,7 @@ def _cut(
     short = plant.delay + (math.log(1 / SETTLED) + 2) / line
     if short * CUT_GAIN > horizon:
         return None
-    try:
-        if unstable_count(plant, c, -line) != k:
-            return None
-    except ValueError:
+    if not _counted(plant, c, -line, k):
         return None
     circles = bl.circles(ordered[:k], ordered[k:], 0.0, least=0.1)
     step = h
@@ -495,9 +505,7 @@ def _cut(
         if short / (step / 4) > min(CUT_STEPS, 2 * horizon / h):  # (the uncut ones' steps)
             break
         step /= 2
-    cut = _Cut(short, line, circles, k, step)
-    at_design = cut.integral(plant, c, bl.blocks(plant, c), load, objective.name)
-    return cut if math.isfinite(at_design) else None
+    return _Cut(short, line, circles, k, step)
 
 
 def _response_at(
