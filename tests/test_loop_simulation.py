@@ -375,6 +375,8 @@ STRUCTURES = [
     ("1/(s+1)^4 PID", *RATIONAL["1/(s+1)^4 PID"], sim.Grid(0.05, 600, 0)),
     ("(s+2)/(s+1) PID", *RATIONAL["(s+2)/(s+1) PID"], sim.Grid(0.05, 300, 0)),
     ("stiff PID, graded", *STIFF, sim.Grid(0.021 / 4, 1024, 4, 64, 8)),
+    # a refined delay of 768 steps, unrolled in parts of 384 (simulation.CHUNK_PART)
+    ("stiff PID, graded, a long refined delay", *STIFF, sim.Grid(0.021 / 16, 1536, 16, 64, 48)),
     ("e^-s/(s+1)^2 PID, graded", *DELAYED["e^-s/(s+1)^2"], sim.Grid(1 / 8, 240, 8, 16, 4)),
     (
         "(s+2)/(s+1)e^-s/2, graded",

@@ -41,7 +41,9 @@ boundaries, and inside a step every signal is smooth.
 The matrices of a step come from one symbolic formulation (CasADi SX) for both uses: the
 numeric simulation evaluates them and takes SciPy's matrix exponential; the CasADi function
 takes a Padé exponential of its own, unrolls a chunk of about 64 steps (whole delays) into
-one SX function and maps it over the horizon with ``mapaccum``: one build per structure, the
+one SX function and maps it over the horizon with ``mapaccum`` (a delay of more than 512
+steps, a stiff loop's refined head, in parts that divide it, each delay's parts mapped in
+turn): one build per structure, the
 plant's coefficients, the gains and the step its inputs. Time inside is in units of the
 step, which keeps the step's matrices well scaled.
 
@@ -128,6 +130,7 @@ BLOCK = 256  # numeric steps summed at once (at most one delay)
 AUGMENTED = 32  # a delay of at most this many steps is simulated as states
 CHUNK_STEPS = 4096  # ... that many steps at a time
 CHUNK = 64  # steps unrolled into one SX function, which mapaccum maps over the horizon
+CHUNK_PART = 512  # ... at most this many steps of a longer delay
 TAIL = 0.1  # the last tenth of the horizon, where the error should have died out
 
 # the step and horizon chooser
@@ -879,8 +882,13 @@ def _sx_expm(G: ca.SX) -> ca.SX:
 
 
 def _chunk(steps: int, delay_steps: int) -> int:
-    """Steps unrolled into one SX function: whole delays, dividing the steps, near CHUNK."""
+    """Steps unrolled into one SX function: whole delays, dividing the steps, near CHUNK;
+    of a delay longer than CHUNK_PART steps, the largest part of it up to CHUNK_PART that
+    divides it (a refined head's delay of thousands of steps, unrolled whole, took seconds
+    to build and to differentiate)."""
     unit = max(delay_steps, 1)
+    if unit > CHUNK_PART:
+        return max(d for d in range(1, CHUNK_PART + 1) if unit % d == 0)
     blocks = steps // unit
     size = max(CHUNK // unit, 1)
     return unit * max(d for d in range(1, size + 1) if blocks % d == 0)
@@ -950,28 +958,43 @@ def objective_function(structure: Structure) -> ca.Function:
         in_tail = ca.if_else(k + 1 >= tail_from, ca.fabs(e1[0]), 0.0)
         step = ca.Function("step", [x, w, e0, k, *params], [x1, e1, u1, piece, in_tail])
         size = _chunk(steps, m)
-        acc, first, U = ca.SX.sym("acc", nx + 3), ca.SX.sym("first"), ca.SX.sym("U", 4, m)
+        part = size < m  # a part of a long delay: the delay's parts mapped in turn (below)
+        # carried: the states, the integral, the tail's largest |e|, the last (e, h·e') and
+        # (u, h·u'): a part that starts inside a delay goes on from them
+        acc, first = ca.SX.sym("acc", nx + 6), ca.SX.sym("first")
+        U = ca.SX.sym("U", 4, size if part else m)
         x, J, tail = acc[:nx], acc[nx], acc[nx + 1]
-        history = [U[:, j] for j in range(m)]
+        e1, u1 = acc[nx + 2 : nx + 4], acc[nx + 4 :]
+        history = [U[:, j] for j in range(U.shape[1])]
         w = ca.SX.zeros(4)
         for j in range(size):
             k = first + j
             if m:  # the controller's output one delay earlier (0 before t = 0), and the load
-                w = history[-m] + load * (k >= m)
+                w = (history[j] if part else history[-m]) + load * (k >= m)
             if j % (m or size) == 0:  # the chunk's first step, or one after a breakpoint
                 e0, u0 = start(x, w, *params)
+                if part:  # (a breakpoint only where the part starts a delay)
+                    at_break = ca.fmod(first, m) == 0
+                    e0, u0 = ca.if_else(at_break, e0, e1), ca.if_else(at_break, u0, u1)
             x, e1, u1, piece, in_tail = step(x, w, e0, k, *params)
             J += piece
             tail = ca.fmax(tail, in_tail)
             history.append(ca.vertcat(u0, u1))
             e0, u0 = e1, u1
-        carried = [ca.vertcat(x, J, tail, e1[0]), ca.horzcat(*history[len(history) - m :])]
+        outputs = history[size:] if part else history[len(history) - m :]
+        carried = [ca.vertcat(x, J, tail, e1, u1), ca.horzcat(*outputs)]
         chunk = ca.Function("chunk", [acc, U, first, *params], carried)
+        if part:  # one delay: its parts in turn, each on its own columns of the last delay's u
+            a, u_last, f = ca.MX.sym("acc", nx + 6), ca.MX.sym("U", 4, m), ca.MX.sym("first")
+            p = [ca.MX.sym(f"p{i}", v.sparsity()) for i, v in enumerate(params)]
+            parts = chunk.mapaccum("parts", m // size, 1)
+            accs, u_next = parts(a, u_last, f + ca.DM(range(0, m, size)).T, *p)
+            chunk, size = ca.Function("delay", [a, u_last, f, *p], [accs[:, -1], u_next]), m
         return chunk.mapaccum("loop", steps // size, 2), size
 
     inputs = [ca.MX.sym("gains", gains.shape), ca.MX.sym("num", n + 1), ca.MX.sym("den", n + 1)]
     inputs.append(ca.MX.sym("step"))
-    acc, U = ca.MX(ca.DM.zeros(nx + 3)), ca.MX(ca.DM.zeros(4, m))
+    acc, U = ca.MX(ca.DM.zeros(nx + 6)), ca.MX(ca.DM.zeros(4, m))
     head, R = s.head, s.refine
     if head:  # the head on steps of h/R, then the rest from its end (states rescaled)
         fine, size = stage(m * R, head * R, math.inf)
