@@ -1,5 +1,6 @@
-"""The verifier's blocks: the circles round root clusters, and a slow mode continued in
-closed form after a shortened simulation, against exact integrals."""
+"""The verifier's blocks: the circles round root clusters, a slow mode continued in closed
+form after a shortened simulation, against exact integrals, and a stiff loop's step
+coarsened after its first delays, against the uniform step halved."""
 
 from __future__ import annotations
 
@@ -70,3 +71,24 @@ def test_a_cancelled_mode_leaves_no_tail() -> None:
     assert tail["iae"] <= 1e-12
     whole_value = bl.extrapolated(b, False, horizon, h, "iae")
     assert_allclose(cut.integral(plant, c, b, False, "iae"), whole_value, rtol=1e-6)
+
+
+def test_a_stiff_pids_step_is_coarsened_after_its_first_delays() -> None:
+    """A PID's filter 800 times below the delay (1.22·e^{-40s}/s, Tf 0.05, set point): the
+    verifier's step resolves Tf, but only the first delays, where the set point's kick
+    passes the loop, need it. Coarsened after them (the controller driven by the error
+    interpolated over each coarse step, the plant by its output averaged), a tenth of the steps
+    give the IAE that the uniform step halved gives (Richardson over h, h/2, h/4)."""
+    plant = Plant((1.22,), (1.0, 0.0), 40.0)
+    c = Controller(kp=0.006, ki=1.69e-5, kd=0.0969, Tf=0.05)
+    b = bl.blocks(plant, c)
+    horizon = 3700.0
+    pair = bl.simulate(b, False, horizon)
+    h = pair[0].step
+    coarse = bl.coarsened(
+        b, False, horizon, h, "iae", bl.extrapolated(b, False, horizon, h, "iae", pair)
+    )
+    assert coarse is not None and coarse.ratio >= 64
+    assert len(bl.simulate_at(b, False, horizon, h, coarse).t) < 0.1 * len(pair[0].t)
+    finer = bl.extrapolated(b, False, horizon, h / 2, "iae")
+    assert_allclose(bl.extrapolated(b, False, horizon, h, "iae", coarse=coarse), finer, rtol=2e-6)

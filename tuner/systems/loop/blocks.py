@@ -16,6 +16,14 @@ formulas.
   The zero-order hold's error is first order in h: Richardson's rule over the steps 2h, h
   and h/2 gives the integrals to about the cube of it. After a simulation cut short, the
   modes of the roots left undecayed, with their residues, continue the error exactly.
+  A stiff loop (a PID's filter far below the delay) needs that step only over its first
+  delays, where a jump passes the loop and excites the filter: the optimality check's
+  simulations coarsen it after them (``Coarse``), where their Richardson value agrees
+  with the uniform step's. On the coarse steps the controller is driven by the error
+  interpolated linearly over each step and the plant by the controller's output averaged
+  over it (``_Ramped``): held, the filter's kick to each jump would make the sampled loop
+  unstable on steps far longer than Tf, and its lag would be lost (an error of order Tf
+  that Richardson's rule does not remove).
 - Frequency responses: the blocks' responses times e^{-jωL} on a dense grid, refined locally
   at the peaks of |S|, |T|, |C·S| and at the crossovers of the margins.
 - Roots of χ = D·Dc + N·Nc·e^{-sL} from the blocks' polynomials: claimed roots refined by
@@ -43,10 +51,12 @@ from tuner.verification import matrices, powers_applied, refined_peaks
 __all__ = [
     "Blocks",
     "Circle",
+    "Coarse",
     "Response",
     "blocks",
     "chi_of",
     "circles",
+    "coarsened",
     "dense_grid",
     "extrapolated",
     "frequency",
@@ -73,6 +83,15 @@ CONTOUR_POINTS = 64
 TAIL_SETTLED = 1e-14  # a response's tail after its simulation: followed until decayed to this
 TAIL_POINTS = 20  # ... its sign changes sought this often a time constant of its fastest mode
 TAIL_MAX_POINTS = 2**20
+# a step coarsened after the head (Coarse): its Richardson value within this of the uniform
+# step's (about the uniform step's own error on a stiff loop; as a bias that varies slowly
+# with the gains, far below what moves the optimality check: relative gradients to 1e-3, a
+# probe's 1e-7 over steps of 1e-3), the head at least this many delays, the step at least
+# this many times coarser and, doubled, a delay over this many steps at least
+COARSE_RTOL = 1e-5
+COARSE_AFTER = 8
+COARSE_MIN_RATIO = 8
+COARSE_STEPS = 4
 
 
 @dataclass(frozen=True, eq=False)
@@ -132,6 +151,7 @@ class Response:
     u: np.ndarray
     y: np.ndarray
     step: float
+    coarse: Coarse | None = None  # the step coarsened after the head (see Coarse)
 
     def integrals(self) -> dict[str, float]:
         """IAE, ISE, ITAE (trapezoid, a sign change located within its step) and IE; inf
@@ -187,6 +207,40 @@ _NONE = _Sampled(np.zeros((0, 0)), np.zeros(0), np.zeros(0), 0.0)
 
 
 @dataclass(frozen=True)
+class _Ramped:
+    """A block sampled with step h for an input that is linear over each step, w_k + Δ_k·τ
+    (the first-order hold): its state x_(k+1) = A x_k + B w_k + B1 Δ_k, its output at the
+    step's start and its output averaged over the step, each a ``_Sampled`` of the input
+    w or of Δ. Driven so, a PID's filter lags the error by Tf as the continuous one does,
+    on steps far longer than Tf; under a held error it passes on each jump at once."""
+
+    held: _Sampled  # (A, B, C, D): the output at the start, from w
+    ramp: _Sampled  # (A, B1, C, 0): ... from Δ
+    mean_held: _Sampled  # (A, B, Cm, Dm): the output averaged over the step, from w
+    mean_ramp: _Sampled  # (A, B1, Cm, Dm1): ... from Δ
+
+    @staticmethod
+    def of(block: tuple[np.ndarray, ...], h: float) -> _Ramped:
+        """From the exponential of the block's generator with the input, its slope and the
+        output's integral as further states (time in units of h)."""
+        A, B, C, D = block
+        n = len(A)
+        G = np.zeros((n + 3, n + 3))
+        G[:n, :n], G[:n, n] = A * h, B[:, 0] * h
+        G[n, n + 1] = 1.0  # w' = Δ
+        G[n + 2, :n], G[n + 2, n] = C[0] * h, D[0, 0] * h  # the output's integral
+        E = expm(G)
+        Phi, B0, B1 = E[:n, :n], E[:n, n], E[:n, n + 1]
+        Cm, Dm, Dm1 = E[n + 2, :n] / h, float(E[n + 2, n]) / h, float(E[n + 2, n + 1]) / h
+        return _Ramped(
+            _Sampled(Phi, B0, C[0], float(D[0, 0])),
+            _Sampled(Phi, B1, C[0], 0.0),
+            _Sampled(Phi, B0, Cm, Dm),
+            _Sampled(Phi, B1, Cm, Dm1),
+        )
+
+
+@dataclass(frozen=True)
 class _Stepper:
     """``length`` steps of a sampled block at once, its inputs known in advance."""
 
@@ -216,14 +270,30 @@ class _Stepper:
         return np.asarray(self.jump @ x + self.reach @ w)
 
 
-def simulate_at(b: Blocks, load: bool, horizon: float, h: float) -> Response:
-    """The step at a fixed step h (the delay an exact number of steps); an unstable loop's
-    response overflows to inf and NaN, quietly."""
+@dataclass(frozen=True)
+class Coarse:
+    """A simulation's step coarsened once the fast transients have died out: h over the
+    first ``after`` delays, ``ratio``·h from there (a power of 2 that divides the steps of a
+    delay). A jump of the set point or of the loop's signals passes the loop once a delay,
+    and a PID's filter (a Tf far below the delay) or a fast pole is excited by it, each time
+    more weakly: only those first delays need a step that resolves them."""
+
+    ratio: int
+    after: int
+
+
+def simulate_at(
+    b: Blocks, load: bool, horizon: float, h: float, coarse: Coarse | None = None
+) -> Response:
+    """The step at a fixed step h (the delay an exact number of steps), or at h coarsened
+    (``coarse``); an unstable loop's response overflows to inf and NaN, quietly."""
     with np.errstate(over="ignore", invalid="ignore"):
-        return _simulated_at(b, load, horizon, h)
+        return _simulated_at(b, load, horizon, h, coarse)
 
 
-def _simulated_at(b: Blocks, load: bool, horizon: float, h: float) -> Response:
+def _simulated_at(
+    b: Blocks, load: bool, horizon: float, h: float, coarse: Coarse | None
+) -> Response:
     m = round(b.delay / h)
     n = math.ceil(horizon / h) + 1
     blocks = b.realisations
@@ -235,28 +305,129 @@ def _simulated_at(b: Blocks, load: bool, horizon: float, h: float) -> Response:
     if m == 0:
         e, u = _undelayed(plant, controller, ff, r, d, n)
         return Response(t, e, u, r - e, h)
-    if m <= BUFFERED:
+    head = n if coarse is None else min(n, coarse.after * m)
+    if head == n and m <= BUFFERED:
         e, u = _buffered(plant, controller, ff, r, d, m, n)
         return Response(t, e, u, r - e, h)
+    f, xf = _setpoint_output(ff, np.zeros(len(ff.A)), head)
+    v = np.zeros(m + head)  # the plant's input: v[k] at step k, v[m + k] = u_k + d
+    x0 = np.zeros(len(plant.A)), np.zeros(len(controller.A))
+    e, u, xp, xc = _delayed(plant, controller, f, r, d, v, *x0, ended=head < n)
+    if head == n:
+        return Response(t, e, u, r - e, h)
+    # the rest at the coarse step: its plant inputs over the first delay are the head's
+    # controller outputs one delay back, at the coarse step's ends (the zero-order hold)
+    assert coarse is not None
+    H, mr = coarse.ratio * h, m // coarse.ratio
+    start = head * h
+    nr = math.ceil((horizon - start) / H) + 1
+    plant = _Sampled.of(blocks["plant"], H)
+    # the set-point block under r = 1 (constant: its ramp terms are 0), at the steps' starts
+    # and averaged over them
+    ff_ramped = _Ramped.of(blocks["setpoint"], H) if "setpoint" in blocks and r else None
+    ff_rest = (ff_ramped.held, ff_ramped.mean_held) if ff_ramped else (_NONE, _NONE)
+    v = np.zeros(mr + nr)
+    v[:mr] = u[head - m :: coarse.ratio] + d
+    e_rest, u_rest = _ramped(
+        plant,
+        _Ramped.of(blocks["controller"], H),
+        (_setpoint_output(ff_rest[0], xf, nr)[0], _setpoint_output(ff_rest[1], xf, nr)[0]),
+        r,
+        d,
+        v,
+        (xp, xc),
+    )
+    e, u = np.r_[e, e_rest], np.r_[u, u_rest]
+    return Response(np.r_[t[:head], start + H * np.arange(nr)], e, u, r - e, h, coarse)
+
+
+def _setpoint_output(ff: _Sampled, x0: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The set-point block's output at n steps from the state x0 under r = 1 (its state and
+    the constant input as one free motion), and its state after them."""
     nf = len(ff.A)
-    # the set-point block's output: its state and the constant input 1 as one free motion
+    if not nf:
+        return np.full(n, ff.D), x0
     drive = np.block([[ff.A, ff.B[:, None]], [np.zeros((1, nf)), np.ones((1, 1))]])
-    start = np.r_[np.zeros(nf), 1.0]
-    f = np.r_[ff.C, ff.D] @ powers_applied(drive, start, n) if nf else np.full(n, ff.D)
+    motion = powers_applied(drive, np.r_[x0, 1.0], n + 1)
+    return np.r_[ff.C, ff.D] @ motion[:, :n], motion[:nf, n]
+
+
+def _delayed(
+    plant: _Sampled,
+    controller: _Sampled,
+    f: np.ndarray,
+    r: float,
+    d: float,
+    v: np.ndarray,
+    xp: np.ndarray,
+    xc: np.ndarray,
+    ended: bool = False,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(e, u) over len(f) steps of the loop with a delay of m = len(v) - len(f) steps, from
+    the blocks' states xp, xc and the plant's inputs over the first delay v[:m] (v is
+    filled in: v[m + k] = u_k + d), and (``ended``) the states after them. Within any m consecutive
+    steps the plant is driven by inputs already known, so the steps go a block at a time."""
+    n = len(f)
+    m = len(v) - n
     length = min(m, BLOCK_MAX)
     p_steps, c_steps = _Stepper.of(plant, length), _Stepper.of(controller, length)
-    v = np.zeros(m + n)  # the plant's input: v[k] at step k, v[m + k] = u_k + d
     e, u = np.empty(n), np.empty(n)
-    xp, xc = np.zeros(len(plant.A)), np.zeros(len(controller.A))
     for first in range(0, n, length):
         stop = min(first + length, n)
         w = v[first:stop]
         e[first:stop] = r - p_steps.outputs(xp, w)
         u[first:stop] = c_steps.outputs(xc, e[first:stop]) + f[first:stop]
         v[m + first : m + stop] = u[first:stop] + d
-        if stop < n:
+        if stop - first < length and ended:  # a last, shorter block
+            k = stop - first
+            p_steps, c_steps = _Stepper.of(plant, k), _Stepper.of(controller, k)
+        if stop < n or ended:
             xp, xc = p_steps.advance(xp, w), c_steps.advance(xc, e[first:stop])
-    return Response(t, e, u, r - e, h)
+    return e, u, xp, xc
+
+
+def _ramped(
+    plant: _Sampled,
+    controller: _Ramped,
+    f: tuple[np.ndarray, np.ndarray],
+    r: float,
+    d: float,
+    v: np.ndarray,
+    x: tuple[np.ndarray, np.ndarray],
+) -> tuple[np.ndarray, np.ndarray]:
+    """(e, u) as ``_delayed`` gives them, the controller driven by the error interpolated
+    linearly over each step and the plant by the controller's output averaged over it (and
+    the set-point block's, ``f``: at the steps' starts and averaged): a block of steps'
+    errors come first, from the plant's inputs already known, then the controller's."""
+    n = len(f[0])
+    m = len(v) - n
+    length = min(m, BLOCK_MAX)
+    p_steps = _Stepper.of(plant, length)
+    c_steps = [
+        _Stepper.of(block, length)
+        for block in (controller.held, controller.ramp, controller.mean_held, controller.mean_ramp)
+    ]
+    xp, xc = x
+    none = np.zeros(len(xc))
+    e, u = np.empty(n), np.empty(n)
+    for first in range(0, n, length):
+        stop = min(first + length, n)
+        w = v[first:stop]
+        e[first:stop] = r - p_steps.outputs(xp, w)
+        slope = np.zeros(stop - first)  # (the horizon's last step: its end is not needed)
+        if stop < n:
+            xp = p_steps.advance(xp, w)
+            slope[:] = np.diff(np.r_[e[first:stop], r - plant.C @ xp - plant.D * v[stop]])
+        else:
+            slope[:-1] = np.diff(e[first:stop])
+        held, ramp, mean_held, mean_ramp = c_steps
+        ek = e[first:stop]
+        u[first:stop] = held.outputs(xc, ek) + ramp.outputs(none, slope) + f[0][first:stop]
+        mean = mean_held.outputs(xc, ek) + mean_ramp.outputs(none, slope)
+        v[m + first : m + stop] = mean + f[1][first:stop] + d
+        if stop < n:
+            xc = held.advance(xc, ek) + ramp.advance(none, slope)
+    return e, u
 
 
 def _undelayed(
@@ -349,16 +520,48 @@ def extrapolated(
     h: float,
     name: str,
     known: tuple[Response, Response] | None = None,
+    coarse: Coarse | None = None,
 ) -> float:
-    """An integral from the steps 2h, h and h/2 by Richardson's rule: the zero-order hold's
-    error a·h + b·h² + ... leaves c·h³ (inf where the loop diverges). ``known``: the
-    responses at 2h and h already simulated (``simulate``'s pair, the finer first)."""
+    """An integral from the steps 2h, h and h/2 (each coarsened alike by ``coarse``) by
+    Richardson's rule: the zero-order hold's error a·h + b·h² + ... leaves c·h³ (inf where
+    the loop diverges). ``known``: the responses at 2h and h already simulated
+    (``simulate``'s pair, the finer first)."""
     if known is None:
-        known = (simulate_at(b, load, horizon, h), simulate_at(b, load, horizon, 2 * h))
-    finer, coarse = known
-    J = [r.integrals()[name] for r in (coarse, finer, simulate_at(b, load, horizon, h / 2))]
+        known = (
+            simulate_at(b, load, horizon, h, coarse),
+            simulate_at(b, load, horizon, 2 * h, coarse),
+        )
+    finer, rough = known
+    J = [r.integrals()[name] for r in (rough, finer, simulate_at(b, load, horizon, h / 2, coarse))]
     value = (8.0 * J[2] - 6.0 * J[1] + J[0]) / 3.0
     return value if math.isfinite(value) else math.inf
+
+
+def coarsened(
+    b: Blocks, load: bool, horizon: float, h: float, name: str, uniform: float
+) -> Coarse | None:
+    """The coarsest step after the head (a power of 2 times h: its double a quarter of a
+    delay at most) and the shortest head (COARSE_AFTER delays, doubled up to half the
+    horizon) whose Richardson value agrees with the uniform step's (``uniform``, from
+    ``extrapolated`` at h) within COARSE_RTOL; None where none does or too little would be
+    saved."""
+    m = round(b.delay / h)
+    if m == 0:
+        return None
+    ratio = 1
+    while m % (4 * ratio) == 0 and 4 * ratio * h <= b.delay / COARSE_STEPS:
+        ratio *= 2  # (2·ratio divides m: the coarse step of 2h is a whole part of a delay too)
+    if ratio < COARSE_MIN_RATIO or not math.isfinite(uniform):
+        return None
+    after = COARSE_AFTER
+    while after * b.delay <= horizon / 2:
+        coarse = Coarse(ratio, after)
+        if abs(extrapolated(b, load, horizon, h, name, coarse=coarse) - uniform) <= (
+            COARSE_RTOL * abs(uniform)
+        ):
+            return coarse
+        after *= 2
+    return None
 
 
 def tail(b: Blocks, roots: np.ndarray, load: bool, start: float) -> dict[str, float] | None:

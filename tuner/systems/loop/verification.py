@@ -9,8 +9,9 @@ loop rebuilt from its blocks with python-control (tuner.systems.loop.blocks).
 - The load and set-point steps simulated (exact zero-order hold, the delay a buffer of
   samples), their metrics, and the objective from them within 1 %.
 - Optimality: the verifier's own simulation (Richardson over the steps 2h, h, h/2, kept
-  fixed; where the rightmost roots are far slower than the rest, cut when the rest have
-  decayed and continued by the slow roots' modes in closed form), the clusters of roots
+  fixed; a stiff loop's coarsened after its first delays, ``blocks.coarsened``; where the
+  rightmost roots are far slower than the rest, cut when the rest have decayed and
+  continued by the slow roots' modes in closed form), the clusters of roots
   near the stability-degree line from contour integrals, the peaks followed from their
   frequencies, the margins from their crossovers.
 """
@@ -218,15 +219,17 @@ def verify_loop(
         checks += frequency_checks
         horizon = horizon_of(b, claims.objective, degree)
         responses = {name: bl.simulate(b, name == "load", horizon) for name in ("load", "setpoint")}
+        simulated = math.nan
         if claims.objective is not None:
             name = claims.objective.name
             which = claims.objective.input or "load"
             h = responses[which][0].step
+            simulated = bl.extrapolated(b, which == "load", horizon, h, name, responses[which])
             checks.append(
                 simulated_check(
                     f"{name.upper()} of the {which} step",
                     claims.value,
-                    bl.extrapolated(b, which == "load", horizon, h, name, responses[which]),
+                    simulated,
                     f"the blocks simulated at a fixed step h = {h:.3g} s (exact zero-order "
                     "hold, the delay a buffer of samples, h halved until the IAE moved < "
                     f"{bl.REFINE_RTOL:.1%}), integrated by the trapezoid rule; Richardson's "
@@ -242,8 +245,9 @@ def verify_loop(
         if options.series:
             series = _series(b, responses)
         if claims.optimal_within is not None and claims.objective is not None:
-            h = responses[claims.objective.input or "load"][0].step
-            check, optimality = loop_optimality(system, gains, claims, horizon, h, roots)
+            load_objective = (claims.objective.input or "load") == "load"
+            coarse = bl.coarsened(b, load_objective, horizon, h, claims.objective.name, simulated)
+            check, optimality = loop_optimality(system, gains, claims, horizon, h, roots, coarse)
             checks.append(check)
     M = measured.get("Md")
     return Verification(
@@ -303,11 +307,12 @@ def loop_optimality(
     horizon: float,
     h: float,
     roots: np.ndarray,
+    coarse: bl.Coarse | None = None,
 ) -> tuple[Check, Optimality]:
     """The optimality check of a tuned design on the blocks: the objective from the
     simulation (Richardson over the steps 2h, h and h/2, h that of the design's own refined
-    simulation, kept fixed), against the root clusters near -η, the peaks at their limits,
-    the margins at theirs and the box."""
+    simulation, kept fixed, and coarsened alike after its head by ``coarse``), against the
+    root clusters near -η, the peaks at their limits, the margins at theirs and the box."""
     assert claims.optimal_within is not None and claims.objective is not None
     constraints = claims.constraints
     assert constraints is not None
@@ -343,7 +348,7 @@ def loop_optimality(
 
     def objective(x: np.ndarray) -> float:
         if cut is None:
-            return bl.extrapolated(at(x), load, horizon, h, objective_name)
+            return bl.extrapolated(at(x), load, horizon, h, objective_name, coarse=coarse)
         return continued(tuple(float(v) for v in x))
 
     near = roots[-roots.real - eta <= 2 * claims.margin + 1e-4 * eta + 1e-9 * rate]
