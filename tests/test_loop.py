@@ -315,8 +315,10 @@ def test_a_failed_verification_after_the_budget_ran_out_is_a_timeout(
     # starts, so the answer is "timeout", not "failed" (what it was before)
     real_solve, real_verify = loop_tuning._Tuning.solve_from, loop_tuning.verify_loop
 
-    def solve_spending_the_budget(self: Any, name: str, start: dict[str, float]) -> Any:
-        end = real_solve(self, name, start)
+    def solve_spending_the_budget(
+        self: Any, name: str, start: dict[str, float], **options: Any
+    ) -> Any:
+        end = real_solve(self, name, start, **options)
         self.deadline = time.monotonic()
         return end
 
@@ -331,6 +333,27 @@ def test_a_failed_verification_after_the_budget_ran_out_is_a_timeout(
     assert result.status == "timeout", result.message
     assert result.solver.starts == 1 and result.solver.starts_converged == 1
     assert "the independent verification failed" in result.message, result.message
+
+
+def test_a_converged_search_leaves_the_verification_its_share_of_the_budget(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # the first start converged with less than VERIFY_RESERVE of the budget left: no other
+    # start is tried (each would run to the deadline, and the answer's verification after
+    # it, past the budget), and that end, verified, is the answer
+    real_solve = loop_tuning._Tuning.solve_from
+
+    def solve_leaving_little(self: Any, name: str, start: dict[str, float], **options: Any) -> Any:
+        end = real_solve(self, name, start, **options)
+        budget = self.request.options.max_wall_time
+        self.deadline = time.monotonic() + 0.5 * loop_tuning.VERIFY_RESERVE * budget
+        return end
+
+    monkeypatch.setattr(loop_tuning._Tuning, "solve_from", solve_leaving_little)
+    result = _first_order_pi_tuned()
+    assert result.status == "optimal", result.message
+    assert result.solver.starts == 1 and result.solver.starts_converged >= 1
+    assert result.verification is not None and result.verification.passed
 
 
 class _Clock:

@@ -84,6 +84,9 @@ STABILISED = -0.05  # ... it stops at this rightmost real part (in units of 1/τ
 # constants): a set-point optimum is sought on its cancellation before the starts
 LAG_DOMINANT = 20.0
 HELD_SHARE = 0.5  # ... and the first solve there on such a plant spends at most this share
+# once a solve has converged to gains that meet every limit, the search leaves this share of
+# the budget to the answer's verification (a stiff PID's takes seconds)
+VERIFY_RESERVE = 0.25
 
 
 def natural_sizes(system: LoopSystem) -> dict[str, float]:
@@ -771,8 +774,12 @@ class _Tuning:
         if held is not None:
             reached.append(held)
             candidates.append(held)
+        reserve = VERIFY_RESERVE * self.request.options.max_wall_time
+        until = self.deadline  # the search's end: the deadline less the reserve, once needed
         for name, start in starts.items():
-            if time.monotonic() >= self.deadline or tried >= self.request.options.starts:
+            if any(d.converged for d in candidates):
+                until = self.deadline - reserve
+            if time.monotonic() >= until or tried >= self.request.options.starts:
                 break
             tried += 1
             known = held if held is not None and held.converged else None  # verified there
@@ -780,11 +787,12 @@ class _Tuning:
                 # with an optimum on the cancellation verified, a start gets one solve: where
                 # it stops short there and is no better, the solve on the cancellation from
                 # its end (below) goes on from there; where it is better, it goes on itself
-                end = self.solve_from(name, start, grids=1)
+                end = self.solve_from(name, start, deadline=until, grids=1)
                 if end is not None and end.objective < known.objective * (1 - AGREE_RTOL):
-                    end = self.solve_from(name, end.gains, grids=MAX_GRIDS - 1) or end
+                    more = self.solve_from(name, end.gains, deadline=until, grids=MAX_GRIDS - 1)
+                    end = more or end
             else:
-                end = self.solve_from(name, start)
+                end = self.solve_from(name, start, deadline=until)
             if end is not None:
                 reached.append(end)
                 if meets(end, self.c, self.bounds):
@@ -809,7 +817,9 @@ class _Tuning:
                 bar = known.objective * (1 - AGREE_RTOL)
             else:
                 bar = min((e.objective for e in ends), default=math.inf) * (1 + GRID_RTOL)
-            again, check, seconds = self.held_solve(f"{end.origin}'s end", end.gains, pole, bar)
+            again, check, seconds = self.held_solve(
+                f"{end.origin}'s end", end.gains, pole, bar, until
+            )
             if again is None:
                 continue
             reached.append(again)
@@ -820,7 +830,7 @@ class _Tuning:
                 held, held_check, held_seconds = again, check, seconds
         # the budget ran out before two converged solves agreed: whatever the best point
         # found turns out to be, more time would have tried more starts
-        short_of_time = time.monotonic() >= self.deadline and len(self._agreeing(candidates)) < 2
+        short_of_time = time.monotonic() >= until and len(self._agreeing(candidates)) < 2
         stats = dict(
             starts=tried,
             starts_converged=sum(d.converged for d in candidates),
@@ -876,7 +886,7 @@ class _Tuning:
                 "first-order test, beside it"
             )
         elif not best.converged:
-            status = "timeout" if time.monotonic() >= self.deadline else "failed"
+            status = "timeout" if time.monotonic() >= until else "failed"
             message = (
                 f"no local solve converged to a certified optimum; the gains are {best.origin}: "
                 "the best point found that meets every constraint"
