@@ -403,10 +403,10 @@ def _ramped(
     m = len(v) - n
     length = min(m, BLOCK_MAX)
     p_steps = _Stepper.of(plant, length)
-    c_steps = [
+    held, ramp, mean_held, mean_ramp = (
         _Stepper.of(block, length)
         for block in (controller.held, controller.ramp, controller.mean_held, controller.mean_ramp)
-    ]
+    )
     xp, xc = x
     none = np.zeros(len(xc))
     e, u = np.empty(n), np.empty(n)
@@ -420,7 +420,6 @@ def _ramped(
             slope[:] = np.diff(np.r_[e[first:stop], r - plant.C @ xp - plant.D * v[stop]])
         else:
             slope[:-1] = np.diff(e[first:stop])
-        held, ramp, mean_held, mean_ramp = c_steps
         ek = e[first:stop]
         u[first:stop] = held.outputs(xc, ek) + ramp.outputs(none, slope) + f[0][first:stop]
         mean = mean_held.outputs(xc, ek) + mean_ramp.outputs(none, slope)

@@ -43,9 +43,8 @@ numeric simulation evaluates them and takes SciPy's matrix exponential; the CasA
 takes a Padé exponential of its own, unrolls a chunk of about 64 steps (whole delays) into
 one SX function and maps it over the horizon with ``mapaccum`` (a delay of more than 512
 steps, a stiff loop's refined head, in parts that divide it, each delay's parts mapped in
-turn): one build per structure, the
-plant's coefficients, the gains and the step its inputs. Time inside is in units of the
-step, which keeps the step's matrices well scaled.
+turn): one build per structure, the plant's coefficients, the gains and the step its
+inputs. Time inside is in units of the step, which keeps the step's matrices well scaled.
 
 Accuracy and limits
 -------------------
