@@ -777,7 +777,7 @@ class _Tuning:
         reserve = VERIFY_RESERVE * self.request.options.max_wall_time
         until = self.deadline  # the search's end: the deadline less the reserve, once needed
         for name, start in starts.items():
-            if any(d.converged for d in candidates):
+            if any(d.converged and d is not held for d in candidates):  # (held: verified)
                 until = self.deadline - reserve
             if time.monotonic() >= until or tried >= self.request.options.starts:
                 break

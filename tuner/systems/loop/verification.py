@@ -245,9 +245,7 @@ def verify_loop(
         if options.series:
             series = _series(b, responses)
         if claims.optimal_within is not None and claims.objective is not None:
-            load_objective = (claims.objective.input or "load") == "load"
-            coarse = bl.coarsened(b, load_objective, horizon, h, claims.objective.name, simulated)
-            check, optimality = loop_optimality(system, gains, claims, horizon, h, roots, coarse)
+            check, optimality = loop_optimality(system, gains, claims, horizon, h, roots, simulated)
             checks.append(check)
     M = measured.get("Md")
     return Verification(
@@ -307,12 +305,13 @@ def loop_optimality(
     horizon: float,
     h: float,
     roots: np.ndarray,
-    coarse: bl.Coarse | None = None,
+    simulated: float = math.nan,
 ) -> tuple[Check, Optimality]:
     """The optimality check of a tuned design on the blocks: the objective from the
     simulation (Richardson over the steps 2h, h and h/2, h that of the design's own refined
-    simulation, kept fixed, and coarsened alike after its head by ``coarse``), against the
-    root clusters near -η, the peaks at their limits, the margins at theirs and the box."""
+    simulation, kept fixed; a stiff loop's coarsened alike after its first delays where that
+    agrees with ``simulated``, the uniform step's value at the design), against the root
+    clusters near -η, the peaks at their limits, the margins at theirs and the box."""
     assert claims.optimal_within is not None and claims.objective is not None
     constraints = claims.constraints
     assert constraints is not None
@@ -345,6 +344,11 @@ def loop_optimality(
 
     if cut is not None and not math.isfinite(continued(tuple(float(v) for v in x0))):
         cut = None  # no tail at the design (a steady error, a near double root)
+    coarse = (
+        None
+        if cut is not None
+        else bl.coarsened(at(x0), load, horizon, h, objective_name, simulated)
+    )
 
     def objective(x: np.ndarray) -> float:
         if cut is None:
