@@ -92,6 +92,7 @@ COARSE_RTOL = 1e-5
 COARSE_AFTER = 8
 COARSE_MIN_RATIO = 8
 COARSE_STEPS = 4
+COARSE_MIN_STEPS = 2**16  # ... of a uniform simulation at least this long
 
 
 @dataclass(frozen=True, eq=False)
@@ -543,9 +544,9 @@ def coarsened(
     delay at most) and the shortest head (COARSE_AFTER delays, doubled up to half the
     horizon) whose Richardson value agrees with the uniform step's (``uniform``, from
     ``extrapolated`` at h) within COARSE_RTOL; None where none does or too little would be
-    saved."""
+    saved (a short simulation, a step little coarser)."""
     m = round(b.delay / h)
-    if m == 0:
+    if m == 0 or horizon / h < COARSE_MIN_STEPS:  # (its tries would cost more than they save)
         return None
     ratio = 1
     while m % (4 * ratio) == 0 and 4 * ratio * h <= b.delay / COARSE_STEPS:
