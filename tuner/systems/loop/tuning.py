@@ -85,7 +85,7 @@ STABILISED = -0.05  # ... it stops at this rightmost real part (in units of 1/τ
 LAG_DOMINANT = 20.0
 HELD_SHARE = 0.5  # ... and the first solve there on such a plant spends at most this share
 # once a solve has converged to gains that meet every limit, the search leaves this share of
-# the budget to the answer's verification (a stiff PID's takes seconds)
+# the budget to the answer's verification, where it has one (a stiff PID's takes seconds)
 VERIFY_RESERVE = 0.25
 
 
@@ -774,12 +774,13 @@ class _Tuning:
         if held is not None:
             reached.append(held)
             candidates.append(held)
-        reserve = VERIFY_RESERVE * self.request.options.max_wall_time
+        options = self.request.options
+        reserve = VERIFY_RESERVE * options.max_wall_time if options.verify else 0.0
         until = self.deadline  # the search's end: the deadline less the reserve, once needed
         for name, start in starts.items():
             if any(d.converged and d is not held for d in candidates):  # (held: verified)
                 until = self.deadline - reserve
-            if time.monotonic() >= until or tried >= self.request.options.starts:
+            if time.monotonic() >= until or tried >= options.starts:
                 break
             tried += 1
             known = held if held is not None and held.converged else None  # verified there
