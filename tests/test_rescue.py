@@ -11,6 +11,8 @@ import pytest
 
 import tuner
 from tests.independent import drive_scenarios_grid
+from tuner.scenarios import rescued
+from tuner.systems import family_of
 
 DRIVE: dict[str, Any] = {  # a slow real pole on the eta = 0 margin: k -> 0
     "system": {
@@ -71,3 +73,30 @@ def test_the_three_loop_bearing_at_eta_0_is_optimal() -> None:
     assert result.objective and result.objective.value is not None
     assert result.paper.objective.value is not None
     assert result.objective.value < result.paper.objective.value
+
+
+@pytest.mark.parametrize("left", [0.0, 1e-9])
+def test_a_failed_result_whose_rescue_the_budget_cuts_is_a_timeout(left: float) -> None:
+    """A family's "failed" answer with admissible gains, and no time left to solve again
+    from them: "timeout" (more time might have certified it), its gains kept; with the
+    time, the same result is rescued or stays as it was."""
+    request = tuner.TuneRequest.model_validate(
+        {
+            "system": {
+                "type": "loop",
+                "plant": {"num": [1.0], "den": [1.0, 1.0], "delay": 1.0},
+                "controller": {"form": "pi"},
+            },
+            "objective": {"name": "iae", "input": "load"},
+            "constraints": {"Ms": 1.4},
+            "options": {"series": False},
+        }
+    )
+    family = family_of(request.system)
+    tuned = family.tune(request)
+    failed = tuned.model_copy(update={"status": "failed", "message": "its check failed"})
+    result = rescued(family, request, failed, left)
+    assert result.status == "timeout", result.message
+    assert result.gains == tuned.gains
+    assert "the time budget ran out" in result.message and "its check failed" in result.message
+    assert rescued(family, request, failed, 30.0).status == "optimal"

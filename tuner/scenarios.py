@@ -697,15 +697,20 @@ def rescued(family: Family, request: TuneRequest, result: TuneResult, left: floa
     with time left) with gains that meet its constraints, solved again from them by the
     robust solve on the family's formulas and verified the same way, both within ``left``
     seconds: the verified optimum, with the family's article design and baselines beside
-    it, or the family's result as it was."""
-    if result.status not in ("failed", "timeout") or not result.gains or left <= 0:
+    it, or the family's result as it was (a "failed" one a "timeout" where the budget ran
+    out before that solve ended: more time might have certified it)."""
+    if result.status not in ("failed", "timeout") or not result.gains:
         return result
+    if left <= 0:
+        return _out_of_time(result)
     options = request.options.model_copy(update={"max_wall_time": left})
     solve = _Robust(family, request.model_copy(update={"options": options}), within_budget=True)
     try:
         polished = solve.run(alone=[result])
     except _OutOfTimeError:  # the verification of its answer ran out
-        return result
+        return _out_of_time(result)
+    if polished.status == "timeout":
+        return _out_of_time(result)
     if polished.status != "optimal":
         return result
     message = (
@@ -715,3 +720,14 @@ def rescued(family: Family, request: TuneRequest, result: TuneResult, left: floa
     return polished.model_copy(
         update={"message": message, "paper": result.paper, "baselines": result.baselines}
     )
+
+
+def _out_of_time(result: TuneResult) -> TuneResult:
+    """A family's result whose solve again from its gains the budget cut short."""
+    if result.status != "failed":
+        return result
+    message = (
+        "the time budget ran out before the family's gains were solved again from them and "
+        f"verified: {result.message}"
+    )
+    return result.model_copy(update={"status": "timeout", "message": message})
