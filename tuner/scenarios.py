@@ -697,8 +697,8 @@ def rescued(family: Family, request: TuneRequest, result: TuneResult, left: floa
     with time left) with gains that meet its constraints, solved again from them by the
     robust solve on the family's formulas and verified the same way, both within ``left``
     seconds: the verified optimum, with the family's article design and baselines beside
-    it, or the family's result as it was (a "failed" one a "timeout" where the budget ran
-    out before that solve ended: more time might have certified it)."""
+    it, or the family's result as it was (where the budget ran out before that solve
+    ended, a "failed" one becomes a "timeout": more time might have certified it)."""
     if result.status not in ("failed", "timeout") or not result.gains:
         return result
     if left <= 0:
