@@ -78,8 +78,8 @@ def test_the_three_loop_bearing_at_eta_0_is_optimal() -> None:
 @pytest.mark.parametrize("left", [0.0, 1e-9])
 def test_a_failed_result_whose_rescue_the_budget_cuts_is_a_timeout(left: float) -> None:
     """A family's "failed" answer with admissible gains, and no time left to solve again
-    from them: "timeout" (more time might have certified it), its gains kept; with the
-    time, the same result is rescued or stays as it was."""
+    from them: "timeout" (more time might have certified it), its gains kept; with 30 s
+    the same result is solved again and verified."""
     request = tuner.TuneRequest.model_validate(
         {
             "system": {
