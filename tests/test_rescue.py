@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import tuner
+from tests.examples import loop_request
 from tests.independent import drive_scenarios_grid
 from tuner.scenarios import rescued
 from tuner.systems import family_of
@@ -80,18 +81,8 @@ def test_a_failed_result_whose_rescue_the_budget_cuts_is_a_timeout(left: float) 
     """A family's "failed" answer with admissible gains, and no time left to solve again
     from them: "timeout" (more time might have certified it), its gains kept; with 30 s
     the same result is solved again and verified."""
-    request = tuner.TuneRequest.model_validate(
-        {
-            "system": {
-                "type": "loop",
-                "plant": {"num": [1.0], "den": [1.0, 1.0], "delay": 1.0},
-                "controller": {"form": "pi"},
-            },
-            "objective": {"name": "iae", "input": "load"},
-            "constraints": {"Ms": 1.4},
-            "options": {"series": False},
-        }
-    )
+    plant = {"num": [1.0], "den": [1.0, 1.0], "delay": 1.0}
+    request = tuner.TuneRequest.model_validate(loop_request(plant, {"form": "pi"}, 1.4))
     family = family_of(request.system)
     tuned = family.tune(request)
     failed = tuned.model_copy(update={"status": "failed", "message": "its check failed"})
