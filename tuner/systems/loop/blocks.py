@@ -310,7 +310,7 @@ def _simulated_at(
     if head == n and m <= BUFFERED:
         e, u = _buffered(plant, controller, ff, r, d, m, n)
         return Response(t, e, u, r - e, h)
-    f, xf = _setpoint_output(ff, np.zeros(len(ff.A)), head)
+    (f,), xf = _setpoint_outputs((ff,), np.zeros(len(ff.A)), head)
     v = np.zeros(m + head)  # the plant's input: v[k] at step k, v[m + k] = u_k + d
     x0 = np.zeros(len(plant.A)), np.zeros(len(controller.A))
     e, u, xp, xc = _delayed(plant, controller, f, r, d, v, *x0, ended=head < n)
@@ -327,30 +327,31 @@ def _simulated_at(
     # and averaged over them
     ff_ramped = _Ramped.of(blocks["setpoint"], H) if "setpoint" in blocks and r else None
     ff_rest = (ff_ramped.held, ff_ramped.mean_held) if ff_ramped else (_NONE, _NONE)
+    f_rest, _ = _setpoint_outputs(ff_rest, xf, nr)
     v = np.zeros(mr + nr)
     v[:mr] = u[head - m :: coarse.ratio] + d
     e_rest, u_rest = _ramped(
-        plant,
-        _Ramped.of(blocks["controller"], H),
-        (_setpoint_output(ff_rest[0], xf, nr)[0], _setpoint_output(ff_rest[1], xf, nr)[0]),
-        r,
-        d,
-        v,
-        (xp, xc),
+        plant, _Ramped.of(blocks["controller"], H), (f_rest[0], f_rest[1]), r, d, v, (xp, xc)
     )
     e, u = np.r_[e, e_rest], np.r_[u, u_rest]
     return Response(np.r_[t[:head], start + H * np.arange(nr)], e, u, r - e, h, coarse)
 
 
-def _setpoint_output(ff: _Sampled, x0: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """The set-point block's output at n steps from the state x0 under r = 1 (its state and
-    the constant input as one free motion), and its state after them."""
+def _setpoint_outputs(
+    outputs: tuple[_Sampled, ...], x0: np.ndarray, n: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The set-point block's outputs (a row for each of its sampled output maps, all on the
+    same states: at the steps' starts, averaged over them) at n steps from the state x0
+    under r = 1 (its state and the constant input as one free motion), and its state
+    after them."""
+    ff = outputs[0]
     nf = len(ff.A)
     if not nf:
-        return np.full(n, ff.D), x0
+        return np.array([np.full(n, o.D) for o in outputs]), x0
     drive = np.block([[ff.A, ff.B[:, None]], [np.zeros((1, nf)), np.ones((1, 1))]])
     motion = powers_applied(drive, np.r_[x0, 1.0], n + 1)
-    return np.r_[ff.C, ff.D] @ motion[:, :n], motion[:nf, n]
+    rows = np.array([np.r_[o.C, o.D] for o in outputs])
+    return rows @ motion[:, :n], motion[:nf, n]
 
 
 def _delayed(

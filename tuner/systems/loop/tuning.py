@@ -870,9 +870,9 @@ class _Tuning:
         verification = None
         if best is held and held.converged:
             verification = held_check
-        elif self.request.options.verify:
+        elif options.verify:
             claims = self.claims(best, optimal=best.converged or kink, margin=self.margin)
-            verification = verify_loop(self.system, best.gains, claims, self.request.options)
+            verification = verify_loop(self.system, best.gains, claims, options)
         stats["solve_time"] = t1 - t0 - held_seconds
         status, message = "optimal", found_message("gains", constraint_reports)
         if kink and verification is not None and verification.passed:
@@ -926,7 +926,7 @@ class _Tuning:
         verification; its seconds). Unverified, or failing, the end is an admissible point
         and no more (not converged)."""
         on_pole = self.on_pole(gains, pole)
-        if on_pole is None or time.monotonic() >= self.deadline:
+        if on_pole is None or time.monotonic() >= (self.deadline if deadline is None else deadline):
             return None, None, 0.0
         origin += f" with the zero held on the plant's pole at {pole:.6g}"
         held = self.solve_from(origin, on_pole, zero_on=pole, deadline=deadline)
