@@ -61,6 +61,19 @@ def test_pid_on_the_batch_is_a_verified_optimum(name: str) -> None:
     _assert_verified_optimum_beating_the_rules(_tune(request))
 
 
+@pytest.mark.parametrize("name", ["e^-s/(1+3s)", "(1-1s)/(s+1)^3", "1/(s+1)^6"])
+def test_a_pids_exchange_rounds_stay_near_its_optimum(name: str) -> None:
+    """Each exchange round after the first is a re-solve from the last one's end. From
+    IPOPT's default start there (the barrier from ~1), these PIDs' rounds went to and fro
+    between the optimum and a point where a followed peak of |S| had vanished (kd near 0):
+    8 or 9 rounds for the two starts, where 2 each reach the optimum."""
+    plant, Ms = AH_BATCH[name]
+    result = _tune(loop_request(plant, {"form": "pid", "Tf": 0.05}, Ms))
+    assert result.status == "optimal", result.message
+    assert result.solver.starts == 2
+    assert result.solver.exchange_rounds <= 5
+
+
 def _first_crossing(f: Callable[[float], float], x: float) -> float:
     """Where f (negative at x, growing to infinity at a stability limit) first crosses 0: a
     ladder of 10 % steps from x brackets it (max|S| passes MS well inside the stable range,

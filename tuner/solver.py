@@ -56,6 +56,17 @@ IPOPT_OPTIONS: dict[str, Any] = {
     # own deadline stops a solve through the iteration callback (_DeadlineStop).
     "ipopt.max_wall_time": 5.0,
 }
+# A re-solve starts at the last solve's end, near the optimum of a problem that changed
+# little (a frequency added). IPOPT's default start there (the barrier from ~1, the bound
+# multipliers at 1) takes big first steps that can leave for another local optimum (the
+# loop's PIDs: rounds to and fro between a peak's optimum and one where it has vanished);
+# a small barrier with multipliers to match, its later values from the complementarity
+# (LOQO's rule), stays near.
+RESOLVE_OPTIONS: dict[str, Any] = {
+    "ipopt.mu_init": 1e-5,
+    "ipopt.bound_mult_init_method": "mu-based",
+    "ipopt.mu_oracle": "loqo",
+}
 MAX_ROUNDS = 30  # exchange rounds before a start is given up
 
 
@@ -136,6 +147,10 @@ class NlpSpec:
     lbg: np.ndarray
     ubg: np.ndarray
     options: dict[str, Any] = field(default_factory=dict)
+    # beyond ``options``, for a re-solve: a solve from the end of a solve of the same
+    # problem (the exchange's later rounds), where IPOPT's own barrier start would throw
+    # that end away (RESOLVE_OPTIONS; empty: re-solves as any other)
+    resolve_options: dict[str, Any] = field(default_factory=dict)
 
 
 class SemiInfinite(Protocol):
@@ -180,9 +195,22 @@ class SemiInfinite(Protocol):
 
 @dataclass
 class _Compiled:
+    spec: NlpSpec
     solver: ca.Function
-    lbg: np.ndarray
-    ubg: np.ndarray
+    resolver: ca.Function | None = None  # with the spec's resolve_options, built when needed
+
+    def for_resolve(self) -> ca.Function:
+        if not self.spec.resolve_options:
+            return self.solver
+        if self.resolver is None:
+            self.resolver = _nlpsol(self.spec, self.spec.resolve_options)
+        return self.resolver
+
+
+def _nlpsol(spec: NlpSpec, extra: dict[str, Any]) -> ca.Function:
+    nlp = {"x": spec.x, "p": spec.p, "f": spec.f, "g": spec.g}
+    options = IPOPT_OPTIONS | {"iteration_callback": _STOP} | spec.options | extra
+    return ca.nlpsol("nlp", "ipopt", nlp, options)
 
 
 class _DeadlineStop(ca.Callback):
@@ -241,24 +269,25 @@ def solve(
     lbx: np.ndarray,
     ubx: np.ndarray,
     deadline: float = math.inf,
+    resolve: bool = False,
 ) -> tuple[np.ndarray, dict[str, Any]]:
     """Solve the NLP of ``key`` (built by ``build`` the first time) from x0: (x, stats).
     IPOPT stops at its next iteration past ``deadline`` (a ``time.monotonic()`` instant):
-    its return status is then one of STOPPED, its x the iterate reached."""
+    its return status is then one of STOPPED, its x the iterate reached. A ``resolve``
+    starts from the end of a solve of the same problem (NlpSpec.resolve_options)."""
     with _LOCK:
         if key not in _CACHE:
             spec = build()
-            nlp = {"x": spec.x, "p": spec.p, "f": spec.f, "g": spec.g}
-            options = IPOPT_OPTIONS | {"iteration_callback": _STOP} | spec.options
-            solver = ca.nlpsol("nlp", "ipopt", nlp, options)
-            _CACHE[key] = _Compiled(solver, spec.lbg, spec.ubg)
+            _CACHE[key] = _Compiled(spec, _nlpsol(spec, {}))
         compiled = _CACHE[key]
+        solver = compiled.for_resolve() if resolve else compiled.solver
+        lbg, ubg = compiled.spec.lbg, compiled.spec.ubg
         _STOP.deadline = deadline
         try:
-            sol = compiled.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=compiled.lbg, ubg=compiled.ubg)
+            sol = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         finally:
             _STOP.deadline = math.inf
-        return np.asarray(sol["x"], dtype=float).ravel(), dict(compiled.solver.stats())
+        return np.asarray(sol["x"], dtype=float).ravel(), dict(solver.stats())
 
 
 @dataclass
@@ -278,7 +307,8 @@ def exchange(
     """Solve from x0, adding the worst frequency after each solve until the constraints hold.
 
     ``deadline`` is a ``time.monotonic()`` instant: checked between the solves, and a solve
-    still running at it stops at its next iteration (the outcome then timed out).
+    still running at it stops at its next iteration (the outcome then timed out). Each
+    round after the first is a re-solve from the last one's end (:func:`solve`).
     """
     n = problem.n_base
     lbx, ubx = problem.x_bounds(0)
@@ -301,6 +331,7 @@ def exchange(
             lbx,
             ubx,
             deadline,
+            resolve=rounds > 1,
         )
         iterations += int(stats.get("iter_count", 0))
         success = bool(stats.get("success", False))

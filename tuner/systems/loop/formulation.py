@@ -33,7 +33,7 @@ import casadi as ca
 import numpy as np
 
 from tuner.criteria import poly_mul
-from tuner.solver import NlpSpec, peak_rows
+from tuner.solver import RESOLVE_OPTIONS, NlpSpec, peak_rows
 from tuner.systems.loop import frequency as fr
 from tuner.systems.loop import simulation as sim
 from tuner.systems.loop.models import ControllerModel
@@ -332,6 +332,7 @@ class LoopFormulation:
                 "ipopt.max_iter": MAX_ITER,
                 "ipopt.max_wall_time": NO_CAP,
             },
+            resolve_options=RESOLVE_OPTIONS,
         )
 
     def _log_gain(
