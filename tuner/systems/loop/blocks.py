@@ -77,7 +77,8 @@ REFINE_RTOL = 1e-3  # the step is halved until the IAE moves by less than this
 MAX_HALVINGS = 8
 FIRST_STEPS = 2000  # the first step: the horizon over this many
 BUFFERED = 32  # a delay of at most this many steps simulated with its samples as states
-BLOCK_MAX = 512  # longer ones: steps taken at once (at most one delay's worth)
+BLOCK_MAX = 4096  # longer ones: steps taken at once (at most one delay's worth)
+FFT_FROM = 512  # a block of at least this many steps: its forced outputs by FFT
 POINTS_PER_DECADE = 300  # the dense grid's
 CONTOUR_POINTS = 64
 TAIL_SETTLED = 1e-14  # a response's tail after its simulation: followed until decayed to this
@@ -246,26 +247,38 @@ class _Stepper:
     """``length`` steps of a sampled block at once, its inputs known in advance."""
 
     free: np.ndarray  # rows C·A^k: the outputs of the state at the start
-    forced: np.ndarray  # lower triangular Toeplitz of D, C·B, C·A·B, ...
+    # the outputs forced by the inputs, from D, C·B, C·A·B, ...: a short block's lower
+    # triangular Toeplitz matrix of them; a long one's (FFT_FROM steps or more) their real
+    # FFT over 2·length points, the outputs their convolution with the inputs (the matrix
+    # cost O(length) a step, and its memory traffic dominated)
+    forced: np.ndarray
     reach: np.ndarray  # columns A^(length-1-k)·B: the state at the end from the inputs
     jump: np.ndarray  # A^length
 
     @staticmethod
     def of(block: _Sampled, length: int) -> _Stepper:
         n = len(block.A)
-        if not n:
-            return _Stepper(
-                np.zeros((length, 0)), block.D * np.eye(length), np.zeros((0, length)), block.A
-            )
-        free = powers_applied(block.A.T, block.C, length).T
-        markov = np.r_[block.D, free[:-1] @ block.B]
-        forced = toeplitz(markov, np.zeros(length))
-        reach = powers_applied(block.A, block.B, length)[:, ::-1]
+        if n:
+            free = powers_applied(block.A.T, block.C, length).T
+            markov = np.r_[block.D, free[:-1] @ block.B]
+            reach = powers_applied(block.A, block.B, length)[:, ::-1]
+        else:
+            free, reach = np.zeros((length, 0)), np.zeros((0, length))
+            markov = np.r_[block.D, np.zeros(length - 1)]
+        if length >= FFT_FROM:
+            forced = np.fft.rfft(markov, 2 * length)
+        else:
+            forced = toeplitz(markov, np.zeros(length))
         return _Stepper(free, forced, reach, np.linalg.matrix_power(block.A, length))
 
     def outputs(self, x: np.ndarray, w: np.ndarray) -> np.ndarray:
         k = len(w)
-        return np.asarray(self.free[:k] @ x + self.forced[:k, :k] @ w)
+        if self.forced.ndim == 2:
+            forced = self.forced[:k, :k] @ w
+        else:
+            size = 2 * (len(self.forced) - 1)
+            forced = np.fft.irfft(self.forced * np.fft.rfft(w, size), size)[:k]
+        return np.asarray(self.free[:k] @ x + forced)
 
     def advance(self, x: np.ndarray, w: np.ndarray) -> np.ndarray:
         return np.asarray(self.jump @ x + self.reach @ w)
