@@ -11,8 +11,8 @@ formulas.
   steps) keeps its samples as states of the sampled closed loop, whose powers give every
   step (so does no delay). Over a longer one, within any m consecutive steps the plant is
   driven by inputs already known (those one delay back), so the steps are taken a block at
-  a time: the block's outputs are the sampled free motion plus a Toeplitz matrix of Markov
-  parameters times its inputs.
+  a time: the block's outputs are the sampled free motion plus the Markov parameters'
+  convolution with its inputs (a Toeplitz matrix times them, by FFT from FFT_FROM steps).
   The zero-order hold's error is first order in h: Richardson's rule over the steps 2h, h
   and h/2 gives the integrals to about the cube of it. After a simulation cut short, the
   modes of the roots left undecayed, with their residues, continue the error exactly.
