@@ -92,3 +92,30 @@ def test_a_stiff_pids_step_is_coarsened_after_its_first_delays() -> None:
     assert len(bl.simulate_at(b, False, horizon, h, coarse).t) < 0.1 * len(pair[0].t)
     finer = bl.extrapolated(b, False, horizon, h / 2, "iae")
     assert_allclose(bl.extrapolated(b, False, horizon, h, "iae", coarse=coarse), finer, rtol=2e-6)
+
+
+@pytest.mark.parametrize("length", [bl.FFT_FROM - 1, bl.FFT_FROM, 3 * bl.FFT_FROM + 5])
+def test_a_blocks_outputs_are_its_state_recursion_step_by_step(length: int) -> None:
+    """A block of steps at once (by its Toeplitz matrix, or by FFT from FFT_FROM steps) gives
+    what the state recursion x+ = A x + B w, z = C x + D w gives one step at a time, for a
+    full block and a shorter last one."""
+    rng = np.random.default_rng(length)
+    A = np.diag([0.999, 0.95, -0.5]) + 0.01 * rng.standard_normal((3, 3))
+    block = bl._Sampled(A, rng.standard_normal(3), rng.standard_normal(3), 0.7)
+    stepper = bl._Stepper.of(block, length)
+    x0 = rng.standard_normal(3)
+    for k in (length, length // 2 + 1):
+        w = rng.standard_normal(k)
+        x, expected = x0.copy(), np.empty(k)
+        for i in range(k):
+            expected[i] = block.C @ x + block.D * w[i]
+            x = A @ x + block.B * w[i]
+        assert_allclose(stepper.outputs(x0, w), expected, rtol=0, atol=1e-11)
+    w = rng.standard_normal(length)
+    assert_allclose(stepper.advance(x0, w), _advanced(block, x0, w))
+
+
+def _advanced(block: bl._Sampled, x: np.ndarray, w: np.ndarray) -> np.ndarray:
+    for value in w:
+        x = block.A @ x + block.B * value
+    return x
