@@ -917,16 +917,16 @@ class _Tuning:
         gains: dict[str, float],
         pole: float,
         bar: float,
-        deadline: float | None = None,
+        deadline: float,
     ) -> tuple[Design | None, Verification | None, float]:
         """The solve from the gains moved onto the pole with the controller's zero held
-        there (smooth, where a set-point objective has a kink), stopped at ``deadline``
-        (the tune's if None), verified as an optimum where it converged no worse than
+        there (smooth, where a set-point objective has a kink), stopped at ``deadline``,
+        verified as an optimum where it converged no worse than
         ``bar``: (its end, or None where it has none that meets every limit; the
         verification; its seconds). Unverified, or failing, the end is an admissible point
         and no more (not converged)."""
         on_pole = self.on_pole(gains, pole)
-        if on_pole is None or time.monotonic() >= (self.deadline if deadline is None else deadline):
+        if on_pole is None or time.monotonic() >= deadline:
             return None, None, 0.0
         origin += f" with the zero held on the plant's pole at {pole:.6g}"
         held = self.solve_from(origin, on_pole, zero_on=pole, deadline=deadline)
