@@ -37,6 +37,7 @@ from tuner.vocabulary import (
     Gain,
     JobInfo,
     JobItem,
+    JobList,
     JobResults,
     LoadStep,
     ObjectiveValue,
@@ -66,6 +67,7 @@ __all__ = [
     "Constraints",
     "JobInfo",
     "JobItem",
+    "JobList",
     "JobRequest",
     "JobResults",
     "LoadStep",
@@ -187,7 +189,7 @@ class _TuneRequest(Request):
         """A robust request's default budget: the default for each of its systems."""
         if not isinstance(data, dict) or not isinstance(data.get("scenarios"), list):
             return data
-        options = data.get("options") or {}
+        options = data.get("options", {})  # null stays null: the model refuses it
         if not isinstance(options, dict) or "max_wall_time" in options:
             return data
         per_system = Options.model_fields["max_wall_time"].default
