@@ -35,6 +35,7 @@ from tuner.models import (
     AnalyzeResult,
     JobInfo,
     JobItem,
+    JobList,
     JobResults,
     TradeoffRequest,
     TradeoffResult,
@@ -283,6 +284,10 @@ class Client:
         info = self._model(_Call("GET", f"/v1/jobs/{job_id}"), JobInfo)
         return Job(self, info.id, info.size)
 
+    def jobs(self, limit: int = 50) -> list[JobInfo]:
+        """This key's newest jobs, newest first."""
+        return self._model(_Call("GET", "/v1/jobs", params={"limit": limit}), JobList).jobs
+
 
 @dataclass
 class Job:
@@ -417,6 +422,9 @@ class AsyncClient:
     async def job(self, job_id: str) -> AsyncJob:
         info = await self._model(_Call("GET", f"/v1/jobs/{job_id}"), JobInfo)
         return AsyncJob(self, info.id, info.size)
+
+    async def jobs(self, limit: int = 50) -> list[JobInfo]:
+        return (await self._model(_Call("GET", "/v1/jobs", params={"limit": limit}), JobList)).jobs
 
 
 @dataclass

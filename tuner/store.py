@@ -110,6 +110,8 @@ class Store:
         if "owner" not in columns:  # a store from before API keys: its jobs have no owner
             with contextlib.suppress(sqlite3.OperationalError):  # another process was first
                 self.db.execute("ALTER TABLE jobs ADD COLUMN owner TEXT")
+        # a caller's job list (after the column: a store from before API keys has none)
+        self.db.execute("CREATE INDEX IF NOT EXISTS jobs_by_owner ON jobs (owner, created)")
 
     @contextmanager
     def _transaction(self, durable: bool = True) -> Iterator[sqlite3.Connection]:
@@ -183,6 +185,13 @@ class Store:
         if status.state in ("done", "cancelled"):
             return status
         return replace(status, finished=None)  # an unfinished job has no finishing time
+
+    def jobs(self, owner: str | None, limit: int) -> list[str]:
+        """The ids of this owner's newest ``limit`` jobs, newest first."""
+        rows = self.db.execute(
+            "SELECT id FROM jobs WHERE owner IS ? ORDER BY created DESC LIMIT ?", (owner, limit)
+        )
+        return [str(row[0]) for row in rows]
 
     def results(self, job_id: str, offset: int, limit: int) -> list[tuple[Any, ...]]:
         """(index, state, result JSON, error) in submission order."""

@@ -42,6 +42,7 @@ __all__ = [
     "Gain",
     "JobInfo",
     "JobItem",
+    "JobList",
     "JobResults",
     "LoadStep",
     "Magnitude",
@@ -525,6 +526,12 @@ class JobItem(Result):
 class JobResults(Result):
     items: list[JobItem]
     next_offset: int | None = Field(description="where the next page starts (null: the end)")
+
+
+class JobList(Result):
+    """The caller's jobs, newest first."""
+
+    jobs: list[JobInfo]
 
 
 class AnalyzeResult(_AtGains):

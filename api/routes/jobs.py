@@ -1,17 +1,20 @@
-"""Batch jobs: POST /v1/jobs, GET /v1/jobs/{id}, GET /v1/jobs/{id}/results, DELETE."""
+"""Batch jobs: POST /v1/jobs, GET /v1/jobs (the caller's), GET /v1/jobs/{id},
+GET /v1/jobs/{id}/results, DELETE /v1/jobs/{id}."""
 
 from __future__ import annotations
 
 import asyncio
 import json
 from collections.abc import AsyncIterator
+from typing import Annotated
 
 from fastapi import APIRouter, Depends, Header, HTTPException, Query, Request, Response
 from fastapi.responses import JSONResponse, StreamingResponse
+from pydantic import BaseModel, ConfigDict, Field
 
 from api.auth import owner
 from api.problems import JOB_RESPONSES, PROBLEM_RESPONSES, FieldError, problem_doc, problem_response
-from tuner.models import JobInfo, JobItem, JobRequest, JobResults
+from tuner.models import JobInfo, JobItem, JobList, JobRequest, JobResults
 from tuner.store import Store
 
 __all__ = ["router"]
@@ -85,6 +88,23 @@ async def submit(
     if not created:
         response.status_code = 200
     return _info(store, job_id, who)
+
+
+class ListQuery(BaseModel):
+    model_config = ConfigDict(extra="forbid")  # a misspelt parameter is a 422, not ignored
+
+    limit: int = Field(50, ge=1, le=PAGE_MAX, description="at most this many jobs")
+
+
+@router.get("/v1/jobs", response_model=JobList, responses=PROBLEM_RESPONSES)
+async def list_jobs(
+    request: Request,
+    query: Annotated[ListQuery, Query()],
+    who: str | None = Depends(owner),
+) -> JobList:
+    """The caller's newest jobs (those of its API key), newest first."""
+    store = _store(request)
+    return JobList(jobs=[_info(store, job_id, who) for job_id in store.jobs(who, query.limit)])
 
 
 @router.get("/v1/jobs/{job_id}", response_model=JobInfo, responses=JOB_RESPONSES)

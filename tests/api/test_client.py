@@ -96,6 +96,7 @@ def test_jobs_through_the_client_against_uvicorn(service: tuple[str, Any]) -> No
         assert c.submit([DRIVE], idempotency_key="client-key").id == a.id
         with pytest.raises(ConflictError):
             c.submit([DRIVE, DRIVE], idempotency_key="client-key")
+        assert [j.id for j in c.jobs(limit=2)] == [a.id, job.id]  # newest first
 
     async def run() -> None:
         async with AsyncClient(url) as c:
@@ -103,6 +104,7 @@ def test_jobs_through_the_client_against_uvicorn(service: tuple[str, Any]) -> No
             await job.wait(poll=0.2, timeout=240)
             (item,) = await job.results()
             assert item.result is not None and item.result.status == "optimal"
+            assert (await c.jobs(limit=1))[0].id == job.id
 
     asyncio.run(run())
 

@@ -44,6 +44,7 @@ ENDPOINTS = [
     ("POST", "/v1/analyze", {"system": DRIVE["system"], "gains": {"k": 1.0, "k1": 0.1}}),
     ("POST", "/v1/stability-region", {"system": DRIVE["system"]}),
     ("POST", "/v1/jobs", {"requests": [DRIVE]}),
+    ("GET", "/v1/jobs", None),
     ("GET", "/v1/jobs/0123", None),
     ("GET", "/v1/jobs/0123/results", None),
     ("DELETE", "/v1/jobs/0123", None),
@@ -81,6 +82,24 @@ def test_a_job_is_visible_only_to_the_key_that_created_it(keyed: str) -> None:
     assert other.status_code == 202 and other.json()["id"] != job.json()["id"]
     again = httpx.post(keyed + "/v1/jobs", json={"requests": [DRIVE]}, headers=ALPHA | key)
     assert again.status_code == 200 and again.json()["id"] == job.json()["id"]
+
+
+def test_a_key_lists_its_own_jobs_newest_first(keyed: str) -> None:
+    mine = [
+        httpx.post(keyed + "/v1/jobs", json={"requests": [DRIVE] * n}, headers=ALPHA).json()
+        for n in (1, 2)
+    ]
+    theirs = httpx.post(keyed + "/v1/jobs", json={"requests": [DRIVE]}, headers=BETA).json()
+    listed = httpx.get(keyed + "/v1/jobs", headers=ALPHA).json()["jobs"]
+    ids = [job["id"] for job in listed]
+    assert ids[:2] == [mine[1]["id"], mine[0]["id"]] and theirs["id"] not in ids
+    assert [job["size"] for job in listed[:2]] == [2, 1]
+    assert [
+        j["id"] for j in httpx.get(keyed + "/v1/jobs?limit=1", headers=ALPHA).json()["jobs"]
+    ] == [mine[1]["id"]]
+    for limit in ("0", "1001", "many"):
+        r = httpx.get(f"{keyed}/v1/jobs?limit={limit}", headers=ALPHA)
+        assert r.status_code == 422 and r.json()["errors"][0]["path"] == "query.limit"
 
 
 def test_the_client_sends_its_key(keyed: str, monkeypatch: pytest.MonkeyPatch) -> None:
