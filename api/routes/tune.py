@@ -2,21 +2,34 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Body, Request
 
 import tuner
 from api.deadline import within_deadline
 from api.problems import SYNC_RESPONSES
 from tuner.models import TuneRequest, TuneResult
+from tuner.systems import FAMILIES
 
 __all__ = ["router"]
 
 router = APIRouter()
 JOBS_HINT = "submit it as a job (POST /v1/jobs), where options.max_wall_time applies in full"
+# each family's worked example (the docs' and the web page's), named by its system's type
+EXAMPLES: dict[str, Any] = {
+    f.type: {
+        "summary": " ".join((f.system.__doc__ or "").split("\n\n")[0].split()),
+        "value": f.example(),
+    }
+    for f in FAMILIES.values()
+}
 
 
 @router.post("/v1/tune", response_model=TuneResult, responses=SYNC_RESPONSES)
-async def tune(body: TuneRequest, request: Request) -> TuneResult:
+async def tune(
+    body: Annotated[TuneRequest, Body(openapi_examples=EXAMPLES)], request: Request
+) -> TuneResult:
     """Optimal gains with their independent verification.
 
     An impossible problem is not an error: it answers 200 with status "infeasible" and the
