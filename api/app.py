@@ -15,7 +15,7 @@ import tuner
 from api.auth import owner
 from api.compute import Compute
 from api.problems import install_handlers, problem_response
-from api.routes import analyze, health, jobs, region, tradeoff, tune
+from api.routes import analyze, health, jobs, page, region, tradeoff, tune
 from api.settings import Settings
 from tuner.dask_runner import DaskDispatcher
 from tuner.store import default_data_dir
@@ -108,6 +108,8 @@ def create_app(
     install_handlers(app)
     app.add_middleware(_BodyLimit, limit=settings.max_body_bytes)
     app.include_router(health.router)  # open: a liveness probe needs no key
+    app.include_router(page.router)  # open: the page asks for the key and sends it itself
+    app.mount("/static", page.static_files(), name="static")
     for module in (tune, analyze, region, tradeoff, jobs):
         app.include_router(module.router, dependencies=[Depends(owner)])
     return app
