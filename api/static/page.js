@@ -403,20 +403,29 @@ function seriesPlots(name, data, result, comparisons) {
   const t = data[xkey];
   const end = settled(ykeys.map((k) => data[k]), t);
   const xrange = end < t[t.length - 1] ? [t[0], end] : null;
-  // control signals, and signals too small to see beside the others, get axes of their own
+  // signals of like size share axes (a range within 20 times the largest of its axes); the
+  // control signals have axes of their own
   const range = (k) => { const y = data[k].filter(Number.isFinite); return Math.max(...y) - Math.min(...y); };
-  const largest = Math.max(...ykeys.map(range));
-  const apart = (k) => CONTROL_SIGNALS.includes(k) || range(k) < 0.05 * largest;
-  const own = ykeys.filter((k) => !apart(k));
-  const control = ykeys.filter(apart);
-  const lines = own.map((k) => ({ x: data[xkey], y: data[k], label: k }));
-  for (const [label, other] of comparisons) { // the baselines' responses, dashed, beside the optimum
-    const theirs = other && other[name];
-    if (theirs && own.length) lines.push({ x: theirs[xkey], y: theirs[own[0]], label: `${own[0]}: ${label}`, dashed: true });
-  }
-  const out = [plot({ title, xlabel: `${xkey}, s`, lines, xrange })];
-  if (control.length) out.push(plot({ title: `${title}: ${control.join(", ")}`, xlabel: `${xkey}, s`, xrange, lines: control.map((k) => ({ x: t, y: data[k], label: k })) }));
-  return out;
+  const grouped = (keys) => {
+    const out = [];
+    for (const k of [...keys].sort((p, q) => range(q) - range(p))) {
+      const group = out.find((g) => range(k) >= 0.05 * range(g[0]));
+      if (group) group.push(k); else out.push([k]);
+    }
+    return out.map((g) => keys.filter((k) => g.includes(k))); // in the series' own order
+  };
+  const axes = [...grouped(ykeys.filter((k) => !CONTROL_SIGNALS.includes(k))),
+    ...grouped(ykeys.filter((k) => CONTROL_SIGNALS.includes(k)))];
+  return axes.map((keys, i) => {
+    const lines = keys.map((k) => ({ x: t, y: data[k], label: k }));
+    if (i === 0) {
+      for (const [label, other] of comparisons) { // the baselines' responses, dashed, beside the optimum
+        const theirs = other && other[name];
+        if (theirs) lines.push({ x: theirs[xkey], y: theirs[keys[0]], label: `${keys[0]}: ${label}`, dashed: true });
+      }
+    }
+    return plot({ title: i === 0 ? title : `${title}: ${keys.join(", ")}`, xlabel: `${xkey}, s`, lines, xrange });
+  });
 }
 
 // where a response has settled: past the last time any line is outside 1 % of its range
