@@ -649,7 +649,7 @@ function buildJobRows(jobs) {
       el("td", { class: "num", text: job.id.slice(0, 8) }), el("td", {}, statusBadge(job.state)),
       el("td", {}, el("progress", { value: job.progress, max: 1 }), ` ${Math.round(job.progress * 100)} %`),
       el("td", { text: `${job.counts.done} done, ${job.counts.failed} failed, of ${job.size}` }),
-      el("td", { text: new Date(job.created * 1000).toLocaleTimeString() }), actions);
+      el("td", { text: new Date(job.created * 1000).toLocaleString() }), actions);
   })];
 }
 
