@@ -384,6 +384,18 @@ function limitOf(result, name) {
   return report && report.limit !== null ? report.limit : null;
 }
 
+// signals of like size share axes: each within 20 times the range of the largest on its
+// axes (the largest group first, each in the series' own order)
+function grouped(data, keys) {
+  const range = (k) => { const y = data[k].filter(Number.isFinite); return Math.max(...y) - Math.min(...y); };
+  const out = [];
+  for (const k of [...keys].sort((p, q) => range(q) - range(p))) {
+    const group = out.find((g) => range(k) >= 0.05 * range(g[0]));
+    if (group) group.push(k); else out.push([k]);
+  }
+  return out.map((g) => keys.filter((k) => g.includes(k)));
+}
+
 // one series of the verification: time, frequency or Nyquist, by its abscissa
 function seriesPlots(name, data, result, comparisons) {
   const [xkey, ...ykeys] = Object.keys(data);
@@ -396,26 +408,17 @@ function seriesPlots(name, data, result, comparisons) {
       points: [{ x: -1, y: 0, label: "−1", hollow: true }] })];
   }
   if (xkey === "w") {
-    const hlines = ykeys.map((k) => ({ y: limitOf(result, LIMIT_OF[k]), label: LIMIT_OF[k] })).filter((h) => h.y !== null);
-    const lines = ykeys.map((k) => ({ x: data.w, y: data[k], label: k }));
-    return [plot({ title, xlabel: "ω, rad/s", logx: true, lines, hlines })];
+    return grouped(data, ykeys).map((keys, i) => {
+      const hlines = keys.map((k) => ({ y: limitOf(result, LIMIT_OF[k]), label: LIMIT_OF[k] })).filter((h) => h.y !== null);
+      const lines = keys.map((k) => ({ x: data.w, y: data[k], label: k }));
+      return plot({ title: i === 0 ? title : `${title}: ${keys.join(", ")}`, xlabel: "ω, rad/s", logx: true, lines, hlines });
+    });
   }
   const t = data[xkey];
   const end = settled(ykeys.map((k) => data[k]), t);
   const xrange = end < t[t.length - 1] ? [t[0], end] : null;
-  // signals of like size share axes (a range within 20 times the largest of its axes); the
-  // control signals have axes of their own
-  const range = (k) => { const y = data[k].filter(Number.isFinite); return Math.max(...y) - Math.min(...y); };
-  const grouped = (keys) => {
-    const out = [];
-    for (const k of [...keys].sort((p, q) => range(q) - range(p))) {
-      const group = out.find((g) => range(k) >= 0.05 * range(g[0]));
-      if (group) group.push(k); else out.push([k]);
-    }
-    return out.map((g) => keys.filter((k) => g.includes(k))); // in the series' own order
-  };
-  const axes = [...grouped(ykeys.filter((k) => !CONTROL_SIGNALS.includes(k))),
-    ...grouped(ykeys.filter((k) => CONTROL_SIGNALS.includes(k)))];
+  const axes = [...grouped(data, ykeys.filter((k) => !CONTROL_SIGNALS.includes(k))),
+    ...grouped(data, ykeys.filter((k) => CONTROL_SIGNALS.includes(k)))];
   return axes.map((keys, i) => {
     const lines = keys.map((k) => ({ x: t, y: data[k], label: k }));
     if (i === 0) {
