@@ -19,7 +19,7 @@ import pytest
 from selenium import webdriver
 from selenium.webdriver.common.by import By
 from selenium.webdriver.remote.webelement import WebElement
-from selenium.webdriver.support.ui import WebDriverWait
+from selenium.webdriver.support.ui import Select, WebDriverWait
 
 from tests.browser.conftest import KEY
 from tuner.systems import FAMILIES
@@ -111,6 +111,18 @@ def test_the_drive_example_tunes_and_shows_its_optimum_and_plots(
         browser.set_window_size(1400, 2400)
         browser.save_screenshot(os.environ["TUNER_SCREENSHOT"])
         browser.set_window_size(1400, 3400)
+
+
+@pytest.mark.parametrize("family", list(FAMILIES))
+def test_each_worked_example_fills_the_form_and_reads_back_unchanged(
+    site: str, browser: webdriver.Chrome, family: str
+) -> None:
+    """The form is built from the schema alone: every family's example, put in its fields,
+    is the request the page would send."""
+    open_page(browser, site)
+    Select(browser.find_element(By.ID, "example")).select_by_value(family)
+    assert field(browser, "system.type").get_attribute("value") == family
+    assert browser.execute_script("return tuneRequest();") == FAMILIES[family].example()
 
 
 def test_a_bad_field_shows_the_services_message_beside_it(
