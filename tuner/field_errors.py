@@ -9,7 +9,19 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["FieldIssue", "field_issues", "invalid_request", "user_path"]
+__all__ = ["FieldIssue", "InnerRequestError", "field_issues", "invalid_request", "user_path"]
+
+
+class InnerRequestError(ValueError):
+    """A request held as JSON inside another (a sweep's or a trade-off's ``base``) is invalid
+    at one combination of the varied values: its pydantic errors, located under ``at`` in
+    the outer request, so that each can be named at its own field."""
+
+    def __init__(self, combination: dict[str, Any], errors: list[Any], at: tuple[str, ...]) -> None:
+        first = errors[0]
+        where = ".".join(str(x) for x in first["loc"])
+        super().__init__(f"the combination {combination}: {where}: {first['msg']}")
+        self.combination, self.errors, self.at = combination, errors, at
 
 
 @dataclass(frozen=True)
@@ -46,6 +58,22 @@ def user_path(loc: tuple[Any, ...], body: Any) -> str:
     return ".".join(parts)
 
 
+def _inner(errors: Iterable[Mapping[str, Any]]) -> Iterable[Mapping[str, Any]]:
+    """Each error of an inner request at its own place in the outer one (still a
+    "value_error" of the outer request: its schema takes any JSON there)."""
+    for err in errors:
+        inner = (err.get("ctx") or {}).get("error")
+        if not isinstance(inner, InnerRequestError):
+            yield err
+            continue
+        for e in inner.errors:
+            yield {
+                "loc": (*err.get("loc", ()), *inner.at, *e["loc"]),
+                "msg": f"{e['msg']} (at {inner.combination})",
+                "type": "value_error",
+            }
+
+
 def field_issues(errors: Iterable[Mapping[str, Any]], body: Any) -> list[FieldIssue]:
     """Pydantic's ``errors()`` of ``body`` as issues. An optional field that fails reports
     its "or null" branch too: that one says nothing and is left out."""
@@ -55,7 +83,7 @@ def field_issues(errors: Iterable[Mapping[str, Any]], body: Any) -> list[FieldIs
             message=str(err.get("msg", "invalid")),
             type=str(err.get("type", "")),
         )
-        for err in errors
+        for err in _inner(errors)
     ]
     wrong = [i.path for i in issues if i.type != "none_required"]
     return [

@@ -26,6 +26,7 @@ from pydantic.json_schema import SkipJsonSchema
 
 from tuner import plots
 from tuner.family import Family
+from tuner.field_errors import InnerRequestError
 from tuner.systems import FAMILIES, family_of
 from tuner.vocabulary import (
     MAX_GAIN_RATIO,
@@ -326,7 +327,9 @@ class Sweep(Request):
         min_length=1, description="field path -> values"
     )
 
-    def expand(self) -> list[TuneRequest]:
+    def expand(self, at: tuple[str, ...] = ("base",)) -> list[TuneRequest]:
+        """Every combination's request; ``at``: where ``base`` sits in the request that
+        holds this sweep (its errors are named there)."""
         paths = list(self.vary)
         size = math.prod(len(v) for v in self.vary.values())
         if size > MAX_JOB_ITEMS:
@@ -346,11 +349,7 @@ class Sweep(Request):
                 out.append(TuneRequest.model_validate(body))
             except ValidationError as exc:
                 combination = dict(zip(paths, values, strict=True))
-                first = exc.errors()[0]
-                where = ".".join(str(x) for x in first["loc"])
-                raise ValueError(
-                    f"the combination {combination}: {where}: {first['msg']}"
-                ) from None
+                raise InnerRequestError(combination, exc.errors(), at) from None
         return out
 
 
@@ -374,7 +373,7 @@ class JobRequest(Request):
         if (self.requests is None) == (self.sweep is None):
             raise ValueError("give requests or sweep, not both")
         if self.sweep is not None:
-            self.sweep.expand()  # every combination must be a valid request
+            self.sweep.expand(at=("sweep", "base"))  # every combination must be valid
         return self
 
     def expand(self) -> list[TuneRequest]:

@@ -135,6 +135,18 @@ def test_bad_jobs_are_422(service: tuple[str, Any], body: dict[str, Any]) -> Non
     assert r.status_code == 422, r.text
 
 
+def test_a_bad_combination_is_named_at_its_field(service: tuple[str, Any]) -> None:
+    url, _ = service
+    (error,) = httpx.post(f"{url}/v1/jobs", json=sweep([0.05, -1.0], [1.3])).json()["errors"]
+    assert error["path"] == "body.sweep.base.system.tau"
+    assert error["message"] == (
+        "Input should be greater than 0 (at {'system.tau': -1.0, 'constraints.M_d': 1.3})"
+    )
+    body = {"base": DRIVE, "path": "constraints.Mx", "values": [1.2, 1.3]}
+    (error,) = httpx.post(f"{url}/v1/tradeoff", json=body).json()["errors"]
+    assert error["path"] == "body.base.constraints.Mx" and error["type"] == "value_error"
+
+
 def test_cancel_keeps_finished_items(service: tuple[str, Any]) -> None:
     url, _ = service
     job = httpx.post(f"{url}/v1/jobs", json={"requests": [DRIVE] * 40}).json()
