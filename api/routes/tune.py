@@ -16,11 +16,13 @@ __all__ = ["router"]
 
 router = APIRouter()
 JOBS_HINT = "submit it as a job (POST /v1/jobs), where options.max_wall_time applies in full"
-# each family's worked example (the docs' and the web page's), named by its system's type
+# each family's worked example (the docs' and the web page's), named by its system's type,
+# with the names of its gains (the page's fields for analyze and bounds)
 EXAMPLES: dict[str, Any] = {
     f.type: {
         "summary": " ".join((f.system.__doc__ or "").split("\n\n")[0].split()),
         "value": f.example(),
+        "x-gains": list(f.gains(f.system.model_validate(f.example()["system"]))),
     }
     for f in FAMILIES.values()
 }
