@@ -3,7 +3,7 @@
 // Every request goes to this page's origin; the API key stays in the browser's session.
 "use strict";
 
-const page = { schema: null, examples: {}, gainNames: [] };
+const page = { schema: null, examples: {}, gainNames: [], regionShape: {} };
 const CONTROL_SIGNALS = ["u", "psi"]; // drawn on axes of their own
 // the ordinate of a frequency series -> the constraint whose limit is a line on it
 const LIMIT_OF = { gain: "oscillation index M", S: "Ms", T: "Mt", CS: "Mks" };
@@ -43,6 +43,10 @@ function table(headings, rows) {
     c instanceof Node ? el("td", {}, c)
       : el("td", { class: typeof c === "number" ? "num" : "", text: fmt(c) }))));
   return el("table", {}, head, ...body);
+}
+
+function gainsText(gains) {
+  return Object.entries(gains || {}).map(([k, x]) => `${k} ${fmt(x)}`).join(", ");
 }
 
 function statusBadge(status) {
@@ -159,8 +163,7 @@ function renderUnion(path, raw, union, value = {}) {
     renderObject(inner, union.variants[tag], path, v, union.tag);
   };
   select.addEventListener("change", () => {
-    const example = path === "system" ? page.examples[select.value] : null;
-    if (example) loadExample(select.value);
+    if (path === "system" && page.examples[select.value]) loadExample(select.value);
     else draw(select.value, {});
   });
   box.append(el("label", { class: "field" }, el("span", { class: "name", text: union.tag }), select), inner);
@@ -195,10 +198,17 @@ function drawForm(request) {
 }
 
 function loadExample(tag) {
-  const request = structuredClone(page.examples[tag]);
-  page.gainNames = Object.keys(request.bounds || {});
+  const { value, gains } = page.examples[tag];
+  page.gainNames = gains;
   document.getElementById("example").value = tag;
-  drawForm(request);
+  drawForm(structuredClone(value));
+  drawGains({});
+}
+
+// the analyze fields: a field per gain, with the given values
+function drawGains(values) {
+  document.getElementById("gains").replaceChildren(
+    ...page.gainNames.map((k) => field(`gains.${k}`, { type: "number" }, values[k])));
 }
 
 function parse(input) {
@@ -272,10 +282,10 @@ function showProblem(problem, status, prefix = []) {
   for (const error of (problem && problem.errors) || []) {
     const [node, rest] = placeOf(error.path, prefix);
     const text = rest ? `${rest}: ${error.message}` : error.message;
-    const message = el("span", { class: "field-error", text, "data-path": error.path });
+    const message = el("span", { class: "field-error", text, "data-error-path": error.path });
     if (!node) { unplaced.push(error); continue; }
     if (node.tagName === "FIELDSET") node.querySelector("legend").after(message);
-    else { node.setAttribute("aria-invalid", "true"); node.closest(".field").append(message); }
+    else { node.setAttribute("aria-invalid", "true"); (node.closest(".field") || node.parentElement).append(message); }
   }
   if (unplaced.length) box.append(table(["field", "message"], unplaced.map((e) => [e.path, e.message])));
   result.replaceChildren(box);
@@ -476,7 +486,7 @@ function renderResult(result, request) {
   if (result.message) out.append(el("p", { class: "message", text: result.message }));
   if (result.gains && Object.keys(result.gains).length) {
     out.append(el("h3", { text: "Gains" }), table(["gain", "value"], Object.entries(result.gains)));
-    offerGains(result.gains);
+    offerGains(result.gains, result.system);
   }
   if (result.objective) {
     const entries = Object.entries(result.objective).filter(([k, v]) => k !== "name" && v !== null);
@@ -488,7 +498,7 @@ function renderResult(result, request) {
   }
   const designs = [...(result.paper ? [result.paper] : []), ...(result.baselines || [])];
   if (designs.length && result.objective) {
-    const row = (name, d) => [name, Object.entries(d.gains || {}).map(([k, x]) => `${k} ${fmt(x)}`).join(", "),
+    const row = (name, d) => [name, gainsText(d.gains),
       d.objective && d.objective.value, (d.constraints || []).every((c) => c.satisfied),
       d.verification ? d.verification.passed : null];
     out.append(el("h3", { text: "Beside the optimum" }), table(["design", "gains", "objective", "meets every limit", "verified"],
@@ -516,24 +526,33 @@ function renderResult(result, request) {
   }
 }
 
-// the stability region, where the family has one for these gains
+// the stability region, where the family has one for these gains: its request takes them
+// as `gains` (and η), or as fields of their own, or the family has none (learnt once a type)
 async function addRegion(plots, request, gains) {
   if (!request || !request.system) return;
   const eta = request.constraints && request.constraints.eta;
-  // a family's region takes the gains as `gains` (and η), or as fields of their own
-  for (const body of [{ system: request.system, gains, eta }, { system: request.system, ...gains }]) {
-    const answer = await call("POST", "/v1/stability-region", body);
-    if (!answer.ok) continue;
+  const shapes = [{ system: request.system, gains, eta }, { system: request.system, ...gains }];
+  const type = request.system.type;
+  const tried = type in page.regionShape ? [page.regionShape[type]] : [0, 1];
+  for (const i of tried) {
+    if (i === null) return;
+    const answer = await call("POST", "/v1/stability-region", shapes[i]).catch(() => null);
+    if (!answer || !answer.ok) continue;
+    page.regionShape[type] = i;
     const figure = regionPlot(answer.data, gains);
     if (figure) plots.append(figure);
     return;
   }
+  if (tried.length > 1) page.regionShape[type] = null;
 }
 
-function offerGains(gains) {
+// an answer's gains in the analyze fields (and a bounds field for each), when the answer is of
+// the system in the form (an opened job item may be of another)
+function offerGains(gains, system) {
+  const form = document.querySelector('[name="system.type"]');
+  if (form && system && form.value !== system) return;
   page.gainNames = Object.keys(gains);
-  const box = document.getElementById("gains");
-  box.replaceChildren(...Object.entries(gains).map(([k, x]) => field(`gains.${k}`, { type: "number" }, x)));
+  drawGains(gains);
   for (const map of document.querySelectorAll("#fields fieldset.map")) { // bounds: a field per gain
     const path = map.dataset.path;
     for (const gain of page.gainNames) {
@@ -553,16 +572,22 @@ function busy(text) {
 
 function idle() { for (const b of document.querySelectorAll("form button")) b.disabled = false; }
 
-async function run(label, method, path, body, render) {
+let shown = 0; // the newest request drawing into #result: an older one's answer is dropped
+
+// a request whose answer (or problem) is drawn into #result; ``prefix``: where the form's
+// request sits in the body, for the errors' places
+async function run(label, method, path, body, render, prefix = []) {
+  const mine = ++shown;
   busy(label);
   try {
     const answer = await call(method, path, body);
+    if (mine !== shown) return;
     if (answer.ok) render(answer.data);
-    else showProblem(answer.data, answer.status);
+    else showProblem(answer.data, answer.status, prefix);
   } catch (error) {
-    showProblem({ title: "no answer", detail: String(error) }, 0);
+    if (mine === shown) showProblem({ title: "no answer", detail: String(error) }, 0);
   } finally {
-    idle();
+    if (mine === shown) idle();
   }
 }
 
@@ -586,7 +611,7 @@ function sweepInput() {
 function sweep() {
   const { path, values } = sweepInput();
   const body = { base: tuneRequest(), path, values };
-  return run(`sweeping ${path}…`, "POST", "/v1/tradeoff", body, renderSweep);
+  return run(`sweeping ${path}…`, "POST", "/v1/tradeoff", body, renderSweep, ["base"]);
 }
 
 function renderSweep(curve) {
@@ -601,36 +626,39 @@ function renderSweep(curve) {
   }
   out.append(table([curve.path, "status", "objective", "gains", "shadow prices of the active limits"],
     points.map(({ x, y, status, p }) => [x, statusBadge(status), y,
-      Object.entries(p.gains || {}).map(([k, g]) => `${k} ${fmt(g)}`).join(", "),
+      gainsText(p.gains),
       (p.constraints || []).filter((c) => c.active && c.shadow_price !== null).map((c) => `${c.name}: ${fmt(c.shadow_price)}`).join("; ")])));
 }
 
 // ---------------------------------------------------------------- jobs
 
-async function submitJob(body) {
-  busy("submitting the job…");
-  try {
-    const answer = await call("POST", "/v1/jobs", body);
-    if (!answer.ok) { showProblem(answer.data, answer.status, ["requests", "0"]); return; }
-    document.getElementById("result").replaceChildren(el("p", { text: `job ${answer.data.id} queued: ${answer.data.size} item(s)` }));
-    await listJobs();
-  } finally {
-    idle();
-  }
+function submitJob(body, prefix) {
+  return run("submitting the job…", "POST", "/v1/jobs", body, (info) => {
+    document.getElementById("result").replaceChildren(el("p", { text: `job ${info.id} queued: ${info.size} item(s)` }));
+    listJobs();
+  }, prefix);
 }
 
+const running = (job) => job.state === "queued" || job.state === "running";
 let polling = null;
-async function listJobs() {
-  const answer = await call("GET", "/v1/jobs?limit=20");
+
+// the caller's jobs; while one runs, again after ``delay`` ms, each time a little later
+async function listJobs(delay = 1500) {
+  clearTimeout(polling);
   const list = document.getElementById("job-list");
+  let answer;
+  try {
+    answer = await call("GET", "/v1/jobs?limit=20");
+  } catch (error) {
+    answer = { ok: false, data: { detail: `no answer: ${error}` } };
+  }
   if (!answer.ok) {
     list.replaceChildren(el("tr", {}, el("td", { class: "problem", text: answer.data && answer.data.detail ? answer.data.detail : `HTTP ${answer.status}` })));
     return;
   }
   const jobs = answer.data.jobs;
   list.replaceChildren(...buildJobRows(jobs));
-  clearTimeout(polling);
-  if (jobs.some((j) => j.state === "queued" || j.state === "running")) polling = setTimeout(listJobs, 1500);
+  if (jobs.some(running)) polling = setTimeout(() => listJobs(Math.min(1.5 * delay, 15000)), delay);
 }
 
 function buildJobRows(jobs) {
@@ -645,8 +673,8 @@ function buildJobRows(jobs) {
     };
     button("results", () => openJob(job));
     button("NDJSON", () => download(job));
-    if (job.state === "queued" || job.state === "running") {
-      button("cancel", async () => { await call("DELETE", `/v1/jobs/${job.id}`); await listJobs(); });
+    if (running(job)) {
+      button("cancel", () => call("DELETE", `/v1/jobs/${job.id}`).catch(() => null).then(() => listJobs()));
     }
     return el("tr", { "data-job": job.id },
       el("td", { class: "num", text: job.id.slice(0, 8) }), el("td", {}, statusBadge(job.state)),
@@ -656,29 +684,36 @@ function buildJobRows(jobs) {
   })];
 }
 
-async function openJob(job) {
-  const answer = await call("GET", `/v1/jobs/${job.id}/results?limit=100`);
-  const out = document.getElementById("result");
-  if (!answer.ok) { showProblem(answer.data, answer.status); return; }
-  out.replaceChildren(el("h2", { text: `Job ${job.id.slice(0, 8)}: ${job.size} item(s)` }));
-  const rows = answer.data.items.map((item) => {
-    const r = item.result;
-    const open = el("button", { type: "button", class: "small", text: "open" });
-    open.addEventListener("click", () => renderResult(r, null));
-    return [item.index, statusBadge(r ? r.status : item.state), r && r.objective ? r.objective.value : null,
-      r ? Object.entries(r.gains || {}).map(([k, g]) => `${k} ${fmt(g)}`).join(", ") : (item.error || ""), r ? open : ""];
+function openJob(job) {
+  return run("opening the job…", "GET", `/v1/jobs/${job.id}/results?limit=100`, undefined, (items) => {
+    const out = document.getElementById("result");
+    out.replaceChildren(el("h2", { text: `Job ${job.id.slice(0, 8)}: ${job.size} item(s)` }));
+    const rows = items.items.map((item) => {
+      const r = item.result;
+      const open = el("button", { type: "button", class: "small", text: "open" });
+      open.addEventListener("click", () => { shown++; renderResult(r, null); });
+      return [item.index, statusBadge(r ? r.status : item.state), r && r.objective ? r.objective.value : null,
+        r ? gainsText(r.gains) : (item.error || ""), r ? open : ""];
+    });
+    out.append(table(["item", "status", "objective", "gains", ""], rows));
+    if (items.next_offset !== null) out.append(el("p", { class: "muted", text: "the first 100 items; the NDJSON download has them all" }));
   });
-  out.append(table(["item", "status", "objective", "gains", ""], rows));
-  if (answer.data.next_offset !== null) out.append(el("p", { class: "muted", text: "the first 100 items; the NDJSON download has them all" }));
 }
 
 async function download(job) {
-  const answer = await call("GET", `/v1/jobs/${job.id}/results`, undefined, "application/x-ndjson");
-  if (!answer.ok) { showProblem(null, answer.status); return; }
-  const link = el("a", { href: URL.createObjectURL(new Blob([answer.data], { type: "application/x-ndjson" })), download: `job-${job.id}.ndjson` });
+  let answer;
+  try {
+    answer = await call("GET", `/v1/jobs/${job.id}/results`, undefined, "application/x-ndjson");
+  } catch (error) {
+    answer = { ok: false, status: 0, data: null };
+  }
+  if (!answer.ok) { shown++; showProblem({ title: "the download failed" }, answer.status); return; }
+  const url = URL.createObjectURL(new Blob([answer.data], { type: "application/x-ndjson" }));
+  const link = el("a", { href: url, download: `job-${job.id}.ndjson` });
   document.body.append(link);
   link.click();
   link.remove();
+  setTimeout(() => URL.revokeObjectURL(url), 10000); // after the browser has taken it
 }
 
 // ---------------------------------------------------------------- start
@@ -693,20 +728,19 @@ async function start() {
   const examples = schema.paths["/v1/tune"].post.requestBody.content["application/json"].examples || {};
   const select = document.getElementById("example");
   for (const [tag, example] of Object.entries(examples)) {
-    page.examples[tag] = example.value;
+    page.examples[tag] = { value: example.value, gains: example["x-gains"] || [] };
     select.append(el("option", { value: tag, text: `${tag}: ${example.summary}` }));
   }
   select.addEventListener("change", () => loadExample(select.value));
   loadExample(Object.keys(examples)[0]);
-  document.getElementById("tune").addEventListener("click", tune);
   document.getElementById("analyze").addEventListener("click", analyze);
   document.getElementById("sweep").addEventListener("click", sweep);
-  document.getElementById("submit-job").addEventListener("click", () => submitJob({ requests: [tuneRequest()] }));
+  document.getElementById("submit-job").addEventListener("click", () => submitJob({ requests: [tuneRequest()] }, ["requests", "0"]));
   document.getElementById("sweep-job").addEventListener("click", () => {
     const { path, values } = sweepInput();
-    submitJob({ sweep: { base: tuneRequest(), vary: { [path]: values } } });
+    submitJob({ sweep: { base: tuneRequest(), vary: { [path]: values } } }, ["sweep", "base"]);
   });
-  document.getElementById("refresh-jobs").addEventListener("click", listJobs);
+  document.getElementById("refresh-jobs").addEventListener("click", () => listJobs());
   document.getElementById("form").addEventListener("submit", (event) => { event.preventDefault(); tune(); });
   listJobs();
 }

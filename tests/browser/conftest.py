@@ -68,7 +68,8 @@ def chrome(downloads: Path) -> Iterator[webdriver.Chrome]:
 
 @pytest.fixture()
 def browser(chrome: webdriver.Chrome) -> webdriver.Chrome:
-    """The session's browser with a clean slate: no logs, storage or page of an earlier test."""
+    """The session's browser with no page or logs of an earlier test (its storage is the
+    origin's: a test that relies on it clears it)."""
     chrome.get("about:blank")
     chrome.get_log("performance")
     chrome.get_log("browser")

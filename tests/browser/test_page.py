@@ -142,12 +142,48 @@ def test_a_bad_field_shows_the_services_message_beside_it(
         assert box.get_attribute("aria-invalid") == "true"
         beside = box.find_element(By.XPATH, "./ancestor::label[1]//*[@class='field-error']")
         assert beside.text == message
+    # a sweep of that request names the same field: in its base, at each value
+    type_into(browser, "constraints.M_d", "1.3")
+    type_into(browser, "path", "constraints.M_d")
+    type_into(browser, "values", "1.2, 1.4")
+    press_and_wait(browser, "sweep", ".problem")
+    beside = field(browser, "system.tau").find_element(
+        By.XPATH, "./ancestor::label[1]//*[@class='field-error']"
+    )
+    assert beside.text == "Input should be greater than 0 (at {'constraints.M_d': 1.2})"
     # mended, the same request tunes: the messages go
     type_into(browser, "system.tau", "0.05")
     type_into(browser, "constraints.M_d", "1.3")
     press_and_wait(browser, "tune", "h2 .status")
     assert status(browser) == "optimal"
     assert not browser.find_elements(By.CSS_SELECTOR, ".field-error")
+
+
+def test_the_loops_gains_analyze_with_nyquist_and_the_ms_circle(
+    site: str, browser: webdriver.Chrome
+) -> None:
+    open_page(browser, site)
+    Select(browser.find_element(By.ID, "example")).select_by_value("loop")
+    gains = {"kp": 0.6, "ki": 0.65, "kd": 0.2}  # near the example's optimum (Ms 1.4)
+    for name, value in gains.items():
+        type_into(browser, f"gains.{name}", str(value))
+    press_and_wait(browser, "analyze", "h2 .status")
+    assert status(browser) == "stable"
+    example = FAMILIES["loop"].example()
+    body = {k: example[k] for k in ("system", "objective", "constraints")} | {"gains": gains}
+    answer = httpx.post(f"{site}/v1/analyze", json=body, timeout=60).json()
+    shown = {row[0]: float(row[1]) for row in table_after(browser, "Constraints")}
+    measured = {c["name"]: c["value"] for c in answer["constraints"]}
+    assert shown["Ms"] == pytest.approx(measured["Ms"], rel=1e-6)
+    nyquist = browser.find_element(
+        By.XPATH, "//figure[starts-with(figcaption, 'Nyquist')]//*[local-name()='svg']"
+    )
+    (circle,) = nyquist.find_elements(By.CSS_SELECTOR, "ellipse")
+    rx, ry = (float(circle.get_attribute(a)) for a in ("rx", "ry"))
+    assert rx == pytest.approx(ry, rel=1e-9)  # a circle: the axes are to the same scale
+    # its radius is 1/Ms in the plot's units: the Re axis spans 4 over the axes' width
+    frame = nyquist.find_element(By.CSS_SELECTOR, "rect.axis")
+    assert rx / float(frame.get_attribute("width")) * 4 == pytest.approx(1 / 1.4, rel=1e-9)
 
 
 def test_a_sweep_plots_the_optimum_against_a_limit(site: str, browser: webdriver.Chrome) -> None:
@@ -187,6 +223,8 @@ def test_no_request_leaves_the_services_origin(site: str, browser: webdriver.Chr
         assert parts.scheme in ("data", "blob") or parts.netloc == origin.netloc, url
     policy = httpx.get(site + "/").headers["content-security-policy"]
     assert "default-src 'self'" in policy
+    refused = [e for e in browser.get_log("browser") if "Refused to" in e["message"]]
+    assert not refused, refused  # nor one the policy stopped
 
 
 def test_a_job_runs_to_its_results_and_downloads_as_ndjson(
