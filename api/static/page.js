@@ -379,8 +379,9 @@ function plot({ title, xlabel, lines = [], hlines = [], points = [], circles = [
     const colour = COLOURS[i % COLOURS.length];
     plotted.append(svg("polyline", { points: pts.map(([x, y]) => `${sx(x).toFixed(1)},${sy(y).toFixed(1)}`).join(" "), stroke: colour, class: line.dashed ? "baseline" : "" }));
     const label = `${line.dashed ? "- - " : "— "}${line.label}`;
-    root.append(svg("text", { x: legend, y: T - 8, fill: colour }, label));
-    legend += 6.2 * label.length + 12;
+    const width = 6.2 * label.length + 12;
+    if (legend + width <= W) root.append(svg("text", { x: legend, y: T - 8, fill: colour }, label));
+    legend += width; // (a legend too long for its row keeps its first entries)
   });
   for (const p of points) {
     plotted.append(svg("circle", { cx: sx(p.x), cy: sy(p.y), r: 4, fill: p.hollow ? "#fff" : "#d1451b", stroke: "#d1451b", "stroke-width": 1.5 }));
@@ -466,7 +467,7 @@ function regionPlot(region, gains) {
   if (axes.length < 2) return null;
   const [a, b] = axes;
   const several = parts.length > 1;
-  const lines = curves.map((c) => ({ x: c[a], y: c[b], label: several ? `${c.kind}, η = ${fmt(c.eta)}` : c.kind }));
+  const lines = curves.map((c) => ({ x: c[a], y: c[b], label: several ? `${c.kind} η=${fmt(c.eta)}` : c.kind }));
   const padded = (range) => range && [range[0] - 0.04 * (range[1] - range[0]), range[1] + 0.04 * (range[1] - range[0])];
   const figure = plot({ title: "Stability region and the tuned point", xlabel: a, lines,
     xrange: padded(region[`${a}_range`]), yrange: padded(region[`${b}_range`]),
