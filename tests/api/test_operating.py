@@ -152,11 +152,13 @@ def test_the_synchronous_deadline(tmp_path: Path) -> None:
         "constraints": {"sigma_d": 0.2, "overshoot_max": 20.0},
         "options": {"max_wall_time": 60, "series": False},
     }
-    with serving(create_app(tmp_path, workers=0, settings=Settings(sync_deadline=1.0))) as url:
+    # (a deadline of 2 s: the search's 1 s leaves the verification of its end 1 s, which a
+    # loaded machine needed; with 1 s, CI beside other work answered 504)
+    with serving(create_app(tmp_path, workers=0, settings=Settings(sync_deadline=2.0))) as url:
         r = httpx.post(url + "/v1/tune", json=slow, timeout=60)
         assert r.status_code == 200, r.text
         assert r.json()["status"] == "timeout" and "POST /v1/jobs" in r.json()["message"]
-        assert "at most 0.5 s" in r.json()["message"]
+        assert "at most 1 s" in r.json()["message"]
     # (an analysis of ~0.3 s warm on this project's machine, 6x the deadline: at 0.5 s a
     # faster machine answered in time)
     with serving(create_app(tmp_path, workers=0, settings=Settings(sync_deadline=0.05))) as url:
