@@ -15,7 +15,7 @@ import tuner
 from api.auth import owner
 from api.compute import Compute
 from api.problems import install_handlers, problem_response
-from api.routes import analyze, health, jobs, page, region, tradeoff, tune
+from api.routes import analyze, docs, health, jobs, page, region, tradeoff, tune
 from api.settings import Settings
 from tuner.dask_runner import DaskDispatcher
 from tuner.store import default_data_dir
@@ -102,6 +102,8 @@ def create_app(
         version=tuner.__version__,
         description="Optimisation-based controller tuning with independent verification.",
         lifespan=lifespan,
+        docs_url=None,  # api.routes.docs: Swagger UI from the package, not a CDN
+        redoc_url=None,
     )
     app.state.data_dir = data_dir or default_data_dir()
     app.state.settings = settings
@@ -109,6 +111,7 @@ def create_app(
     app.add_middleware(_BodyLimit, limit=settings.max_body_bytes)
     app.include_router(health.router)  # open: a liveness probe needs no key
     app.include_router(page.router)  # open: the page asks for the key and sends it itself
+    app.include_router(docs.router)
     app.mount("/static", page.static_files(), name="static")
     for module in (tune, analyze, region, tradeoff, jobs):
         app.include_router(module.router, dependencies=[Depends(owner)])

@@ -206,15 +206,35 @@ def test_a_sweep_plots_the_optimum_against_a_limit(site: str, browser: webdriver
     assert heights == sorted(heights)
 
 
+def requested_urls(browser: webdriver.Chrome) -> list[str]:
+    """The URLs the browser has asked for since the last call (its network log)."""
+    urls = []
+    for entry in browser.get_log("performance"):
+        message = json.loads(entry["message"])["message"]
+        if message["method"] == "Network.requestWillBeSent":
+            urls.append(str(message["params"]["request"]["url"]))
+    return urls
+
+
+def test_the_api_docs_load_from_the_service_alone(site: str, browser: webdriver.Chrome) -> None:
+    open_page(browser, site)
+    browser.find_element(By.LINK_TEXT, "API docs").click()
+    WebDriverWait(browser, 10).until(
+        lambda b: b.find_elements(By.XPATH, "//*[contains(@class, 'opblock-summary-path')]")
+    )
+    paths = {e.text for e in browser.find_elements(By.CSS_SELECTOR, ".opblock-summary-path")}
+    assert {"/v1/tune", "/v1/jobs", "/v1/tradeoff"} <= paths
+    origin = urlsplit(site).netloc
+    urls = requested_urls(browser)
+    assert any("/static/swagger/" in u for u in urls)
+    assert all(urlsplit(u).scheme == "data" or urlsplit(u).netloc == origin for u in urls), urls
+
+
 def test_no_request_leaves_the_services_origin(site: str, browser: webdriver.Chrome) -> None:
     open_page(browser, site)
     press_and_wait(browser, "tune", "h2 .status")
     WebDriverWait(browser, 10).until(lambda b: "Stability region" in b.page_source)
-    requested = []
-    for entry in browser.get_log("performance"):
-        message = json.loads(entry["message"])["message"]
-        if message["method"] == "Network.requestWillBeSent":
-            requested.append(message["params"]["request"]["url"])
+    requested = requested_urls(browser)
     origin = urlsplit(site)
     assert any(u.endswith("/v1/tune") for u in requested)
     assert any("/static/" in u for u in requested)
