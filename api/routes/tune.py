@@ -9,6 +9,7 @@ from fastapi import APIRouter, Body, Request
 import tuner
 from api.deadline import within_deadline
 from api.problems import SYNC_RESPONSES
+from tuner.family import Family
 from tuner.models import TuneRequest, TuneResult
 from tuner.systems import FAMILIES
 
@@ -16,16 +17,20 @@ __all__ = ["router"]
 
 router = APIRouter()
 JOBS_HINT = "submit it as a job (POST /v1/jobs), where options.max_wall_time applies in full"
-# each family's worked example (the docs' and the web page's), named by its system's type,
-# with the names of its gains (the page's fields for analyze and bounds)
-EXAMPLES: dict[str, Any] = {
-    f.type: {
-        "summary": " ".join((f.system.__doc__ or "").split("\n\n")[0].split()),
-        "value": f.example(),
-        "x-gains": list(f.gains(f.system.model_validate(f.example()["system"]))),
+
+
+def _example(family: Family) -> dict[str, Any]:
+    """A family's worked example (the docs' and the web page's), with the names of its gains
+    (the page's fields for analyze and bounds)."""
+    request = family.example()
+    return {
+        "summary": " ".join((family.system.__doc__ or "").split("\n\n")[0].split()),
+        "value": request,
+        "x-gains": list(family.gains(family.system.model_validate(request["system"]))),
     }
-    for f in FAMILIES.values()
-}
+
+
+EXAMPLES: dict[str, Any] = {f.type: _example(f) for f in FAMILIES.values()}
 
 
 @router.post("/v1/tune", response_model=TuneResult, responses=SYNC_RESPONSES)

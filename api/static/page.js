@@ -281,9 +281,9 @@ function showProblem(problem, status, prefix = []) {
   const unplaced = [];
   for (const error of (problem && problem.errors) || []) {
     const [node, rest] = placeOf(error.path, prefix);
+    if (!node) { unplaced.push(error); continue; }
     const text = rest ? `${rest}: ${error.message}` : error.message;
     const message = el("span", { class: "field-error", text, "data-error-path": error.path });
-    if (!node) { unplaced.push(error); continue; }
     if (node.tagName === "FIELDSET") node.querySelector("legend").after(message);
     else { node.setAttribute("aria-invalid", "true"); (node.closest(".field") || node.parentElement).append(message); }
   }
@@ -705,7 +705,7 @@ async function download(job) {
   let answer;
   try {
     answer = await call("GET", `/v1/jobs/${job.id}/results`, undefined, "application/x-ndjson");
-  } catch (error) {
+  } catch {
     answer = { ok: false, status: 0, data: null };
   }
   if (!answer.ok) { shown++; showProblem({ title: "the download failed" }, answer.status); return; }
