@@ -27,7 +27,7 @@ def dense(num: list[float], den: list[float]) -> tuple[np.ndarray, np.ndarray]:
 
 
 @pytest.mark.parametrize(("num", "den"), CASES)
-def test_itae_crossings_and_peak_against_a_dense_simulation(
+def test_itae_sign_changes_and_peak_against_a_dense_simulation(
     num: list[float], den: list[float]
 ) -> None:
     t, y = dense(num, den)
@@ -39,20 +39,6 @@ def test_itae_crossings_and_peak_against_a_dense_simulation(
     peak, where = td.peak_abs(motion, offset)
     assert_allclose(peak, float(np.max(np.abs(offset + y))), rtol=1e-6)
     assert_allclose(abs(offset + td.impulse(motion, where)), peak, rtol=1e-12)
-
-
-@pytest.mark.parametrize(("num", "den"), CASES)
-def test_merged_lobes_move_the_itae_by_less_than_their_budget(
-    num: list[float], den: list[float]
-) -> None:
-    rtol = 1e-3
-    motion = td.Motion.of(num, den)
-    kept = td.itae_crossings(motion, rtol)
-    assert len(kept) <= len(td.crossings(motion))
-    F = [td.moment_antiderivative(motion, c) for c in [0.0, *kept]] + [0.0]
-    alternating = abs(sum((-1) ** k * (F[k + 1] - F[k]) for k in range(len(kept) + 1)))
-    full = td.itae(motion)
-    assert full - 2 * rtol * full <= alternating <= full * (1 + 1e-12)
 
 
 @pytest.mark.parametrize(("num", "den"), CASES)

@@ -17,7 +17,12 @@ from numpy.testing import assert_allclose
 import tuner
 from tests.independent import LEVITATED, unstable_object_itae
 from tuner.criteria import peak_gain
-from tuner.systems.unstable.formulation import optimise, optimise_itae
+from tuner.systems.unstable.formulation import (
+    ExactItae,
+    UnstableFormulation,
+    optimise,
+    optimise_itae,
+)
 from tuner.systems.unstable.loops import (
     Design,
     Limits,
@@ -270,6 +275,34 @@ def test_itae_optimum_is_a_certified_local_minimum_below_the_paper() -> None:
         }
         if limits.met_by(evaluate(BEARING, moved)):
             assert simulated_itae(BEARING, moved) >= here * (1 - 1e-6)
+
+
+@pytest.mark.parametrize("loops", [2, 3])
+def test_the_exact_itae_and_its_gradient_against_differences_of_the_formula(loops: int) -> None:
+    """ExactItae (the descent's objective: F at the sign changes, its gradient with them
+    held) against evaluate's ITAE (numpy's matrix exponential) and central differences of
+    it in the log-gains."""
+    limits = bearing_limits(loops, M_d=1.2, eta=100.0)
+    form = UnstableFormulation(BEARING, loops, limits)
+    paper = paper_gains(paper_design(BEARING, 16.0, loops=loops))  # inside the box
+    # T_nd off the article's value, where the PD zero cancels the object's stable pole
+    # exactly and the ITAE is not smooth in T_nd
+    gains = paper | {"T_nd": 1.2 * paper["T_nd"]}
+    x = form.initial_x(gains)
+    scale = evaluate(BEARING, gains, with_itae=True).itae / form.t0**2
+    value, gradient = ExactItae(form, scale)(x)
+    assert_allclose(value, 1.0, rtol=1e-9)
+
+    def itae(y: np.ndarray) -> float:
+        return evaluate(BEARING, form.gains(y), with_itae=True).itae / form.t0**2 / scale
+
+    n_g = len(form.names)
+    for k in range(n_g):
+        step = np.zeros(len(x))
+        step[k] = 1e-4  # (the differences' error falls as step^2 to 1e-10 at 1e-5)
+        difference = (itae(x + step) - itae(x - step)) / 2e-4
+        assert abs(gradient[k] - difference) <= 1e-6 * np.linalg.norm(gradient)
+    assert not np.any(gradient[n_g:])
 
 
 def test_three_loop_itae_with_many_sign_changes_is_a_verified_optimum() -> None:

@@ -5,10 +5,12 @@ have checked something.
 
 Issue 17 asks that every such tune at the default budget be "optimal" or "infeasible". For
 the ISE it is so on bench.unstable_properties' 30 problems, and the test asks that no ISE
-answer be "failed" (a "timeout" it lets pass: a loaded machine can take the budget). Four of
-the five three-loop ITAE problems there still run out of time (a slow pole near the PD zero
-whose tail carries most of the ITAE: the ISE searches take half the budget and the descent
-needs more rounds than the rest), so ITAE answers may be "failed" or "timeout"."""
+answer be "failed" (a "timeout" it lets pass: a loaded machine can take the budget). Of the
+five three-loop ITAE problems there, four are now verified optima and one (problem 18) runs
+out of time in the ISE searches that seed its descent; on 60 problems, four ITAE answers
+are still "failed" (two where no ISE start met the limits, two whose optimum's simulated
+ITAE disagrees with its formula beside a slow pole at 1e-10 of the fast pair's modulus), so
+ITAE answers may be "failed" or "timeout".""""""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""CasADi NLPs built once per structure, solved by IPOPT with an exchange method.
+"""CasADi NLPs built once per structure, solved by IPOPT (or SLSQP, under an objective
+computed from numbers) with an exchange method.
 
 A system describes its problem as a :class:`SemiInfinite` formulation: an NLP whose
 frequency-domain constraints hold on finite sets of frequencies. After each IPOPT solve the
@@ -21,6 +22,7 @@ from typing import Any, Protocol
 
 import casadi as ca
 import numpy as np
+from scipy.optimize import Bounds, minimize
 
 from tuner.criteria import eval_jw, local_maxima
 
@@ -33,6 +35,7 @@ __all__ = [
     "nlp_cache_size",
     "peak_rows",
     "rational_log_gain2",
+    "reduced_solve",
     "resonances",
     "solve",
     "stability_margins",
@@ -290,6 +293,103 @@ def solve(
         return np.asarray(sol["x"], dtype=float).ravel(), dict(solver.stats())
 
 
+Solve = Callable[
+    [Hashable, Callable[[], NlpSpec], np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, bool],
+    tuple[np.ndarray, dict[str, Any]],
+]
+Objective = Callable[[np.ndarray], tuple[float, np.ndarray]]
+
+_CONSTRAINTS: dict[Hashable, tuple[NlpSpec, ca.Function]] = {}
+# ftol: SLSQP stops when a step changes f by less; the ITAE's rounding noise, where a slow
+# pole nearly cancels (problem 18 of bench.unstable_properties), is 3e-8 of its value, and
+# at 1e-12 its solves ran to the iteration limit (at 1e-9 they ended at the same ITAE, in
+# a seventh of the iterations)
+SLSQP_OPTIONS = {"maxiter": 300, "ftol": 1e-9}
+
+
+class _OutOfTimeError(Exception):
+    pass
+
+
+def reduced_solve(objective: Objective) -> Solve:
+    """A :func:`solve` for :func:`exchange` under an objective of the caller's, a function
+    of x giving its value and gradient from numbers (the NlpSpec's own f is not used): for
+    an objective whose exact expression changes with x, such as an ITAE between sign
+    changes that move. The NLP's constraints, with their exact Jacobian, are compiled once
+    per key; SLSQP (dense, quasi-Newton: a few variables) solves, and stops at its next
+    evaluation past the deadline (the return status is then one of STOPPED)."""
+
+    def solve_reduced(
+        key: Hashable,
+        build: Callable[[], NlpSpec],
+        x0: np.ndarray,
+        p: np.ndarray,
+        lbx: np.ndarray,
+        ubx: np.ndarray,
+        deadline: float = math.inf,
+        resolve: bool = False,  # (SLSQP keeps nothing from one solve to the next)
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        with _LOCK:
+            if key not in _CONSTRAINTS:
+                spec = _CACHE[key].spec if key in _CACHE else build()  # (IPOPT's, if built)
+                rows = ca.Function("g", [spec.x, spec.p], [spec.g, ca.jacobian(spec.g, spec.x)])
+                _CONSTRAINTS[key] = (spec, rows)
+        spec, rows = _CONSTRAINTS[key]
+        lbg, ubg = spec.lbg, spec.ubg
+        equal = lbg == ubg
+        below, above = np.isfinite(lbg) & ~equal, np.isfinite(ubg) & ~equal
+        memo: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+
+        def constraints(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            """(g, dg/dx) at x: SLSQP asks for the values and the Jacobian apart."""
+            if x.tobytes() not in memo:
+                g, jac = rows(x, p)
+                memo.clear()
+                memo[x.tobytes()] = (np.asarray(g, float).ravel(), np.asarray(jac, float))
+            return memo[x.tobytes()]
+
+        def slack(x: np.ndarray) -> np.ndarray:  # every inequality row as >= 0
+            g = constraints(x)[0]
+            return np.concatenate([g[below] - lbg[below], ubg[above] - g[above]])
+
+        def slack_jacobian(x: np.ndarray) -> np.ndarray:
+            jac = constraints(x)[1]
+            return np.vstack([jac[below], -jac[above]])
+
+        def timed(x: np.ndarray) -> tuple[float, np.ndarray]:
+            if time.monotonic() >= deadline:
+                raise _OutOfTimeError
+            return objective(x)
+
+        rules = [{"type": "ineq", "fun": slack, "jac": slack_jacobian}]
+        if equal.any():
+            rules.append(
+                {
+                    "type": "eq",
+                    "fun": lambda x: constraints(x)[0][equal] - lbg[equal],
+                    "jac": lambda x: constraints(x)[1][equal],
+                }
+            )
+        try:
+            out = minimize(
+                lambda x: timed(x)[0],
+                np.clip(x0, lbx, ubx),
+                jac=lambda x: timed(x)[1],
+                method="SLSQP",
+                bounds=Bounds(lbx, ubx),
+                constraints=rules,
+                options=SLSQP_OPTIONS,
+            )
+        except _OutOfTimeError:
+            return np.asarray(x0, dtype=float), {"success": False, "return_status": STOPPED[0]}
+        except ArithmeticError as e:  # the objective has no value at a trial point
+            return np.asarray(x0, dtype=float), {"success": False, "return_status": str(e)}
+        status = {"iter_count": int(out.nit), "success": bool(out.success)}
+        return np.asarray(out.x, dtype=float), status | {"return_status": str(out.message)}
+
+    return solve_reduced
+
+
 @dataclass
 class ExchangeOutcome:
     """The end of one exchange run from one start."""
@@ -302,9 +402,13 @@ class ExchangeOutcome:
 
 
 def exchange(
-    problem: SemiInfinite, x0: Sequence[float] | np.ndarray, deadline: float
+    problem: SemiInfinite,
+    x0: Sequence[float] | np.ndarray,
+    deadline: float,
+    solve_nlp: Solve = solve,
 ) -> ExchangeOutcome:
-    """Solve from x0, adding the worst frequency after each solve until the constraints hold.
+    """Solve from x0, adding the worst frequency after each solve until the constraints hold
+    (each solve by ``solve_nlp``: IPOPT, or a :func:`reduced_solve`).
 
     ``deadline`` is a ``time.monotonic()`` instant: checked between the solves, and a solve
     still running at it stops at its next iteration (the outcome then timed out). Each
@@ -323,7 +427,7 @@ def exchange(
         sizes = tuple(len(s) for s in sets)
         lbx, ubx = problem.x_bounds(sizes[-1])
         start = np.concatenate([x, np.log(sets[-1])]) if sets[-1] else x
-        x_sol, stats = solve(
+        x_sol, stats = solve_nlp(
             problem.key(sizes),
             partial(problem.build, sizes),
             start,
@@ -331,7 +435,7 @@ def exchange(
             lbx,
             ubx,
             deadline,
-            resolve=rounds > 1,
+            rounds > 1,  # a re-solve
         )
         iterations += int(stats.get("iter_count", 0))
         success = bool(stats.get("success", False))

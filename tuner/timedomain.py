@@ -26,7 +26,6 @@ __all__ = [
     "crossings",
     "impulse",
     "itae",
-    "itae_crossings",
     "local_peaks",
     "moment_antiderivative",
     "peak_abs",
@@ -203,25 +202,6 @@ def _lobes(y: Motion, times: Sequence[float]) -> np.ndarray:
 def itae(y: Motion) -> float:
     """The integral of t*|y(t)| over t >= 0, exact between the sign changes of y."""
     return float(np.sum(_lobes(y, crossings(y))))
-
-
-def itae_crossings(y: Motion, rtol: float) -> list[float]:
-    """The sign changes that matter to the ITAE. A lobe of t*|y| smaller than rtol of the
-    ITAE is merged into its neighbours by dropping the sign changes around it (the last
-    lobe: the last sign change), smallest first while the merged lobes add up to less than
-    rtol; taking y with one sign there moves the ITAE by at most twice that."""
-    times = crossings(y)
-    total = float(np.sum(_lobes(y, times)))
-    budget = rtol * total
-    while times:
-        lobes = _lobes(y, times)[1:]  # the first lobe, from t = 0, always stays
-        k = int(np.argmin(lobes))
-        if lobes[k] > budget:
-            break
-        budget -= float(lobes[k])
-        # lobe k + 1 lies between times[k] and times[k + 1] (after times[-1] for the last)
-        del times[k : k + 2]
-    return times
 
 
 def _golden_max(f: Any, lo: float, hi: float) -> float:

@@ -1,12 +1,11 @@
-"""The unstable object's NLP for the exchange method (ISE or ITAE of the step error under
-stability degree, M, gain bounds and a control-effort limit), and the multi-start and ITAE
-trust-region searches built on it.
+"""The unstable object's NLP for the exchange method (the ISE of the step error under
+stability degree, M, gain bounds and a control-effort limit), the multi-start search built
+on it, and the ITAE descent under the same constraints.
 """
 
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Hashable
 from dataclasses import dataclass, replace
 from typing import Any
@@ -28,6 +27,7 @@ from tuner.solver import (
     exchange,
     peak_rows,
     rational_log_gain2,
+    reduced_solve,
     resonances,
     stability_margins,
 )
@@ -58,42 +58,15 @@ TINY = 1e-30  # relative to a gain's natural size: stands for 0 in its logarithm
 TIME_SLOTS = 4
 
 
-# sign changes of e followed by the ITAE objective: the first DESCENT_CROSSINGS while such
-# rounds descend (cheaper rounds, and the count falls as the descent damps e), up to
-# MAX_CROSSINGS once one does not (problem 4 of bench.unstable_properties: its optimum's e
-# changes sign 15 times, so no round that followed 12 was exact, and each was rejected)
-DESCENT_CROSSINGS, MAX_CROSSINGS = 12, 40
-
-
-ITAE_ROUNDS = 30
-
-
-ITAE_TRUST_RADIUS = 0.25  # initial half-width of the trust box, in log-gains
-
-
-ITAE_TAIL = 1e-6  # lobes of t*|e| adding up to less than this (relative) are merged
-# ... until a round converges, which then certifies only with the lobes above this followed:
-# at 1e-6 problem 18 of bench.unstable_properties converged where the merged lobes (6e-7 of
-# the ITAE) made the NLP's relative gradient 1.6e-2 off the exact one (the verification's KKT
-# residual); at 1e-9 all along the rounds took 3x as long
-CERTIFIED_TAIL = 1e-9
-
-
 class UnstableFormulation:
-    """min log ISE, or the ITAE between the sign changes of e found at the start, over
-    x = log(k_nd, k_n, T_nd, k_dif[, T_u]) in the object's time scale; every pole left of
-    -eta, |W(jw)|/|W(0)| <= M_d at fixed and tracked frequencies and, with u_max,
-    |u(t)| <= u_max at fixed times.
+    """min log ISE over x = log(k_nd, k_n, T_nd, k_dif[, T_u]) in the object's time scale;
+    every pole left of -eta, |W(jw)|/|W(0)| <= M_d at fixed and tracked frequencies and,
+    with u_max, |u(t)| <= u_max at fixed times."""
 
-    With the sign changes held fixed the ITAE expression has the true value and gradient at
-    the start (e vanishes at each of them), so repeated solves from each new point converge
-    to a stationary point of the ITAE itself.
-    """
-
-    def __init__(self, obj: Object, loops: int, limits: Limits, objective: str = "ise") -> None:
+    def __init__(self, obj: Object, loops: int, limits: Limits) -> None:
         if limits.u_max is not None and loops == 2 and obj.T_f == 0:
             raise ValueError("u_max needs T_f > 0 in the two-loop system (u has an impulse)")
-        self.obj, self.loops, self.limits, self.objective = obj, loops, limits, objective
+        self.obj, self.loops, self.limits = obj, loops, limits
         self.t0 = obj.time_scale
         self.scaled = obj.in_time_scale()
         self.eta = limits.eta * self.t0 + stability_margins(limits.eta * self.t0)[0]
@@ -104,10 +77,6 @@ class UnstableFormulation:
         # the gains of an object whose natural sizes are tiny)
         scales = gain_scales(obj.a0, obj.k_oy, obj.k_oc)
         self.floor = TINY * np.array([self._to_scaled(n, scales[n]) for n in self.names])
-        self.crossings: list[float] = []  # ITAE: sign changes of e at the start, scaled time
-        self.slopes: list[float] = []  # ITAE: |de/dt| there, so that e(tau)/slope is in time
-        self.itae_scale = 1.0  # ITAE: the objective is divided by this
-        self.trust: tuple[np.ndarray, np.ndarray] | None = None  # ITAE: box on the log-gains
         self.u_peaks: list[float] = []  # u_max: times of the peaks of |u| the NLP follows
 
     def _to_scaled(self, name: str, value: float) -> float:
@@ -115,32 +84,30 @@ class UnstableFormulation:
         return value / self.t0 if name in TIMED_GAINS else value
 
     @property
-    def n_crossings(self) -> int:
-        return len(self.crossings) if self.objective == "itae" else 0
-
-    @property
     def n_base(self) -> int:
-        """The gains, then (ITAE) the sign-change times, then the tracked peak times of u."""
-        return len(self.names) + self.n_crossings + len(self.u_peaks)
+        """The gains, then the tracked peak times of u."""
+        return len(self.names) + len(self.u_peaks)
 
     def gains(self, x: np.ndarray) -> dict[str, float]:
-        """Physical gains of an NLP point."""
-        return {
+        """Physical gains of an NLP point, within the bounds (exp(log(b)) can round past b,
+        where a solve ends on a bound)."""
+        lo, hi = self.limits.lo, self.limits.hi
+        values = {
             n: float(math.exp(v)) * (self.t0 if n in TIMED_GAINS else 1.0)
             for n, v in zip(self.names, x[: len(self.names)], strict=True)
         }
+        return {n: min(max(v, lo[n]), hi[n]) for n, v in values.items()}
 
     def initial_x(self, gains: dict[str, float]) -> np.ndarray:
-        """The NLP point of the gains (with the start's sign changes of e, for ITAE)."""
+        """The NLP point of the gains."""
         scaled = np.array([self._to_scaled(n, gains[n]) for n in self.names])
-        log_gains = np.log(np.maximum(np.clip(scaled, self.lo, self.hi), self.floor))
-        return self.refresh(np.concatenate([log_gains, self.crossings[: self.n_crossings]]))
+        return self.refresh(np.log(np.maximum(np.clip(scaled, self.lo, self.hi), self.floor)))
 
     def refresh(self, x: np.ndarray) -> np.ndarray:
         """x with the peaks of |u| near u_max at its gains as the tracked peak times."""
         self.u_peaks = []
         if self.limits.u_max is None:  # nothing to track: no loop to build each round
-            return x[: len(self.names) + self.n_crossings]
+            return x[: len(self.names)]
         loop = self.numeric_loop(x)
         deviation = control_deviation(loop)
         stable = max_real_part(np.asarray(loop.den, dtype=float)) < 0
@@ -149,7 +116,7 @@ class UnstableFormulation:
             peaks = td.local_peaks(td.Motion.of(num, loop.den), u_inf)
             near = [(v, t) for t, v in peaks if v >= TRACK_FRACTION * self.limits.u_max]
             self.u_peaks = [t for _, t in sorted(near, reverse=True)[:MAX_TRACKED]]
-        return np.concatenate([x[: len(self.names) + self.n_crossings], self.u_peaks])
+        return np.concatenate([x[: len(self.names)], self.u_peaks])
 
     def _loop(self, values: Any, obj: Object) -> Loop:
         T_u = values[4] if self.loops == 3 else None
@@ -164,27 +131,17 @@ class UnstableFormulation:
     def key(self, sizes: tuple[int, ...]) -> Hashable:
         sizes = (sizes[0], self._slots(sizes[1]), *sizes[2:])
         limited = self.limits.u_max is not None
-        structure = (
-            self.loops,
-            self.obj.T_f > 0,
-            self.objective,
-            self.n_crossings,
-            len(self.u_peaks),
-            limited,
-        )
+        structure = (self.loops, self.obj.T_f > 0, len(self.u_peaks), limited)
         return ("unstable_object", *structure, sizes)
 
     def build(self, sizes: tuple[int, ...]) -> NlpSpec:
         n_m, n_u, n_t = sizes[0], self._slots(sizes[1]), sizes[2]
-        n_g, n_c = len(self.names), self.n_crossings
+        n_g = len(self.names)
         x = ca.SX.sym("x", self.n_base + n_t)
-        head = ca.SX.sym("head", 9)
-        # (the last, the ITAE scale, is read by _itae_nlp)
-        a1, a2, k_oy, k_oc, T_f, eta, log_md2, u_max, _ = (head[i] for i in range(9))
+        head = ca.SX.sym("head", 8)
+        k_oy, k_oc, eta, log_md2, u_max = (head[i] for i in (2, 3, 5, 6, 7))
         w_m, t_u = ca.SX.sym("w_m", n_m), ca.SX.sym("t_u", n_u)
-        slopes = ca.SX.sym("slopes", n_c)
-        obj = Object(1.0, a1, a2, k_oy, k_oc, T_f if self.obj.T_f > 0 else 0.0)
-        loop = self._loop([ca.exp(x[i]) for i in range(n_g)], obj)
+        loop = self._loop([ca.exp(x[i]) for i in range(n_g)], self.symbolic_object(head))
         rows = [
             (c, 0.0, ca.inf)
             for c in lienard_chipart(
@@ -204,51 +161,18 @@ class UnstableFormulation:
             ]
             # a tracked peak: its time is a variable held where du/dt = 0 (local reduction)
             for k in range(len(self.u_peaks)):
-                t = x[n_g + n_c + k]
+                t = x[n_g + k]
                 value = (u_inf + td.sx_impulse(num, loop.den, t)) / u_max
                 rows += [(ca.jacobian(value, t), 0.0, 0.0), (value, -1.0, 1.0)]
-        if self.objective == "itae":
-            return self._itae_nlp(x, ca.vertcat(head, w_m, t_u, slopes), rows, loop)
         g, lbg, ubg = zip(*rows, strict=True)
-        p = ca.vertcat(head, w_m, t_u, slopes)
+        p = ca.vertcat(head, w_m, t_u)
         return NlpSpec(x, p, ca.log(ise(loop)), ca.vertcat(*g), np.array(lbg), np.array(ubg))
 
-    def _itae_nlp(self, x: Any, p: Any, rows: list[Any], loop: Loop) -> NlpSpec:
-        """The ITAE NLP: the sign changes of e are variables held at its zeros, in order
-        (local reduction), so the sum below is the exact ITAE while their number holds; each
-        zero condition divided by the slope of e there, so that the solver's tolerance is in
-        time: in the tail, where e is tiny, it would let a sign change drift.
-
-        e and its moment at each sign change are calls of one function of the error's
-        coefficients (:func:`_error_pieces`) in an MX graph: its derivatives are made once
-        per process, where an SX expression per sign change took seconds to differentiate
-        for each number of them (a build the time budget cannot interrupt)."""
-        n_g, n_c = len(self.names), self.n_crossings
-        e_num, e_den = error_transform(loop)
-        base = ca.Function(
-            "base", [x, p], [ca.vertcat(*(r[0] for r in rows)), ca.vertcat(*e_num, *e_den)]
-        )
-        xm, pm = ca.MX.sym("x", x.numel()), ca.MX.sym("p", p.numel())
-        g_base, coefficients = base(xm, pm)
-        pieces = _error_pieces(len(e_num), len(e_den))
-        slopes, scale = pm[p.numel() - n_c :], pm[8]
-        tau = [xm[n_g + k] for k in range(n_c)]
-        g: list[Any] = [g_base]
-        lbg, ubg = [r[1] for r in rows], [r[2] for r in rows]
-        F: list[Any] = [pieces(coefficients, 0.0)[1]]
-        for k, t in enumerate(tau):
-            e, moment = pieces(coefficients, t)
-            g.append(e / slopes[k])
-            lbg.append(0.0)
-            ubg.append(0.0)
-            F.append(moment)
-        for k in range(n_c - 1):
-            g.append(tau[k + 1] - tau[k])
-            lbg.append(0.0)
-            ubg.append(ca.inf)
-        F.append(0.0)  # F(inf)
-        f = sum((-1) ** k * (F[k + 1] - F[k]) for k in range(n_c + 1)) / scale
-        return NlpSpec(xm, pm, f, ca.vertcat(*g), np.array(lbg), np.array(ubg))
+    def symbolic_object(self, head: Any) -> Object:
+        """The object in its time scale, from the first five parameters (a1, a2, k_oy,
+        k_oc, T_f)."""
+        a1, a2, k_oy, k_oc, T_f = (head[i] for i in range(5))
+        return Object(1.0, a1, a2, k_oy, k_oc, T_f if self.obj.T_f > 0 else 0.0)
 
     def params(self, sets: tuple[list[float], ...]) -> np.ndarray:
         o = self.scaled
@@ -261,36 +185,18 @@ class UnstableFormulation:
             self.eta,
             2.0 * math.log(self.limits.M_d),
             self.limits.u_max or 1.0,
-            self.itae_scale,
         ]
         times = list(sets[1])
         times += times[-1:] * (self._slots(len(times)) - len(times))
-        slopes = self.slopes[: self.n_crossings]
-        return np.array(head + list(sets[0]) + times + slopes, dtype=float)
+        return np.array(head + list(sets[0]) + times, dtype=float)
 
     def x_bounds(self, n_t: int) -> tuple[np.ndarray, np.ndarray]:
         grid = self.m_grid()
         lo = np.log(np.maximum(self.lo, self.floor))
         hi = np.log(np.maximum(self.hi, self.floor))
-        if self.trust is not None:
-            lo, hi = np.maximum(lo, self.trust[0]), np.minimum(hi, self.trust[1])
-        c_lo, c_hi = self.crossing_brackets()
-        lo, hi = np.concatenate([lo, c_lo]), np.concatenate([hi, c_hi])
         n_p = len(self.u_peaks)
         lo, hi = np.append(lo, [0.0] * n_p), np.append(hi, [ca.inf] * n_p)
         return (np.append(lo, [math.log(grid[0])] * n_t), np.append(hi, [ca.inf] * n_t))
-
-    def crossing_brackets(self) -> tuple[np.ndarray, np.ndarray]:
-        """Bounds that keep each sign-change variable between the midpoints to its
-        neighbours at the start: e also vanishes far in its tail, where a variable must not
-        wander."""
-        times = np.array(self.crossings[: self.n_crossings])
-        if not len(times):
-            return np.zeros(0), np.zeros(0)
-        edges = np.concatenate(
-            [[0.0], times, [2 * times[-1] - (times[-2] if len(times) > 1 else 0.0)]]
-        )
-        return 0.5 * (edges[:-2] + edges[1:-1]), 0.5 * (edges[1:-1] + edges[2:])
 
     def m_grid(self) -> list[float]:
         return [float(w) for w in np.logspace(-3, 3, 37)]
@@ -348,18 +254,67 @@ def _frequency_scaled(shifted: list[Any], k_p2: Any, eta: Any) -> list[Any]:
     return [c / (lead * rho**k) for k, c in enumerate(shifted)]
 
 
-_PIECES: dict[tuple[int, int], ca.Function] = {}
+_ITAE_TERMS: dict[Hashable, tuple[int, ca.Function, ca.Function]] = {}
+ITAE_DESCENTS = 10  # exchanges in turn, each from the last one's end
+ITAE_RTOL = 1e-9  # an exchange that lowers the ITAE by less ended where it began (SLSQP's ftol)
 
 
-def _error_pieces(n_num: int, n_den: int) -> ca.Function:
-    """(coefficients of E's numerator and denominator, t) -> (e(t), F(t)), F the
-    antiderivative of t*e(t) that vanishes at infinity; one per size, made once."""
-    if (n_num, n_den) not in _PIECES:
-        c, t = ca.SX.sym("c", n_num + n_den), ca.SX.sym("t")
-        num, den = [c[i] for i in range(n_num)], [c[n_num + i] for i in range(n_den)]
-        outputs = td.sx_impulse_and_moment(num, den, t)
-        _PIECES[n_num, n_den] = ca.Function("error_pieces", [c, t], list(outputs))
-    return _PIECES[n_num, n_den]
+def _itae_terms(form: UnstableFormulation) -> tuple[int, ca.Function, ca.Function]:
+    """For the form's structure, made once: the length of E's numerator, (x's gains, the
+    object's a1..T_f) -> (E's coefficients c, dc/dx), and (c, t) -> (F(t), dF/dc), F the
+    antiderivative of t*e(t) that vanishes at infinity."""
+    key = (form.loops, form.obj.T_f > 0)
+    if key not in _ITAE_TERMS:
+        n_g = len(form.names)
+        x, head = ca.SX.sym("x", n_g), ca.SX.sym("head", 5)
+        loop = form._loop([ca.exp(x[i]) for i in range(n_g)], form.symbolic_object(head))
+        num, den = error_transform(loop)
+        c = ca.vertcat(*num, *den)
+        coefficients = ca.Function("coefficients", [x, head], [c, ca.jacobian(c, x)])
+        cs, t = ca.SX.sym("c", c.numel()), ca.SX.sym("t")
+        split = [cs[i] for i in range(len(num))], [cs[len(num) + i] for i in range(len(den))]
+        F = td.sx_impulse_and_moment(*split, t)[1]
+        moment = ca.Function("moment", [cs, t], [F, ca.jacobian(F, cs)])
+        _ITAE_TERMS[key] = (len(num), coefficients, moment)
+    return _ITAE_TERMS[key]
+
+
+class ExactItae:
+    """The ITAE at an NLP point x (the object's time scale, over ``scale``) and its gradient
+    in x, for :func:`reduced_solve`: exact between the sign changes of e located at x, the
+    gradient with those held fixed, which is the true one (e vanishes at each, so their
+    motion moves the ITAE only to second order). Every sign change counts: a lobe dropped
+    from the sum moves the ITAE by little but its gradient by much near a near-cancelled
+    slow pole. Raises ArithmeticError where e rings past sampling."""
+
+    def __init__(self, form: UnstableFormulation, scale: float) -> None:
+        self.n_g, self.scale = len(form.names), scale
+        self.n_num, self.coefficients, self.moment = _itae_terms(form)
+        o = form.scaled
+        self.head = [o.a1, o.a2, o.k_oy, o.k_oc, o.T_f]
+        self.last: tuple[bytes, tuple[float, np.ndarray]] | None = None
+
+    def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        """(value, gradient); SLSQP asks for them apart, at the same x."""
+        if self.last is None or self.last[0] != x.tobytes():
+            self.last = (x.tobytes(), self._at(x))
+        return self.last[1]
+
+    def _at(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        c, dc = (np.asarray(v, dtype=float) for v in self.coefficients(x[: self.n_g], self.head))
+        c = c.ravel()
+        times = td.crossings(td.Motion.of(c[: self.n_num].tolist(), c[self.n_num :].tolist()))
+        terms = [self.moment(c, t) for t in [0.0, *times]]
+        F = [float(f) for f, _ in terms] + [0.0]  # F(inf) = 0
+        dF = [np.asarray(d, dtype=float).ravel() for _, d in terms] + [np.zeros(len(c))]
+        value, gradient = 0.0, np.zeros(len(c))
+        for k in range(len(terms)):  # the lobe of t*|e| after the k-th sign change
+            lobe = F[k + 1] - F[k]
+            value += abs(lobe)
+            gradient += math.copysign(1.0, lobe) * (dF[k + 1] - dF[k])
+        full = np.zeros(len(x))
+        full[: self.n_g] = gradient @ dc
+        return value / self.scale, full / self.scale
 
 
 @dataclass(frozen=True)
@@ -485,76 +440,37 @@ def optimise_itae(
     obj: Object, loops: int, limits: Limits, start: Design, deadline: float
 ) -> tuple[Design, int]:
     """The least-ITAE design reached from a design that meets the limits (the ISE optimum),
-    and the IPOPT iterations spent.
+    and the SLSQP iterations spent.
 
-    A trust-region method. Each round solves the ITAE NLP with as many sign-change variables
-    as e has sign changes at the round's start, within a box on the log-gains around it;
-    that NLP is the exact ITAE only while the number of sign changes holds, so its end point
-    is taken only if its exact ITAE is lower (and the box grows when the step reached it),
-    otherwise the box shrinks. ``converged``: a converged solve ended inside its box with
-    the same number of sign changes, a KKT point of the exact ITAE problem.
+    The exchange method on the ISE's constraints, each solve a reduced one under the exact
+    ITAE (:class:`ExactItae`): no variables for the sign changes of e, whose number changes
+    along the way (a trust-region method with them as NLP variables, held at e's zeros,
+    crawled along three-loop valleys by ~1 % a round and ran out of the time budget).
+    ``converged``: an exchange from the end of the last one (its tracked peaks picked anew)
+    converged where it began, a KKT point of the exact ITAE problem. (A tracked resonance
+    that vanishes as the gains move stays a constraint of the solve that follows it, held
+    at a stationary point of |W|: the bearing's two-loop ITAE ended there 1.8 % above its
+    optimum, with M = 1.) An end is taken only if it meets the limits and is no worse.
     """
-    form = UnstableFormulation(obj, loops, limits, objective="itae")
+    form = UnstableFormulation(obj, loops, limits)
     effort = limits.u_max is not None
-    n_g = len(form.names)
     current = replace(
         evaluate(obj, start.gains, with_itae=True, with_effort=effort), origin=start.origin
     )
-    radius = ITAE_TRUST_RADIUS
     iterations = 0
     if not math.isfinite(current.itae):  # its error rings on: no descent from there
         return current, iterations
-    tail, followed = ITAE_TAIL, DESCENT_CROSSINGS
-    for _ in range(ITAE_ROUNDS):
-        if time.monotonic() >= deadline:
-            break
-        x0 = form.initial_x(current.gains)  # its gains and tracked peaks; crossings anew:
-        error = td.Motion.of(*error_transform(form.numeric_loop(x0)))
-        found = td.itae_crossings(error, tail)
-        # beyond the followed ones the NLP's ITAE is approximate: such a round only descends
-        form.crossings = found[:followed]
-        form.slopes = [abs(td.slope(error, t)) for t in form.crossings]
-        x0 = np.concatenate([x0[:n_g], form.crossings, form.u_peaks])
-        form.trust = (x0[:n_g] - radius, x0[:n_g] + radius)
-        form.itae_scale = current.itae / form.t0**2
-        out = exchange(form, x0, deadline)
+    for _ in range(ITAE_DESCENTS):
+        objective = ExactItae(form, current.itae / form.t0**2)
+        out = exchange(form, form.initial_x(current.gains), deadline, reduced_solve(objective))
         iterations += out.iterations
         end = evaluate(obj, form.gains(out.x), with_itae=True, with_effort=effort)
-        step = float(np.max(np.abs(out.x[:n_g] - x0[:n_g])))
-        if limits.met_by(end) and end.itae <= current.itae * (1 + 1e-12):
-            end_error = td.Motion.of(*error_transform(form.numeric_loop(out.x)))
-            end_found = td.itae_crossings(end_error, tail)
-            c_lo, c_hi = form.crossing_brackets()
-            tau = out.x[n_g : n_g + form.n_crossings]
-            # the NLP's sign changes are the end point's own: its ITAE is the exact one
-            exact = len(found) == len(end_found) == form.n_crossings and bool(
-                np.all(np.abs(tau - end_found) <= 1e-6 * max(end_found, default=1.0))
-            )
-            # a sign change pressed against its bracket (the solver keeps ~1e-8 off a bound)
-            # would carry the bracket's multiplier: not a KKT point of the exact ITAE
-            width = c_hi - c_lo
-            free = np.all((tau - c_lo > 1e-6 * width) & (c_hi - tau > 1e-6 * width))
-            inside = step < radius * (1 - 1e-6) and bool(free)
-            current = replace(
-                end,
-                converged=out.converged and exact and inside,
-                origin=f"where the ITAE descent from {start.origin} stopped (time budget, or "
-                "no further decrease)",
-            )
-            if current.converged and len(td.itae_crossings(end_error, CERTIFIED_TAIL)) > len(
-                end_found
-            ):
-                # merged lobes move the ITAE by little but its gradient by much near a
-                # near-cancelled slow pole: certified only with them followed
-                tail, current = CERTIFIED_TAIL, replace(current, converged=False)
-                continue
-            if current.converged:
-                break
-            radius = 2.0 * radius if not inside else radius
-        else:
-            if form.n_crossings < len(found):
-                followed = MAX_CROSSINGS
-            radius = 0.25 * min(radius, step)
-            if radius <= 1e-9:
-                break
+        if not (limits.met_by(end) and end.itae <= current.itae):
+            return replace(current, converged=False), iterations
+        lower = end.itae < current.itae * (1 - ITAE_RTOL)
+        stopped = "" if out.converged else " before it converged"
+        origin = f"where the ITAE descent from {start.origin} stopped{stopped}"
+        current = replace(end, converged=out.converged and not lower, origin=origin)
+        if not lower or not out.converged:
+            break
     return current, iterations

@@ -1,0 +1,47 @@
+"""The reduced solve (SLSQP under a numeric objective, the NLP's constraints compiled by
+CasADi) against a problem solved by hand."""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import numpy as np
+from numpy.testing import assert_allclose
+
+from tuner.solver import STOPPED, NlpSpec, reduced_solve
+
+
+def _spec() -> NlpSpec:
+    """x0 + x1 <= p and x0 - x1 = 1 (f is the caller's: not in the spec)."""
+    x, p = ca.SX.sym("x", 2), ca.SX.sym("p")
+    g = ca.vertcat(x[0] + x[1] - p, x[0] - x[1])
+    return NlpSpec(x, p, ca.DM(0.0), g, np.array([-np.inf, 1.0]), np.array([0.0, 1.0]))
+
+
+def _objective(x: np.ndarray) -> tuple[float, np.ndarray]:
+    """(x0 - 3)^2 + (x1 - 1)^2."""
+    return float((x[0] - 3) ** 2 + (x[1] - 1) ** 2), np.array([2 * (x[0] - 3), 2 * (x[1] - 1)])
+
+
+def test_the_constrained_minimum_of_a_numeric_objective() -> None:
+    # on x0 = x1 + 1 the minimum is at x1 = 1.5, where x0 + x1 = 4 > 2: both rows hold as
+    # equalities, at x0 + x1 = 2, x0 - x1 = 1
+    solve = reduced_solve(_objective)
+    lbx, ubx = np.full(2, -np.inf), np.full(2, np.inf)
+    x, stats = solve("test-reduced", _spec, np.zeros(2), np.array([2.0]), lbx, ubx, np.inf, False)
+    assert stats["success"], stats
+    assert_allclose(x, [1.5, 0.5], atol=1e-8)
+    # a bound takes the place of the inequality: x0 <= 1 puts the point at (1, 0)
+    x, stats = solve("test-reduced", _spec, np.zeros(2), np.array([5.0]), lbx, [1.0, np.inf])
+    assert stats["success"], stats
+    assert_allclose(x, [1.0, 0.0], atol=1e-8)
+
+
+def test_a_solve_past_its_deadline_stops_where_it_started() -> None:
+    solve = reduced_solve(_objective)
+    start = np.array([0.25, -0.75])
+    lbx, ubx = np.full(2, -np.inf), np.full(2, np.inf)
+    x, stats = solve("test-reduced", _spec, start, np.array([2.0]), lbx, ubx, time.monotonic())
+    assert stats["return_status"] in STOPPED and not stats["success"]
+    assert_allclose(x, start)
