@@ -10,7 +10,7 @@ five three-loop ITAE problems there, four are now verified optima and one (probl
 out of time in the ISE searches that seed its descent; on 60 problems, four ITAE answers
 are still "failed" (two where no ISE start met the limits, two whose optimum's simulated
 ITAE disagrees with its formula beside a slow pole at 1e-10 of the fast pair's modulus), so
-ITAE answers may be "failed" or "timeout".""""""
+ITAE answers may be "failed" or "timeout"."""
 
 from __future__ import annotations
 
