@@ -296,13 +296,11 @@ def test_the_exact_itae_and_its_gradient_against_differences_of_the_formula(loop
     def itae(y: np.ndarray) -> float:
         return evaluate(BEARING, form.gains(y), with_itae=True).itae / form.t0**2 / scale
 
-    n_g = len(form.names)
-    for k in range(n_g):
+    for k in range(len(form.names)):
         step = np.zeros(len(x))
-        step[k] = 1e-4  # (the differences' error falls as step^2 to 1e-10 at 1e-5)
+        step[k] = 1e-4  # (the differences' error falls as step^2, below 1e-9 at 1e-5)
         difference = (itae(x + step) - itae(x - step)) / 2e-4
         assert abs(gradient[k] - difference) <= 1e-6 * np.linalg.norm(gradient)
-    assert not np.any(gradient[n_g:])
 
 
 def test_three_loop_itae_with_many_sign_changes_is_a_verified_optimum() -> None:

@@ -9,7 +9,7 @@ answer be "failed" (a "timeout" it lets pass: a loaded machine can take the budg
 five three-loop ITAE problems there, four are now verified optima and one (problem 18) runs
 out of time in the ISE searches that seed its descent; on 60 problems, four ITAE answers
 are still "failed" (two where no ISE start met the limits, two whose optimum's simulated
-ITAE disagrees with its formula beside a slow pole at 1e-10 of the fast pair's modulus), so
+ITAE disagrees with its formula beside a slow pole at 4e-11 of the fast pair's modulus), so
 ITAE answers may be "failed" or "timeout"."""
 
 from __future__ import annotations

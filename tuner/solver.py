@@ -311,6 +311,19 @@ class _OutOfTimeError(Exception):
     pass
 
 
+def _at_last_x(f: Callable[[np.ndarray], Any]) -> Callable[[np.ndarray], Any]:
+    """f, kept for its last x: SLSQP asks for a function's value and its derivative apart,
+    at the same x."""
+    last: list[Any] = []
+
+    def at(x: np.ndarray) -> Any:
+        if not last or last[0] != x.tobytes():
+            last[:] = [x.tobytes(), f(x)]
+        return last[1]
+
+    return at
+
+
 def reduced_solve(objective: Objective) -> Solve:
     """A :func:`solve` for :func:`exchange` under an objective of the caller's, a function
     of x giving its value and gradient from numbers (the NlpSpec's own f is not used): for
@@ -338,15 +351,12 @@ def reduced_solve(objective: Objective) -> Solve:
         lbg, ubg = spec.lbg, spec.ubg
         equal = lbg == ubg
         below, above = np.isfinite(lbg) & ~equal, np.isfinite(ubg) & ~equal
-        memo: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
 
+        @_at_last_x
         def constraints(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            """(g, dg/dx) at x: SLSQP asks for the values and the Jacobian apart."""
-            if x.tobytes() not in memo:
-                g, jac = rows(x, p)
-                memo.clear()
-                memo[x.tobytes()] = (np.asarray(g, float).ravel(), np.asarray(jac, float))
-            return memo[x.tobytes()]
+            """(g, dg/dx) at x."""
+            g, jac = rows(x, p)
+            return np.asarray(g, float).ravel(), np.asarray(jac, float)
 
         def slack(x: np.ndarray) -> np.ndarray:  # every inequality row as >= 0
             g = constraints(x)[0]
@@ -356,6 +366,7 @@ def reduced_solve(objective: Objective) -> Solve:
             jac = constraints(x)[1]
             return np.vstack([jac[below], -jac[above]])
 
+        @_at_last_x
         def timed(x: np.ndarray) -> tuple[float, np.ndarray]:
             if time.monotonic() >= deadline:
                 raise _OutOfTimeError

@@ -22,6 +22,7 @@ from tuner.criteria import (
 )
 from tuner.solver import (
     MAX_TRACKED,
+    SLSQP_OPTIONS,
     TRACK_FRACTION,
     NlpSpec,
     exchange,
@@ -256,7 +257,7 @@ def _frequency_scaled(shifted: list[Any], k_p2: Any, eta: Any) -> list[Any]:
 
 _ITAE_TERMS: dict[Hashable, tuple[int, ca.Function, ca.Function]] = {}
 ITAE_DESCENTS = 10  # exchanges in turn, each from the last one's end
-ITAE_RTOL = 1e-9  # an exchange that lowers the ITAE by less ended where it began (SLSQP's ftol)
+ITAE_RTOL = SLSQP_OPTIONS["ftol"]  # an exchange that lowers the ITAE by less ended where it began
 
 
 def _itae_terms(form: UnstableFormulation) -> tuple[int, ca.Function, ca.Function]:
@@ -292,15 +293,9 @@ class ExactItae:
         self.n_num, self.coefficients, self.moment = _itae_terms(form)
         o = form.scaled
         self.head = [o.a1, o.a2, o.k_oy, o.k_oc, o.T_f]
-        self.last: tuple[bytes, tuple[float, np.ndarray]] | None = None
 
     def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
-        """(value, gradient); SLSQP asks for them apart, at the same x."""
-        if self.last is None or self.last[0] != x.tobytes():
-            self.last = (x.tobytes(), self._at(x))
-        return self.last[1]
-
-    def _at(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        """(value, gradient)."""
         c, dc = (np.asarray(v, dtype=float) for v in self.coefficients(x[: self.n_g], self.head))
         c = c.ravel()
         times = td.crossings(td.Motion.of(c[: self.n_num].tolist(), c[self.n_num :].tolist()))
