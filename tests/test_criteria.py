@@ -85,6 +85,29 @@ def test_peak_gain_bounds_and_matches_dense_grid(den: list[float], num: list[flo
         )
 
 
+def test_peak_gain_of_a_lightly_damped_pair_far_above_a_slow_pole() -> None:
+    # the three-loop closed loop of bench.unstable_properties' problem 21 (of 60) at its
+    # 2026-12-25 end, in the object's time unit: poles -1 ± 1.348e8j, -997 and -1, zero -1.
+    # The squared magnitudes' coefficients cancelled to their rounding at the pair, where
+    # the gain was evaluated as 0.1 (M = 1): the peak is 498.5 times the static gain
+    num = [1.81806378e15, 1.81806378e15]
+    den = [1.00300855e-03, 1.00300903e00, 1.82353352e13, 1.81988731e16, 1.81806378e16]
+    peak, where = peak_gain(num, den)
+    poles, zeros = np.roots(den), np.roots(num)
+    pair = poles[np.argmax(np.abs(poles.imag))]
+
+    def factored(w: np.ndarray) -> np.ndarray:  # |W(jw)|/|W(0)| from the poles and zeros
+        out = np.prod([(1j * w - z) / -z for z in zeros], axis=0)
+        return np.abs(out / np.prod([(1j * w - p) / -p for p in poles], axis=0))
+
+    damping = -pair.real / abs(pair)
+    w = abs(pair.imag) * (1 + np.linspace(-5, 5, 100001) * damping)  # across the peak
+    static = num[-1] / den[-1]
+    assert_allclose(peak / static, factored(w).max(), rtol=1e-6)
+    assert_allclose(where, w[np.argmax(factored(w))], rtol=damping)
+    assert peak / static > 400
+
+
 def test_peak_gain_on_an_interval() -> None:
     # |1/(s+1)| falls with w: on [2, 5] its largest value is at w = 2
     peak, where = peak_gain([1.0], [1.0, 1.0], 2.0, 5.0)

@@ -127,3 +127,39 @@ def check_against_grid(
     if ok.any():
         assert float(np.min(ise[ok])) >= value * (1 - 1e-4), (float(np.min(ise[ok])), value)
     assert math.isfinite(value)
+
+
+def test_a_box_no_designed_start_fits_is_scanned() -> None:
+    # bench.unstable_properties' problem 48 (of 60) with the ISE: k_dif's default bound
+    # (k_p1 of 1e3 time units at k_nd = 1e9) leaves neither the article's synthesis (no
+    # stable pole to cancel) nor stable_starts' designs a start inside the box, and the
+    # tune answered "failed"; a scan of the box finds starts that meet the limits
+    from tuner.systems.unstable.loops import Limits, object_of
+    from tuner.systems.unstable.starts import stable_starts
+    from tuner.systems.unstable.tuning import default_bounds
+
+    body = _body(
+        {
+            "type": "unstable_object",
+            "loops": 2,
+            "a0": 6.864407997442947e-06,
+            "a1": 6.864407997442947e-06,
+            "a2": 0.0,
+            "k_oy": 6.864407997442947e-06,
+            "k_oc": 25688.99873995162,
+        },
+        "ise",
+        1.7119098017681842,
+        0.0,
+        {"k_nd": [1.0, 1e9], "k_n": [1.0, 1e9]},
+    )
+    request = tuner.TuneRequest.model_validate(body)
+    box = default_bounds(request.system, dict(request.bounds))  # type: ignore[arg-type]
+    limits = Limits({n: b[0] for n, b in box.items()}, {n: b[1] for n, b in box.items()}, 1.71, 0.0)
+    assert stable_starts(object_of(request.system), 2, limits) == {}  # type: ignore[arg-type]
+    result = tuner.tune(body)
+    assert result.status == "optimal", result.message
+    assert result.verification is not None and result.verification.passed
+    assert result.gains is not None and result.objective is not None
+    value = result.objective.value
+    check_against_grid(body["system"], result.gains, body["bounds"], 1.7119098017681842, 0.0, value)

@@ -147,12 +147,22 @@ def _derivative(c: np.ndarray) -> np.ndarray:
     return c[1:] * np.arange(1, len(c)) if len(c) > 1 else np.zeros(1)
 
 
-def _value(c: np.ndarray, x: float) -> np.float64:
-    """c(x) by Horner's rule (a numpy float: a ratio of two divides by zero as numpy does)."""
-    y = 0.0
-    for a in c[::-1]:
-        y = y * x + float(a)
-    return np.float64(y)
+def _squared_gain(num: Numeric, den: Numeric, x: float) -> np.float64:
+    """|num(jw)/den(jw)|^2 at w = sqrt(x), each polynomial by Horner's rule in complex
+    arithmetic (a numpy float: a divide by zero gives inf, as numpy does).
+
+    Not from the squared magnitudes in x: beside a lightly damped pair |den(jw)|^2 has a
+    near-double root, and its expanded coefficients cancel there to their rounding (a
+    damping of 7e-9 at 1.3e8 in the time unit: 0.1 where the gain is 50, and the
+    resonance, M = 498.5, went unseen)."""
+    jw = 1j * math.sqrt(x)
+    values = []
+    for p in (num, den):
+        y = 0j
+        for a in p:
+            y = y * jw + float(a)
+        values.append(np.float64(y.real * y.real + y.imag * y.imag))
+    return values[0] / values[1]
 
 
 def squared_magnitude(p: Numeric) -> np.ndarray:
@@ -202,7 +212,7 @@ def peak_gain(
         return math.inf, math.sqrt(max(on_axis[0], 0.0))
     candidates = [x_lo, *([x_hi] if math.isfinite(x_hi) else [])]
     candidates += _real_roots_in(_stationary(n2, d2), x_lo, x_hi, 1e-9)
-    values = [float(_value(n2, x) / _value(d2, x)) for x in candidates]
+    values = [float(_squared_gain(num, den, x)) for x in candidates]
     i = int(np.argmax(values))
     best, where = values[i], candidates[i]
     if not math.isfinite(x_hi) and len(n2) == len(d2) and n2[-1] / d2[-1] > best:
@@ -216,11 +226,11 @@ def local_maxima(num: Numeric, den: Numeric) -> list[tuple[float, float]]:
     d2 = squared_magnitude(den)
     out = []
     for x in _real_roots_in(_stationary(n2, d2), 0.0, math.inf, 1e-9):
-        if x <= 0 or _value(d2, x) <= 0:  # a pole on the imaginary axis is no resonance
+        if x <= 0 or not math.isfinite(_squared_gain(num, den, x)):  # a pole on the axis
             continue
 
         def gain2(v: float) -> float:
-            return float(_value(n2, v) / _value(d2, v))
+            return float(_squared_gain(num, den, v))
 
         here = gain2(x)
         if here > gain2(x * (1 - 1e-5)) and here > gain2(x * (1 + 1e-5)):

@@ -71,9 +71,10 @@ class Object:
         t0 = self.time_scale
         return Object(1.0, self.a1 / t0**2, self.a2 / t0, self.k_oy, self.k_oc, self.T_f / t0)
 
-    def gains_in_time_scale(self, gains: dict[str, float]) -> dict[str, float]:
-        """The gains of a design in the object's time scale: those that carry time
-        (T_nd, T_u, and k_dif, a gain on a derivative) divided by time_scale."""
+    def gains_in_time_scale(self, gains: dict[str, Any]) -> dict[str, Any]:
+        """The gains of a design (floats, or arrays of many) in the object's time scale:
+        those that carry time (T_nd, T_u, and k_dif, a gain on a derivative) divided by
+        time_scale."""
         t0 = self.time_scale
         return {n: v / t0 if n in TIMED_GAINS else v for n, v in gains.items()}
 

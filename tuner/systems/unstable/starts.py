@@ -17,9 +17,19 @@ import math
 
 import numpy as np
 
-from tuner.systems.unstable.loops import TIMED_GAINS, Limits, Object, t_u_boundary
+from tuner.criteria import h2_squared
+from tuner.systems.unstable.loops import (
+    TIMED_GAINS,
+    Limits,
+    Object,
+    closed_loop,
+    error_transform,
+    evaluate,
+    gain_names,
+    t_u_boundary,
+)
 
-__all__ = ["stable_starts"]
+__all__ = ["scanned_starts", "stable_starts"]
 
 DAMPING = 0.7
 # w over its least reachable size (8 damping k_p2)^(1/3): the first SPREADS of 2, 4, 8, ...
@@ -99,3 +109,65 @@ def _gains(obj: Object, k_p1: float, k_p2: float, T: float, limits: Limits) -> d
     k_nd = min(max(math.sqrt(k_p2 / ko), lo), max(hi, lo))
     scaled = {"k_nd": k_nd, "k_n": k_p2 / (ko * k_nd), "T_nd": T, "k_dif": k_p1 / (ko * k_nd)}
     return {n: v * t0 if n in TIMED_GAINS else v for n, v in scaled.items()}
+
+
+# the scan of the gain box: points per gain (log-spaced), and how many of the points whose
+# sampled M meets M_d are evaluated exactly, least ISE first, to find SCAN_STARTS starts
+SCAN_POINTS = {"k_nd": 10, "k_n": 10, "T_nd": 9, "k_dif": 6, "T_u": 7}
+SCAN_EXACT, SCAN_STARTS = 40, 3
+SCAN_SPAN = 1e-9  # a lower bound of 0 scanned from this fraction of the upper bound
+
+
+def scanned_starts(obj: Object, loops: int, limits: Limits) -> dict[str, dict[str, float]]:
+    """The least-ISE points of a log grid over the gain box that meet every limit: the
+    search's last resort when no start of the article's or of stable_starts' designs leads
+    to such a point (on bench.unstable_properties' problem 48 of 60 k_dif's default bound,
+    the k_p1 of 1e3 time units at k_nd's upper bound, lies far below the k_p1 that
+    stable_starts' fast pair needs: none of its designs fits in the box).
+
+    The grid is evaluated at once: the poles of every point as eigenvalues of its
+    companion matrix, the ISE by Åström's recursion, and M sampled at the poles' own
+    frequencies (where a lightly damped pair peaks; a lower bound of M). The points whose
+    sampled M meets M_d are then evaluated exactly, least ISE first."""
+    names = gain_names(loops)
+    axes = []
+    for n in names:
+        lo, hi = limits.lo[n], limits.hi[n]
+        span = np.geomspace(max(lo, SCAN_SPAN * hi), hi, SCAN_POINTS[n]) if hi > 0 else [lo]
+        axes.append(np.unique(span))
+    grid = {n: a.ravel() for n, a in zip(names, np.meshgrid(*axes, indexing="ij"), strict=True)}
+    s = obj.in_time_scale()
+    scaled = obj.gains_in_time_scale(grid)
+    loop = closed_loop(s, *(scaled[n] for n in names))
+    count = len(grid["k_nd"])
+    den = np.stack([np.broadcast_to(c, count) for c in loop.den], axis=1)
+    num = np.stack([np.broadcast_to(c, count) for c in loop.num], axis=1)
+    order = den.shape[1] - 1
+    matrices = np.zeros((count, order, order))
+    matrices[:, 0, :] = -den[:, 1:] / den[:, :1]
+    matrices[:, np.arange(1, order), np.arange(order - 1)] = 1.0
+    poles = np.linalg.eigvals(matrices)
+    stable = -poles.real.max(axis=1) / obj.time_scale > limits.eta
+    with np.errstate(all="ignore"):
+        ise = np.where(stable, h2_squared(*error_transform(loop)), np.inf)
+        w = np.concatenate([np.zeros((count, 1)), np.abs(poles.imag), np.abs(poles)], axis=1)
+        gain = np.abs(_at(num, 1j * w) / _at(den, 1j * w))
+        sampled_M = gain.max(axis=1) / gain[:, 0]
+    candidates = np.flatnonzero(stable & (sampled_M <= limits.M_d) & np.isfinite(ise))
+    starts: dict[str, dict[str, float]] = {}
+    effort = limits.u_max is not None
+    for i in candidates[np.argsort(ise[candidates])][:SCAN_EXACT]:
+        gains = {n: float(grid[n][i]) for n in names}
+        if limits.met_by(evaluate(obj, gains, with_effort=effort)):
+            starts[f"a point of a scan of the gain box ({len(starts) + 1})"] = gains
+            if len(starts) == SCAN_STARTS:
+                break
+    return starts
+
+
+def _at(p: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Each row's polynomial (descending coefficients) at each row's points, by Horner."""
+    y = np.zeros(x.shape, dtype=complex)
+    for j in range(p.shape[1]):
+        y = y * x + p[:, j : j + 1]
+    return y

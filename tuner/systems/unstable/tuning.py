@@ -41,7 +41,7 @@ from tuner.systems.unstable.models import (
     UnstableTuneFields,
 )
 from tuner.systems.unstable.paper import paper_design
-from tuner.systems.unstable.starts import stable_starts
+from tuner.systems.unstable.starts import scanned_starts, stable_starts
 from tuner.systems.unstable.verification import UnstableClaims, verify_unstable
 from tuner.vocabulary import (
     AnalyzeResult,
@@ -318,25 +318,41 @@ def tune(request: TuneRequest) -> TuneResult:
     best, totals = None, ExchangeTotals(0, 0, 0, 0, 0)
     if not reason:
         best, totals = optimise(obj, system.loops, limits, starts, deadline)
-    if not reason and paper is not None and (best is None or not best.converged):
-        more = stable_starts(obj, system.loops, limits)  # the article's design led nowhere
+
+    def more_starts(more: dict[str, dict[str, float]]) -> None:
+        """Solves from more starts, their best end kept where it is better."""
+        nonlocal best, totals
         again, extra = optimise(obj, system.loops, limits, more, deadline)
-        starts |= more
+        starts.update(more)
         totals = ExchangeTotals(*map(sum, zip(astuple(totals), astuple(extra), strict=True)))
         if again is not None and (
             best is None or (again.converged, -again.ise) > (best.converged, -best.ise)
         ):
             best = again
+
+    if not reason and paper is not None and (best is None or not best.converged):
+        more_starts(stable_starts(obj, system.loops, limits))  # the article's design led nowhere
+    if not reason and best is None:  # the last resort
+        more_starts(scanned_starts(obj, system.loops, limits))
     iterations = totals.iterations
     if best is not None and request.objective.name == "itae":
         candidates = {f"the ISE optimum ({best.origin})": best.gains, **starts}
-        for degree in ITAE_SEED_DEGREES:  # continuation in eta: slow poles kept off
+        # continuation in eta, slow poles kept off: the first step from the ISE optimum
+        # and the starts, each next one from the last one's end only, until one fails (a
+        # larger eta lies further out of reach: the starts' failing solves at each eta had
+        # taken problem 48 of bench.unstable_properties' 60 past the budget)
+        previous, last_eta = {"": best.gains} | starts, -math.inf
+        for degree in ITAE_SEED_DEGREES:
             eta = max(c.eta, degree / obj.time_scale)
-            faster, _ = optimise(
-                obj, system.loops, replace(limits, eta=eta), {"": best.gains} | starts, deadline
-            )
-            if faster is not None and faster.converged:
-                candidates[f"the ISE optimum at eta = {eta:.3g}"] = faster.gains
+            if eta == last_eta:  # (the request's eta above this degree: the same search)
+                continue
+            last_eta = eta
+            faster, more = optimise(obj, system.loops, replace(limits, eta=eta), previous, deadline)
+            iterations += more.iterations
+            if faster is None or not faster.converged:
+                break
+            candidates[f"the ISE optimum at eta = {eta:.3g}"] = faster.gains
+            previous = {"": faster.gains}
         if paper is not None:
             candidates["the article's design"] = pg
         # a descent from the least-ITAE seed, and when it does not converge one from the
@@ -366,7 +382,13 @@ def tune(request: TuneRequest) -> TuneResult:
         elif time.monotonic() >= deadline:
             status, message = "timeout", "the time budget ran out"
         else:
-            status, message = "failed", "no start reached a point that meets every constraint"
+            status, message = (
+                "failed",
+                (
+                    "no start reached a point that meets every constraint, nor did a scan of the "
+                    "gain box find one"
+                ),
+            )
         return no_gains(system.type, status, message, paper, stats)
     if math.isnan(best.u_peak) and _proper(system):
         best = replace(best, u_peak=evaluate(obj, best.gains, with_effort=True).u_peak)
