@@ -3,14 +3,13 @@ verified and, for the ISE, no worse than a brute force over (k_nd, k_n) with the
 held; an "infeasible" one names its cause; and enough of them are answers for the test to
 have checked something.
 
-Issue 17 asks that every such tune at the default budget be "optimal" or "infeasible". For
-the ISE it is so on bench.unstable_properties' 30 problems, and the test asks that no ISE
-answer be "failed" (a "timeout" it lets pass: a loaded machine can take the budget). Of the
-five three-loop ITAE problems there, four are now verified optima and one (problem 18) runs
-out of time in the ISE searches that seed its descent; on 60 problems, four ITAE answers
-are still "failed" (two where no ISE start met the limits, two whose optimum's simulated
-ITAE disagrees with its formula beside a slow pole at 4e-11 of the fast pair's modulus), so
-ITAE answers may be "failed" or "timeout"."""
+Issue 17 asks that every such tune at the default budget be "optimal" or "infeasible". It
+is so on bench.unstable_properties' 30 problems (five of them three-loop ITAE), and the test
+asks that no ISE answer be "failed" (a "timeout" it lets pass: a loaded machine can take the
+budget). On 60 problems three ITAE answers are still "failed" (one where no start and no
+point of the scan of the box meets the limits, two whose end's simulated ITAE disagrees with
+its formula beside a slow pole at 4e-11 of the fast pair's modulus), so ITAE answers may be
+"failed" or "timeout"."""
 
 from __future__ import annotations
 
