@@ -423,3 +423,38 @@ def unstable_object_itae(
     for pi, ri in zip(p, r, strict=True):
         e += np.real(ri * np.exp(pi * t))
     return float(np.trapezoid(t * np.abs(e), t)) * t0**2
+
+
+def unstable_object_time_moment(
+    obj: tuple[float, float, float, float, float], gains: dict[str, float]
+) -> float:
+    """The integral of t·e(t) over t >= 0 for the unstable object's normalised set-point
+    error (T_f = 0), in exact rational arithmetic: -E'(0) of E(s) = (1 - W(s)/W(0))/s, with
+    W2 or W3 written out by hand from the floats given. Where e keeps one sign this is its
+    ITAE; every ITAE is at least its magnitude."""
+    from fractions import Fraction
+
+    def mul(p: list[Fraction], q: list[Fraction]) -> list[Fraction]:
+        out = [Fraction(0)] * (len(p) + len(q) - 1)
+        for i, a in enumerate(p):
+            for j, b in enumerate(q):
+                out[i + j] += a * b
+        return out
+
+    def add(p: list[Fraction], q: list[Fraction]) -> list[Fraction]:
+        n = max(len(p), len(q))
+        p, q = [Fraction(0)] * (n - len(p)) + p, [Fraction(0)] * (n - len(q)) + q
+        return [a + b for a, b in zip(p, q, strict=True)]
+
+    a0, a1, a2, k_oy, k_oc = (Fraction(v) for v in obj)
+    k_nd, k_n, T_nd, k_dif = (Fraction(gains[n]) for n in ("k_nd", "k_n", "T_nd", "k_dif"))
+    k_p1, k_p2 = k_nd * k_oy * k_dif * k_oc, k_n * k_nd * k_oy * k_oc
+    zero = [T_nd, Fraction(1)]
+    d2 = add([a0, a1, a2, Fraction(-1)], mul(zero, [k_p1, k_p2]))
+    num = [k_p2 * c for c in zero]  # (1/k_oc leaves W/W(0) alone)
+    den = d2 if "T_u" not in gains else add(mul(d2, [Fraction(gains["T_u"]), Fraction(0)]), num)
+    w0 = num[-1] / den[-1]
+    e_num = add(den, [-c / w0 for c in num])  # den - num/W(0): E = that/(s·den)
+    assert e_num[-1] == 0
+    n0, n1, d0, d1 = e_num[-2], e_num[-3], den[-1], den[-2]
+    return float(-(n1 * d0 - n0 * d1) / d0**2)

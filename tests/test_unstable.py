@@ -15,7 +15,7 @@ from hypothesis import assume, given, settings
 from numpy.testing import assert_allclose
 
 import tuner
-from tests.independent import LEVITATED, unstable_object_itae
+from tests.independent import LEVITATED, unstable_object_itae, unstable_object_time_moment
 from tuner.criteria import peak_gain
 from tuner.systems.unstable.formulation import (
     ExactItae,
@@ -275,6 +275,29 @@ def test_itae_optimum_is_a_certified_local_minimum_below_the_paper() -> None:
         }
         if limits.met_by(evaluate(BEARING, moved)):
             assert simulated_itae(BEARING, moved) >= here * (1 - 1e-6)
+
+
+def test_the_itae_beside_a_near_cancelled_slow_pole_against_exact_rationals() -> None:
+    # problem 49 of bench.unstable_properties' 60 at its end of 2026-12-25: three loops,
+    # poles from -0.053 to a pair at 1.25e9 rad/s, the PD zero beside the slow pole; e keeps
+    # one sign, so its ITAE is the exact -E'(0). Formed as W(0)·D - N, the error's
+    # numerator had cancelled k_p2·T_nd ~ 1e13 and the ITAE was 1e-4 off
+    obj = (
+        6.864407997442947e-06,
+        6.864407997442947e-06,
+        0.0,
+        6.864407997442947e-06,
+        25688.99873995162,
+    )
+    gains = {
+        "k_nd": 200448884.15711987,
+        "k_n": 15969.035699734626,
+        "T_nd": 19.004992222297673,
+        "k_dif": 9.079420752525881e-08,
+        "T_u": 1.9004992222297675e-05,
+    }
+    design = evaluate(Object(*obj), gains, with_itae=True)
+    assert_allclose(design.itae, unstable_object_time_moment(obj, gains), rtol=1e-8)
 
 
 @pytest.mark.parametrize("loops", [2, 3])

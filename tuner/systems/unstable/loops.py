@@ -95,6 +95,7 @@ class Loop:
     den: list[Any]  # characteristic polynomial, D2 or D3
     num: list[Any]  # x/x_set = num/den
     control_num: list[Any]  # u/x_set = control_num/den (u: the PD regulator's output)
+    error_num: list[Any]  # E(s) = error_num/den: the normalised step error's transform
 
 
 def closed_loop(
@@ -105,17 +106,26 @@ def closed_loop(
     With the filter the regulator is k_nd*(T_nd*p + 1)/(T_f*p + 1) and D2 becomes
     (a0*p^3 + a1*p^2 + a2*p - 1)*(T_f*p + 1) + k_nd*k_oy*k_oc*(T_nd*p + 1)*(k_dif*p + k_n).
     """
+    k_p1 = k_nd * obj.k_oy * k_dif * obj.k_oc
     k_p2 = k_n * k_nd * obj.k_oy * obj.k_oc
     plant = [obj.a0, obj.a1, obj.a2, -1.0]
     zero = [T_nd, 1.0]
+    filtered = poly_mul(plant, [obj.T_f, 1.0])
     feedback = [c * k_nd * obj.k_oy * obj.k_oc for c in poly_mul(zero, [k_dif, k_n])]
-    d2 = poly_add(poly_mul(plant, [obj.T_f, 1.0]), feedback)
+    d2 = poly_add(filtered, feedback)
     num = [k_p2 * c / obj.k_oc for c in zero]
     # W3 = (T_nd p + 1)/(k_oc D3), with numerator and denominator multiplied by k_p2
     den = d2 if T_u is None else poly_add(poly_mul(d2, [T_u, 0.0]), [k_p2 * c for c in zero])
+    # 1 - W/W(0) = (den - den(0)·zero)/den, written so that nothing cancels: in two loops
+    # D2 - (k_p2 - 1)·zero = plant·(T_f p + 1) + zero·(k_p1 p + 1), in three T_u·p·D2.
+    # (Formed as den - den(0)·zero, k_p2·T_nd ~ 1e13 cancelled to leave a1 + k_p1 + T_nd
+    # ~ 1 in the p term of two loops: the ITAE of problem 49 of bench.unstable_properties'
+    # 60 was 2e-4 off.) The constant terms are exactly 0: E = that over p·den
+    error = poly_add(filtered, poly_mul(zero, [k_p1, 1.0])) if T_u is None else poly_mul(d2, [T_u])
+    error_num = error[:-1] if T_u is None else error
     # u = x * plant / k_oy
     control_num = poly_mul(num, [c / obj.k_oy for c in plant])
-    return Loop(den=den, num=num, control_num=control_num)
+    return Loop(den=den, num=num, control_num=control_num, error_num=error_num)
 
 
 def loop_of(obj: Object, gains: dict[str, float]) -> Loop:
@@ -129,12 +139,9 @@ def error_transform(loop: Loop) -> tuple[list[Any], list[Any]]:
     """(num, den) of E(s), the transform of the normalised step error e = 1 - x/x(inf)
     (generic; e(0) = 1).
 
-    E(s) = (W(0)*D(s) - N(s)) / (W(0)*s*D(s)); the numerator vanishes at s = 0, so dropping
-    its constant term divides it by s.
+    E(s) = (1 - W(s)/W(0))/s, its numerator formed in closed_loop from the loop's structure.
     """
-    w0 = loop.num[-1] / loop.den[-1]
-    error_num = poly_add([w0 * c for c in loop.den], [-c for c in loop.num])[:-1]
-    return error_num, [w0 * c for c in loop.den]
+    return loop.error_num, loop.den
 
 
 def control_deviation(loop: Loop) -> tuple[list[Any], Any] | None:
