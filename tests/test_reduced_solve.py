@@ -7,8 +7,10 @@ import time
 
 import casadi as ca
 import numpy as np
+import pytest
 from numpy.testing import assert_allclose
 
+from tuner import solver
 from tuner.solver import STOPPED, NlpSpec, reduced_solve
 
 
@@ -45,3 +47,33 @@ def test_a_solve_past_its_deadline_stops_where_it_started() -> None:
     x, stats = solve("test-reduced", _spec, start, np.array([2.0]), lbx, ubx, time.monotonic())
     assert stats["return_status"] in STOPPED and not stats["success"]
     assert_allclose(x, start)
+
+
+def test_a_stalled_solve_ends_at_its_least_value_on_the_rows(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # a solve ends once STALL_EVALUATIONS evaluations in a row have not lowered the
+    # objective (SLSQP's line searches had sat on the ITAE's rounding for hundreds of
+    # iterations). Every value after the first is raised by 100 here: with one evaluation
+    # allowed, the solve ends at its second, at the best point that met the rows, the start
+    # (1, 0) on both of them, not where SLSQP was; from an infeasible start it ends there
+    # too, and says that it did not succeed
+    monkeypatch.setattr(solver, "STALL_EVALUATIONS", 1)
+    evaluated: list[np.ndarray] = []
+
+    def counted(x: np.ndarray) -> tuple[float, np.ndarray]:
+        evaluated.append(np.array(x))
+        value, gradient = _objective(x)
+        return value + 100 * (len(evaluated) > 1), gradient
+
+    solve = reduced_solve(counted)
+    lbx, ubx = np.full(2, -np.inf), np.full(2, np.inf)
+    start = np.array([1.0, 0.0])
+    x, stats = solve("test-reduced", _spec, start, np.array([2.0]), lbx, ubx, np.inf)
+    assert stats["success"] and "no lower objective" in stats["return_status"], stats
+    assert len(evaluated) == 2
+    assert_allclose(x, start)
+    evaluated.clear()
+    x, stats = solve("test-reduced", _spec, np.zeros(2), np.array([2.0]), lbx, ubx, np.inf)
+    assert not stats["success"] and "no lower objective" in stats["return_status"], stats
+    assert_allclose(x, np.zeros(2))

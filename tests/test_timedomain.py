@@ -52,3 +52,11 @@ def test_symbolic_values_are_the_numeric_ones(num: list[float], den: list[float]
         assert abs(y - td.impulse(motion, when)) <= 1e-9 * scale
         assert y_alone == y
         assert_allclose(F, td.moment_antiderivative(motion, when), rtol=1e-7, atol=1e-12)
+
+
+@pytest.mark.parametrize("den", [[1.0, 0.5, -1.0], [1.0, 0.0, 1.0]])
+def test_a_motion_that_does_not_decay_has_no_itae(den: list[float]) -> None:
+    # an unstable or undamped trial point of a solve: an ArithmeticError, which the solves
+    # take for "no value here" (a ValueError from an empty sampling crashed a tune)
+    with pytest.raises(ArithmeticError):
+        td.itae(td.Motion.of([1.0], den))

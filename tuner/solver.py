@@ -305,9 +305,18 @@ _CONSTRAINTS: dict[Hashable, tuple[NlpSpec, ca.Function]] = {}
 # at 1e-12 its solves ran to the iteration limit (at 1e-9 they ended at the same ITAE, in
 # a seventh of the iterations)
 SLSQP_OPTIONS = {"maxiter": 300, "ftol": 1e-9}
+# ... and a solve ends once this many evaluations in a row have not lowered the objective
+# by ftol at a point that meets the constraints (to FEASIBLE_ATOL): with the ITAE exact to
+# 5e-11 (the error's numerator formed without cancellation), SLSQP sat at problem 18's
+# optimum for 238 iterations and 2181 evaluations, its line searches on rounding
+STALL_EVALUATIONS, FEASIBLE_ATOL = 100, 1e-8
 
 
 class _OutOfTimeError(Exception):
+    pass
+
+
+class _StalledError(Exception):
     pass
 
 
@@ -366,11 +375,35 @@ def reduced_solve(objective: Objective) -> Solve:
             jac = constraints(x)[1]
             return np.vstack([jac[below], -jac[above]])
 
+        def feasible(x: np.ndarray) -> bool:
+            g = constraints(x)[0]
+            return bool(
+                np.all(slack(x) >= -FEASIBLE_ATOL)
+                and np.all(np.abs(g[equal] - lbg[equal]) <= FEASIBLE_ATOL)
+                and np.all((lbx <= x) & (x <= ubx))
+            )
+
+        best = [math.inf, np.clip(x0, lbx, ubx)]  # the least objective that met the rows
+        since, gradients = [0], [0]  # evaluations since it was lowered by ftol; gradients
+
+        def gradient(x: np.ndarray) -> np.ndarray:  # (one a major iteration)
+            gradients[0] += 1
+            return np.asarray(timed(x)[1], dtype=float)
+
         @_at_last_x
         def timed(x: np.ndarray) -> tuple[float, np.ndarray]:
             if time.monotonic() >= deadline:
                 raise _OutOfTimeError
-            return objective(x)
+            value, gradient = objective(x)
+            since[0] += 1
+            if value < best[0] and feasible(x):
+                lower = best[0] - SLSQP_OPTIONS["ftol"] * abs(best[0])
+                if not math.isfinite(best[0]) or value < lower:
+                    since[0] = 0
+                best[:] = [value, np.array(x, dtype=float)]
+            if since[0] >= STALL_EVALUATIONS:
+                raise _StalledError
+            return value, gradient
 
         rules = [{"type": "ineq", "fun": slack, "jac": slack_jacobian}]
         if equal.any():
@@ -385,14 +418,20 @@ def reduced_solve(objective: Objective) -> Solve:
             out = minimize(
                 lambda x: timed(x)[0],
                 np.clip(x0, lbx, ubx),
-                jac=lambda x: timed(x)[1],
+                jac=gradient,
                 method="SLSQP",
                 bounds=Bounds(lbx, ubx),
                 constraints=rules,
                 options=SLSQP_OPTIONS,
             )
-        except _OutOfTimeError:
-            return np.asarray(x0, dtype=float), {"success": False, "return_status": STOPPED[0]}
+        except _OutOfTimeError:  # (the best point that met the rows, or the start)
+            return best[1], {"success": False, "return_status": STOPPED[0]}
+        except _StalledError:  # (a success only where some point met the rows)
+            return best[1], {
+                "iter_count": gradients[0],
+                "success": math.isfinite(best[0]),
+                "return_status": f"no lower objective in {STALL_EVALUATIONS} evaluations",
+            }
         except ArithmeticError as e:  # the objective has no value at a trial point
             return np.asarray(x0, dtype=float), {"success": False, "return_status": str(e)}
         status = {"iter_count": int(out.nit), "success": bool(out.success)}

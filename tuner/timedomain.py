@@ -165,6 +165,8 @@ def _samples(y: Motion) -> tuple[np.ndarray, np.ndarray]:
     """y until the slowest pole has decayed by e^-30 (exact transitions between samples)."""
     A, C = y.A, y.c
     poles = np.linalg.eigvals(A)
+    if not np.max(poles.real) < 0:  # (a trial point of a solve can be one)
+        raise ArithmeticError("the response does not decay: a pole on or right of the axis")
     state = np.asarray(y.b, dtype=float)
     times, values = [], []
     for start, step in time_pieces(poles, 30.0 / float(-np.max(poles.real))):

@@ -9,6 +9,8 @@ import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from fractions import Fraction
+from typing import Any
 
 import control as ct
 import numpy as np
@@ -63,45 +65,55 @@ class UnstableClaims:
     margin: float = 0.0  # how far beyond eta the optimiser held the poles, 1/s
 
 
-def _blocks(obj: Object, gains: dict[str, float]) -> list[Realisation]:
+def _blocks(obj: Object, gains: dict[str, float], exact: bool = False) -> list[Realisation]:
     """The matrices of Fig. 1's blocks (and Fig. 2's integral regulator with T_u): the
     object, the PD regulator and the integral regulator, as :func:`unstable_loops` names
-    and wires them.
+    and wires them; ``exact``: arrays of Fractions of the floats given, every entry exact.
 
     The object a0*x^(3) + a1*x'' + a2*x' - x = k_oy*u has x, x', x'' as outputs, so the PD
     regulator k_nd*(v + T_nd*v') on v = k_n*(x_set - k_oc*x) - k_dif*k_oc*x' is a static
     block (with the filter: T_f*u' + u = k_nd*(v + T_nd*v')). With three loops,
     T_u*q' = x_set - k_oc*x feeds the two-loop system with q and q'.
     """
-    a0, a1, a2 = obj.a0, obj.a1, obj.a2
-    plant = (
-        np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0 / a0, -a2 / a0, -a1 / a0]]),
-        np.array([[0.0], [0.0], [obj.k_oy / a0]]),
-        np.eye(3),
-        np.zeros((3, 1)),
+    number = Fraction if exact else float
+    zero, one = number(0), number(1)
+
+    def array(rows: list[list[Any]], columns: int = 0) -> np.ndarray:
+        return np.array(rows, dtype=object if exact else float).reshape(
+            len(rows), -1 if rows else columns
+        )
+
+    a0, a1, a2, k_oy, k_oc, T_f = (
+        number(v) for v in (obj.a0, obj.a1, obj.a2, obj.k_oy, obj.k_oc, obj.T_f)
     )
-    k_nd, k_n, T_nd, k_dif = gains["k_nd"], gains["k_n"], gains["T_nd"], gains["k_dif"]
+    plant = (
+        array([[zero, one, zero], [zero, zero, one], [one / a0, -a2 / a0, -a1 / a0]]),
+        array([[zero], [zero], [k_oy / a0]]),
+        array([[one if i == j else zero for j in range(3)] for i in range(3)]),
+        array([[zero]] * 3),
+    )
+    k_nd, k_n, T_nd, k_dif = (number(gains[n]) for n in ("k_nd", "k_n", "T_nd", "k_dif"))
     # v and v' as rows over the regulator's inputs (r, rd, x, xd, xdd)
-    v = np.array([k_n, 0.0, -k_n * obj.k_oc, -k_dif * obj.k_oc, 0.0])
-    vd = np.array([0.0, k_n, 0.0, -k_n * obj.k_oc, -k_dif * obj.k_oc])
-    row = k_nd * (v + T_nd * vd)
-    if obj.T_f > 0:
+    v = [k_n, zero, -k_n * k_oc, -k_dif * k_oc, zero]
+    vd = [zero, k_n, zero, -k_n * k_oc, -k_dif * k_oc]
+    row = [k_nd * (a + T_nd * b) for a, b in zip(v, vd, strict=True)]
+    if T_f > 0:
         pd = (
-            np.array([[-1.0 / obj.T_f]]),
-            row[None, :] / obj.T_f,
-            np.ones((1, 1)),
-            np.zeros((1, 5)),
+            array([[-one / T_f]]),
+            array([[c / T_f for c in row]]),
+            array([[one]]),
+            array([[zero] * 5]),
         )
     else:
-        pd = (np.zeros((0, 0)), np.zeros((0, 5)), np.zeros((1, 0)), row[None, :])
+        pd = (array([], 0), array([], 5), array([[]]), array([row]))
     if "T_u" not in gains:
         return [plant, pd]
-    T_u = gains["T_u"]
+    T_u = number(gains["T_u"])
     integral = (
-        np.zeros((1, 1)),
-        np.array([[1.0 / T_u, -obj.k_oc / T_u]]),
-        np.array([[1.0], [0.0]]),
-        np.array([[0.0, 0.0], [1.0 / T_u, -obj.k_oc / T_u]]),
+        array([[zero]]),
+        array([[one / T_u, -k_oc / T_u]]),
+        array([[one], [zero]]),
+        array([[zero, zero], [one / T_u, -k_oc / T_u]]),
     )
     return [plant, pd, integral]
 
@@ -129,7 +141,8 @@ def unstable_loops(obj: Object, gains: dict[str, float]) -> ct.LinearICSystem:
 
 def _diagonal(matrices: list[np.ndarray]) -> np.ndarray:
     """The block-diagonal matrix of these (a tenth of scipy's block_diag's time)."""
-    out = np.zeros((sum(m.shape[0] for m in matrices), sum(m.shape[1] for m in matrices)))
+    shape = (sum(m.shape[0] for m in matrices), sum(m.shape[1] for m in matrices))
+    out = np.zeros(shape, dtype=matrices[0].dtype)
     row = column = 0
     for m in matrices:
         out[row : row + m.shape[0], column : column + m.shape[1]] = m
@@ -154,13 +167,51 @@ class _Wiring:
         return cls(loop.connect_map, loop.input_map, loop.output_map)
 
     def loop(self, blocks: list[Realisation]) -> ct.StateSpace:
+        return ct.ss(*self.matrices(blocks))
+
+    def matrices(self, blocks: list[Realisation]) -> Realisation:
+        """(A, B, C, D) of the loop; in exact arithmetic for blocks of Fractions."""
+        exact = blocks[0][0].dtype == object
         A, B, C, D = (_diagonal([m[i] for m in blocks]) for i in range(4))
+        K, N, P = ((m.astype(int).astype(object) if exact else m) for m in (self.K, self.N, self.P))
         n, n_y = len(A), len(C)
         # y = C x + D u with u = K y + N r: y = (I - D K)^-1 (C x + D N r)
-        Y = np.linalg.solve(np.eye(n_y) - D @ self.K, np.hstack([C, D @ self.N]))
-        U = self.K @ Y + np.hstack([np.zeros((len(self.N), n)), self.N])
-        out = self.P @ np.vstack([Y, U])
-        return ct.ss(A + B @ U[:, :n], B @ U[:, n:], out[:, :n], out[:, n:])
+        solve, mul = (_exact_solve, _exact_product) if exact else (np.linalg.solve, np.matmul)
+        Y = solve(np.eye(n_y, dtype=A.dtype) - mul(D, K), np.hstack([C, mul(D, N)]))
+        U = mul(K, Y) + np.hstack([np.zeros((len(N), n), dtype=A.dtype), N])
+        out = mul(P, np.vstack([Y, U]))
+        BU = mul(B, U)
+        return A + BU[:, :n], BU[:, n:], out[:, :n], out[:, n:]
+
+
+def _exact_product(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """X Y for arrays of Fractions, skipping zero terms: the wiring's matrices are mostly 0
+    and 1, and a Fraction's every operation costs a gcd."""
+    out = np.zeros((X.shape[0], Y.shape[1]), dtype=object)
+    columns = [[(k, y) for k, y in enumerate(Y[:, j]) if y] for j in range(Y.shape[1])]
+    for i in range(X.shape[0]):
+        row = X[i]
+        for j, column in enumerate(columns):
+            out[i, j] = sum((row[k] * y for k, y in column if row[k]), Fraction(0))
+    return out
+
+
+def _exact_solve(M: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """M^-1 R by Gauss–Jordan elimination on arrays of Fractions (exact)."""
+    n = len(M)
+    work = np.hstack([M, R])
+    for k in range(n):
+        pivot = next(i for i in range(k, n) if work[i, k] != 0)
+        work[[k, pivot]] = work[[pivot, k]]
+        if work[k, k] != 1:
+            work[k] = work[k] / work[k, k]
+        nonzero = [j for j in range(work.shape[1]) if work[k, j]]
+        for i in range(n):
+            if i != k and work[i, k] != 0:
+                factor = work[i, k]
+                for j in nonzero:
+                    work[i, j] -= factor * work[k, j]
+    return work[:, n:]
 
 
 @functools.cache
@@ -180,7 +231,7 @@ def rewired_loop(obj: Object, gains: dict[str, float]) -> ct.StateSpace:
 
 
 def _set_point_step(
-    loop: ct.InputOutputSystem, poles: np.ndarray
+    obj: Object, gains: dict[str, float], loop: ct.InputOutputSystem, poles: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
     """t, the normalised error 1 - x/x(inf), x(t) and u(t) for a unit step of x_set (None
     for u when it is an impulse), until the slowest mode has decayed by e^-20:
@@ -189,25 +240,29 @@ def _set_point_step(
     (python-control's forced_response makes the same transitions one sample at a time in
     Python: a third of a verification's time.)
 
-    What is simulated is the state's deviation from its equilibrium (x(inf) solved from
-    A, B), a free motion that decays to 0 as the error does. A simulation of x itself
+    The error is the impulse response of its exact transform (:func:`_error_motion`), u
+    the free motion of the state's deviation from its equilibrium (x(inf) solved from
+    A, B), which decays to 0 as the error does. A simulation of the loop's own state
     settles at a fixed point that the rounding of its transition matrices shifts by ~1e-13
     of x(inf): weighted by t over a slow mode's horizon, that offset alone added 7 % to the
     ITAE of a near-cancelled slow pole.
     """
     motion = _set_point_motion(loop)
-    outputs = np.vstack([motion.error.c] + ([motion.u.c] if motion.u is not None else []))
-    state = motion.error.b
+    error, unit = _error_motion(obj, gains)
+    signals = [(error, unit)] + ([(motion.u, 1.0)] if motion.u is not None else [])
+    states = [m.b for m, _ in signals]
     t_parts, y_parts = [], []
     for start, step in time_pieces(poles, 20.0 / float(-np.max(poles.real))):
-        states = powers_applied(expm(motion.error.A * step), state, PIECE_STEPS + 1)
         t_parts.append(start + np.arange(PIECE_STEPS) * step)
-        y_parts.append(outputs @ states[:, :-1])
-        state = states[:, -1]
-    y = np.concatenate(y_parts, axis=1)
-    error = y[0]
-    u = motion.u_inf + y[1] if motion.u is not None else None
-    return np.concatenate(t_parts), error, motion.x_inf * (1.0 - error), u
+        piece = []
+        for k, (m, scale) in enumerate(signals):
+            run = powers_applied(expm(m.A * (step / scale)), states[k], PIECE_STEPS + 1)
+            piece.append(m.c @ run[:, :-1])
+            states[k] = run[:, -1]
+        y_parts.append(piece)
+    e = np.concatenate([p[0] for p in y_parts])
+    u = motion.u_inf + np.concatenate([p[1] for p in y_parts]) if motion.u is not None else None
+    return np.concatenate(t_parts), e, motion.x_inf * (1.0 - e), u
 
 
 def verify_unstable(
@@ -249,7 +304,7 @@ def verify_unstable(
     simulated = None
     if stable:
         try:
-            simulated = _set_point_step(loop, poles)
+            simulated = _set_point_step(obj, gains, loop, poles)
         except ArithmeticError as e:  # a fast mode rings on past any sampling
             checks.append(
                 Check(name="simulated set-point step", passed=False, detail=f"not simulated: {e}")
@@ -323,10 +378,9 @@ def verify_unstable(
 class _SetPointMotion:
     """A unit set-point step of a loop from :func:`unstable_loops`, exactly: in the
     balanced realisation of matrices, x(t) = x_ss + e^{At} z0 with z0 = x(0+) - x_ss (with two
-    loops the impulse of x_set' leaves the state B[:, 1] behind), so the normalised error
-    1 - x/x(inf) and the regulator output u - u(inf) are free motions from z0."""
+    loops the impulse of x_set' leaves the state B[:, 1] behind), so the regulator output
+    u - u(inf) is a free motion from z0."""
 
-    error: Motion
     u: Motion | None  # None: an impulse in u (ideal PD, two loops)
     u_inf: float
     x_inf: float
@@ -336,16 +390,56 @@ def _set_point_motion(loop: ct.StateSpace) -> _SetPointMotion:
     A, B, C, D = matrices(loop)
     x_ss = -np.linalg.solve(A, B[:, 0])
     start = B[:, 1] if B.shape[1] == 2 else np.zeros(len(A))
-    z0 = start - x_ss
-    x_inf = float(C[0] @ x_ss + D[0, 0])
     impulsive = B.shape[1] == 2 and D[1, 1] != 0.0
-    u_inf = float(C[1] @ x_ss + D[1, 0])
     return _SetPointMotion(
-        Motion(A, z0, -C[0] / x_inf),
-        None if impulsive else Motion(A, z0, C[1]),
-        u_inf,
-        x_inf,
+        None if impulsive else Motion(A, start - x_ss, C[1]),
+        float(C[1] @ x_ss + D[1, 0]),
+        float(C[0] @ x_ss + D[0, 0]),
     )
+
+
+def _error_motion(obj: Object, gains: dict[str, float]) -> tuple[Motion, float]:
+    """The normalised set-point error 1 - x/x(inf) as the impulse response of its transform
+    E(s) = (1 - W(s)/W(0))/s, and its time unit (s): W from the blocks and their wiring in
+    exact rational arithmetic on the floats given (Faddeev–LeVerrier: det(sI - A) and
+    adj(sI - A) = sum_k M_k s^(n-1-k)), E's coefficients rounded once at the end, with s in
+    units of rho, the geometric mean of the poles' moduli.
+
+    Not from the loop's float matrices: beside a slow pole that the PD zero nearly cancels
+    the error's slow residue is a small difference, and the rounding of the wiring's sums
+    and products (one T_nd·k_n·k_nd in the set point's path, another in the feedback's)
+    moved it past its own size (the ITAE of problem 49 of bench.unstable_properties' 60
+    came out 20 times its exact value, with the simulation's equilibrium solved in floats
+    or with E exact on the float matrices)."""
+    wiring = _structure_wiring("T_u" in gains, obj.T_f > 0)
+    A, B, C, D = wiring.matrices(_blocks(obj, gains, exact=True))
+    n = len(A)
+    M = np.eye(n, dtype=int).astype(object)  # (ints: exact with Fractions)
+    det = [Fraction(1)]  # descending
+    rows = []  # C[0]·M_k
+    for k in range(1, n + 1):
+        rows.append(_exact_product(C[:1], M)[0])
+        AM = _exact_product(A, M)
+        det.append(-sum(AM[i, i] for i in range(n)) / k)
+        M = AM
+        for i in range(n):
+            M[i, i] += det[-1]
+    zero = Fraction(0)
+    # W(s)·det = C adj B0 + s·C adj B1 + (D00 + s·D01)·det, descending, degree n + 1
+    W = [zero, zero, *(r @ B[:, 0] for r in rows)]
+    W = [w + D[0, 0] * c for w, c in zip(W, [zero, *det], strict=True)]
+    if B.shape[1] == 2:
+        W = [w + c for w, c in zip(W, [zero, *(r @ B[:, 1] for r in rows), zero], strict=True)]
+        W = [w + D[0, 1] * c for w, c in zip(W, [*det, zero], strict=True)]
+    w0 = W[-1] / det[-1]
+    error = [c - w / w0 for c, w in zip([zero, *det], W, strict=True)]  # s·E·det, degree n
+    rho = Fraction(abs(float(det[-1])) ** (1.0 / n))
+    # E'(s') = rho·E(rho·s'), numerator and denominator divided by rho^n: the descending
+    # coefficient i of det (of s^(n - i)) times rho^-i, of error (s^(n + 1 - i), E's
+    # numerator's s^(n - i)) times rho^(1 - i)
+    den = [float(c / rho**i) for i, c in enumerate(det)]
+    num = [float(c * rho ** (1 - i)) for i, c in enumerate(error[1:-1], start=1)]
+    return Motion.of(num, den), float(1 / rho)
 
 
 def _lyapunov_ise(motion: Motion) -> float:
@@ -393,8 +487,11 @@ def unstable_optimality(
     def objective(x: np.ndarray) -> float:
         if not stable(x):
             return math.inf
-        error = _set_point_motion(loop(x)).error
-        return td.itae(error) if claims.objective == "itae" else _lyapunov_ise(error)
+        here: dict[str, float] = dict(zip(names, (float(v) for v in x), strict=True))
+        error, unit = _error_motion(obj, here)
+        if claims.objective == "itae":
+            return td.itae(error) * unit**2
+        return _lyapunov_ise(error) * unit
 
     def gain(x: np.ndarray, w: np.ndarray) -> np.ndarray:
         """|x/x_set|/|x(inf)/x_set| at jw."""
