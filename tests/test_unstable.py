@@ -16,6 +16,7 @@ from numpy.testing import assert_allclose
 
 import tuner
 from tests.independent import LEVITATED, unstable_object_itae, unstable_object_time_moment
+from tuner import timedomain as td
 from tuner.criteria import peak_gain
 from tuner.systems.unstable.formulation import (
     ExactItae,
@@ -36,6 +37,7 @@ from tuner.systems.unstable.paper import PaperDesign, paper_design
 from tuner.systems.unstable.verification import (
     UnstableClaims,
     _blocks,
+    _error_motion,
     _Wiring,
     rewired_loop,
     unstable_loops,
@@ -296,8 +298,11 @@ def test_the_itae_beside_a_near_cancelled_slow_pole_against_exact_rationals() ->
         "k_dif": 9.079420752525881e-08,
         "T_u": 1.9004992222297675e-05,
     }
-    design = evaluate(Object(*obj), gains, with_itae=True)
-    assert_allclose(design.itae, unstable_object_time_moment(obj, gains), rtol=1e-8)
+    exact = unstable_object_time_moment(obj, gains)
+    assert_allclose(evaluate(Object(*obj), gains, with_itae=True).itae, exact, rtol=1e-8)
+    # and the verifier's, on the blocks: from the loop's float matrices it was 20 times this
+    error, unit = _error_motion(Object(*obj), gains)
+    assert_allclose(td.itae(error) * unit**2, exact, rtol=1e-8)
 
 
 @pytest.mark.parametrize("loops", [2, 3])
