@@ -6,10 +6,10 @@ have checked something.
 Issue 17 asks that every such tune at the default budget be "optimal" or "infeasible". It
 is so on bench.unstable_properties' 30 problems (five of them three-loop ITAE), and the test
 asks that no ISE answer be "failed" (a "timeout" it lets pass: a loaded machine can take the
-budget). On 60 problems three ITAE answers are still "failed" (one where no start and no
-point of the scan of the box meets the limits, two whose end's simulated ITAE disagrees with
-its formula beside a slow pole at 4e-11 of the fast pair's modulus), so ITAE answers may be
-"failed" or "timeout"."""
+budget). On 60 problems one ITAE answer is still "failed" (no start and no point of the
+scan of the box meets the limits) and one a timeout, and of the ISE answers one is "failed"
+(a converged solve at a point the optimality check rejects, at the edge of the budget) and
+one a timeout, so ITAE answers may be "failed" or "timeout"."""
 
 from __future__ import annotations
 
