@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import collections
 import math
+import re
 from typing import Any
 
 import numpy as np
@@ -152,6 +153,7 @@ def test_a_box_no_designed_start_fits_is_scanned() -> None:
         0.0,
         {"k_nd": [1.0, 1e9], "k_n": [1.0, 1e9]},
     )
+    body["options"]["max_wall_time"] = 60.0  # (~3 s alone: the solves from the scan's starts)
     request = tuner.TuneRequest.model_validate(body)
     box = default_bounds(request.system, dict(request.bounds))  # type: ignore[arg-type]
     limits = Limits({n: b[0] for n, b in box.items()}, {n: b[1] for n, b in box.items()}, 1.71, 0.0)
@@ -162,3 +164,31 @@ def test_a_box_no_designed_start_fits_is_scanned() -> None:
     assert result.gains is not None and result.objective is not None
     value = result.objective.value
     check_against_grid(body["system"], result.gains, body["bounds"], 1.7119098017681842, 0.0, value)
+
+
+def test_a_failure_names_the_least_m_the_scan_of_the_box_found() -> None:
+    # problem 47 of the 60 (the object of the test above with k_oy = 0.005, ITAE): no start
+    # and no point of the scan meets M_d; the message names the scan's least M, which lies
+    # above M_d, and where it is
+    body = _body(
+        {
+            "type": "unstable_object",
+            "loops": 2,
+            "a0": 6.864407997442947e-06,
+            "a1": 6.864407997442947e-06,
+            "a2": 0.0,
+            "k_oy": 0.004999999999999994,
+            "k_oc": 25688.99873995162,
+        },
+        "itae",
+        1.7119098017681842,
+        0.0,
+        {"k_nd": [1.0, 1e9], "k_n": [1.0, 1e9]},
+    )
+    result = tuner.tune(body)
+    assert result.status == "failed", result.message
+    found = re.search(
+        r"least M among its points beyond the stability degree is (\S+) ", result.message
+    )
+    assert found is not None, result.message
+    assert float(found.group(1)) > 1.7119098017681842, result.message

@@ -118,9 +118,9 @@ def closed_loop(
     den = d2 if T_u is None else poly_add(poly_mul(d2, [T_u, 0.0]), [k_p2 * c for c in zero])
     # 1 - W/W(0) = (den - den(0)·zero)/den, written so that nothing cancels: in two loops
     # D2 - (k_p2 - 1)·zero = plant·(T_f p + 1) + zero·(k_p1 p + 1), in three T_u·p·D2.
-    # (Formed as den - den(0)·zero, k_p2·T_nd ~ 1e13 cancelled to leave a1 + k_p1 + T_nd
-    # ~ 1 in the p term of two loops: the ITAE of problem 49 of bench.unstable_properties'
-    # 60 was 2e-4 off.) The constant terms are exactly 0: E = that over p·den
+    # (Formed as den - den(0)·zero, terms of k_p2·T_nd ~ 1e13 cancelled to leave ~1: the
+    # three-loop ITAE of problem 49 of bench.unstable_properties' 60 was 1e-4 off.) The
+    # constant terms are exactly 0: E = that over p·den
     error = poly_add(filtered, poly_mul(zero, [k_p1, 1.0])) if T_u is None else poly_mul(d2, [T_u])
     error_num = error[:-1] if T_u is None else error
     # u = x * plant / k_oy

@@ -20,6 +20,7 @@ import numpy as np
 from tuner.criteria import h2_squared
 from tuner.systems.unstable.loops import (
     TIMED_GAINS,
+    Design,
     Limits,
     Object,
     closed_loop,
@@ -118,8 +119,11 @@ SCAN_EXACT, SCAN_STARTS = 40, 3
 SCAN_SPAN = 1e-9  # a lower bound of 0 scanned from this fraction of the upper bound
 
 
-def scanned_starts(obj: Object, loops: int, limits: Limits) -> dict[str, dict[str, float]]:
-    """The least-ISE points of a log grid over the gain box that meet every limit: the
+def scanned_starts(
+    obj: Object, loops: int, limits: Limits
+) -> tuple[dict[str, dict[str, float]], Design | None]:
+    """The least-ISE points of a log grid over the gain box that meet every limit, and the
+    grid's point of least sampled M among those beyond eta, evaluated (None if none is): the
     search's last resort when no start of the article's or of stable_starts' designs leads
     to such a point (on bench.unstable_properties' problem 48 of 60 k_dif's default bound,
     the k_p1 of 1e3 time units at k_nd's upper bound, lies far below the k_p1 that
@@ -128,7 +132,8 @@ def scanned_starts(obj: Object, loops: int, limits: Limits) -> dict[str, dict[st
     The grid is evaluated at once: the poles of every point as eigenvalues of its
     companion matrix, the ISE by Åström's recursion, and M sampled at the poles' own
     frequencies (where a lightly damped pair peaks; a lower bound of M). The points whose
-    sampled M meets M_d are then evaluated exactly, least ISE first."""
+    sampled M meets M_d are then evaluated exactly, least ISE first. (On problem 47 of the
+    60 none does: the least M, 11.34, lies at the box's corner of largest damping.)"""
     names = gain_names(loops)
     axes = []
     for n in names:
@@ -156,13 +161,19 @@ def scanned_starts(obj: Object, loops: int, limits: Limits) -> dict[str, dict[st
     candidates = np.flatnonzero(stable & (sampled_M <= limits.M_d) & np.isfinite(ise))
     starts: dict[str, dict[str, float]] = {}
     effort = limits.u_max is not None
+
+    def point(i: int) -> dict[str, float]:
+        return {n: float(grid[n][i]) for n in names}
+
     for i in candidates[np.argsort(ise[candidates])][:SCAN_EXACT]:
-        gains = {n: float(grid[n][i]) for n in names}
-        if limits.met_by(evaluate(obj, gains, with_effort=effort)):
-            starts[f"a point of a scan of the gain box ({len(starts) + 1})"] = gains
+        if limits.met_by(evaluate(obj, point(i), with_effort=effort)):
+            starts[f"a point of a scan of the gain box ({len(starts) + 1})"] = point(i)
             if len(starts) == SCAN_STARTS:
                 break
-    return starts
+    least = None
+    if stable.any():
+        least = evaluate(obj, point(int(np.argmin(np.where(stable, sampled_M, np.inf)))))
+    return starts, least
 
 
 def _at(p: np.ndarray, x: np.ndarray) -> np.ndarray:

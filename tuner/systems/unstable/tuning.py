@@ -332,8 +332,10 @@ def tune(request: TuneRequest) -> TuneResult:
 
     if not reason and paper is not None and (best is None or not best.converged):
         more_starts(stable_starts(obj, system.loops, limits))  # the article's design led nowhere
+    least_M = None  # the scan's design of least M, for the message of a failure
     if not reason and best is None:  # the last resort
-        more_starts(scanned_starts(obj, system.loops, limits))
+        scanned, least_M = scanned_starts(obj, system.loops, limits)
+        more_starts(scanned)
     iterations = totals.iterations
     if best is not None and request.objective.name == "itae":
         candidates = {f"the ISE optimum ({best.origin})": best.gains, **starts}
@@ -382,13 +384,17 @@ def tune(request: TuneRequest) -> TuneResult:
         elif time.monotonic() >= deadline:
             status, message = "timeout", "the time budget ran out"
         else:
-            status, message = (
-                "failed",
-                (
-                    "no start reached a point that meets every constraint, nor did a scan of the "
-                    "gain box find one"
-                ),
+            message = (
+                "no start reached a point that meets every constraint, nor did a scan of the "
+                "gain box find one"
             )
+            if least_M is not None:
+                at = ", ".join(f"{n} = {v:.6g}" for n, v in least_M.gains.items())
+                message += (
+                    f"; the least M among its points beyond the stability degree is "
+                    f"{least_M.M:.6g} (M_d = {c.seed_M_d:g}), at {at}"
+                )
+            status = "failed"
         return no_gains(system.type, status, message, paper, stats)
     if math.isnan(best.u_peak) and _proper(system):
         best = replace(best, u_peak=evaluate(obj, best.gains, with_effort=True).u_peak)

@@ -432,7 +432,8 @@ def _error_motion(obj: Object, gains: dict[str, float]) -> tuple[Motion, float]:
         W = [w + c for w, c in zip(W, [zero, *(r @ B[:, 1] for r in rows), zero], strict=True)]
         W = [w + D[0, 1] * c for w, c in zip(W, [*det, zero], strict=True)]
     w0 = W[-1] / det[-1]
-    error = [c - w / w0 for c, w in zip([zero, *det], W, strict=True)]  # s·E·det, degree n
+    # s·E·det, of degree n (W[0] = D01 = 0: x_set' does not reach x directly)
+    error = [c - w / w0 for c, w in zip([zero, *det], W, strict=True)]
     rho = Fraction(abs(float(det[-1])) ** (1.0 / n))
     # E'(s') = rho·E(rho·s'), numerator and denominator divided by rho^n: the descending
     # coefficient i of det (of s^(n - i)) times rho^-i, of error (s^(n + 1 - i), E's
