@@ -129,6 +129,24 @@ def check_against_grid(
     assert math.isfinite(value)
 
 
+# problems 47 and 48 of bench.unstable_properties' 60: a levitated object whose default
+# k_dif bound (k_p1 of 1e3 time units at k_nd = 1e9) no designed start fits
+BOX_M_D = 1.7119098017681842
+
+
+def _box_problem(k_oy: float, objective: str) -> dict[str, Any]:
+    system = {
+        "type": "unstable_object",
+        "loops": 2,
+        "a0": 6.864407997442947e-06,
+        "a1": 6.864407997442947e-06,
+        "a2": 0.0,
+        "k_oy": k_oy,
+        "k_oc": 25688.99873995162,
+    }
+    return _body(system, objective, BOX_M_D, 0.0, {"k_nd": [1.0, 1e9], "k_n": [1.0, 1e9]})
+
+
 def test_a_box_no_designed_start_fits_is_scanned() -> None:
     # bench.unstable_properties' problem 48 (of 60) with the ISE: k_dif's default bound
     # (k_p1 of 1e3 time units at k_nd = 1e9) leaves neither the article's synthesis (no
@@ -138,21 +156,7 @@ def test_a_box_no_designed_start_fits_is_scanned() -> None:
     from tuner.systems.unstable.starts import stable_starts
     from tuner.systems.unstable.tuning import default_bounds
 
-    body = _body(
-        {
-            "type": "unstable_object",
-            "loops": 2,
-            "a0": 6.864407997442947e-06,
-            "a1": 6.864407997442947e-06,
-            "a2": 0.0,
-            "k_oy": 6.864407997442947e-06,
-            "k_oc": 25688.99873995162,
-        },
-        "ise",
-        1.7119098017681842,
-        0.0,
-        {"k_nd": [1.0, 1e9], "k_n": [1.0, 1e9]},
-    )
+    body = _box_problem(6.864407997442947e-06, "ise")
     body["options"]["max_wall_time"] = 60.0  # (~3 s alone: the solves from the scan's starts)
     request = tuner.TuneRequest.model_validate(body)
     box = default_bounds(request.system, dict(request.bounds))  # type: ignore[arg-type]
@@ -163,32 +167,18 @@ def test_a_box_no_designed_start_fits_is_scanned() -> None:
     assert result.verification is not None and result.verification.passed
     assert result.gains is not None and result.objective is not None
     value = result.objective.value
-    check_against_grid(body["system"], result.gains, body["bounds"], 1.7119098017681842, 0.0, value)
+    check_against_grid(body["system"], result.gains, body["bounds"], BOX_M_D, 0.0, value)
 
 
 def test_a_failure_names_the_least_m_the_scan_of_the_box_found() -> None:
     # problem 47 of the 60 (the object of the test above with k_oy = 0.005, ITAE): no start
     # and no point of the scan meets M_d; the message names the scan's least M, which lies
     # above M_d, and where it is
-    body = _body(
-        {
-            "type": "unstable_object",
-            "loops": 2,
-            "a0": 6.864407997442947e-06,
-            "a1": 6.864407997442947e-06,
-            "a2": 0.0,
-            "k_oy": 0.004999999999999994,
-            "k_oc": 25688.99873995162,
-        },
-        "itae",
-        1.7119098017681842,
-        0.0,
-        {"k_nd": [1.0, 1e9], "k_n": [1.0, 1e9]},
-    )
+    body = _box_problem(0.004999999999999994, "itae")
     result = tuner.tune(body)
     assert result.status == "failed", result.message
     found = re.search(
         r"least M among its points beyond the stability degree is (\S+) ", result.message
     )
     assert found is not None, result.message
-    assert float(found.group(1)) > 1.7119098017681842, result.message
+    assert float(found.group(1)) > BOX_M_D, result.message

@@ -386,7 +386,7 @@ def reduced_solve(objective: Objective) -> Solve:
         best = [math.inf, np.clip(x0, lbx, ubx)]  # the least objective that met the rows
         since, gradients = [0], [0]  # evaluations since it was lowered by ftol; gradients
 
-        def gradient(x: np.ndarray) -> np.ndarray:  # (one a major iteration)
+        def counted_gradient(x: np.ndarray) -> np.ndarray:  # (one a major iteration)
             gradients[0] += 1
             return np.asarray(timed(x)[1], dtype=float)
 
@@ -418,7 +418,7 @@ def reduced_solve(objective: Objective) -> Solve:
             out = minimize(
                 lambda x: timed(x)[0],
                 np.clip(x0, lbx, ubx),
-                jac=gradient,
+                jac=counted_gradient,
                 method="SLSQP",
                 bounds=Bounds(lbx, ubx),
                 constraints=rules,

@@ -169,11 +169,17 @@ class _Wiring:
     def loop(self, blocks: list[Realisation]) -> ct.StateSpace:
         return ct.ss(*self.matrices(blocks))
 
+    @functools.cached_property
+    def exact_maps(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """K, N and P as arrays of ints (their entries are 0 and 1), for exact arithmetic."""
+        K, N, P = (m.astype(int).astype(object) for m in (self.K, self.N, self.P))
+        return K, N, P
+
     def matrices(self, blocks: list[Realisation]) -> Realisation:
         """(A, B, C, D) of the loop; in exact arithmetic for blocks of Fractions."""
         exact = blocks[0][0].dtype == object
         A, B, C, D = (_diagonal([m[i] for m in blocks]) for i in range(4))
-        K, N, P = ((m.astype(int).astype(object) if exact else m) for m in (self.K, self.N, self.P))
+        K, N, P = self.exact_maps if exact else (self.K, self.N, self.P)
         n, n_y = len(A), len(C)
         # y = C x + D u with u = K y + N r: y = (I - D K)^-1 (C x + D N r)
         solve, mul = (_exact_solve, _exact_product) if exact else (np.linalg.solve, np.matmul)
