@@ -120,6 +120,27 @@ def test_band_optimum_against_brute_force() -> None:
     assert result.objective.value <= best * (1 + 1e-3)
 
 
+def test_band_exchange_keeps_to_the_optimum_nearby() -> None:
+    # a random drive: each start's first solve ended beside the optimum, and the re-solve
+    # with the band's worst frequency added, started with its epigraph row violated, left
+    # for a local optimum twice as bad (K_E 2.033, answered "optimal") or ended infeasible
+    tau, tau_m, r_over_s, M_d, eta = 0.0672771, 0.0665717, 0.110554, 1.423584, 0.405460
+    band = (6.373252, 31.866261)
+    req = request(
+        system={"tau": tau, "tau_m": tau_m, "r_over_s": r_over_s, "tau_p": 0.002},
+        objective={"name": "efficiency_band", "omega_lo": band[0], "omega_hi": band[1]},
+        constraints={"M_d": M_d, "eta": eta},
+    )
+    result = tuner.tune(req)
+    check_optimal(req, result)
+    box = default_bounds(req.system)
+    best, _ = ref.brute_force(
+        tau, tau_m, 0.002, r_over_s, 0.0, M_d, eta, box["k"], box["k1"], n=60, band=band
+    )
+    assert result.objective is not None and result.objective.value is not None
+    assert result.objective.value <= best * (1 + 1e-3)  # (the grid: 1.079, the optimum 1.028)
+
+
 def test_program_units() -> None:
     req = request(system={"a": 0.1, "i12": 4.0, "R3": 0.05})  # q_P0 = 8 rad
     result = tuner.tune(req)

@@ -178,7 +178,14 @@ class DriveFormulation:
         return resonances(loop.num, loop.den, self.M_d, (grid[0], grid[-1]))
 
     def refresh(self, x: np.ndarray) -> np.ndarray:
-        return x
+        """The band's epigraph variable raised to the worst log K_E over the band at x: a
+        re-solve from a point whose new frequency's row is violated sent IPOPT away from
+        the optimum nearby (Infeasible_Problem_Detected after 94 iterations, or a local
+        optimum twice as bad, every start's exchange alike)."""
+        if self.kind != "efficiency_band":
+            return x
+        worst = self.evaluate(x).objective
+        return np.array([x[0], x[1], max(float(x[2]), worst)]) if math.isfinite(worst) else x
 
     def scan_starts(self, n: int, least_M: bool = False) -> tuple[list[ScanPoint], int]:
         """Start points from a scan of the whole box, best first, in distinct places, with
