@@ -120,12 +120,25 @@ def test_band_optimum_against_brute_force() -> None:
     assert result.objective.value <= best * (1 + 1e-3)
 
 
-def test_band_exchange_keeps_to_the_optimum_nearby() -> None:
-    # a random drive: each start's first solve ended beside the optimum, and the re-solve
-    # with the band's worst frequency added, started with its epigraph row violated, left
-    # for a local optimum twice as bad (K_E 2.033, answered "optimal") or ended infeasible
-    tau, tau_m, r_over_s, M_d, eta = 0.0672771, 0.0665717, 0.110554, 1.423584, 0.405460
-    band = (6.373252, 31.866261)
+# Random band drives (seed 7 of a 150-drive stress; bench.drive_optimality --band --seed 77,
+# case 21): each start's first solves ended beside the optimum, and a re-solve with the
+# band's worst frequency added, IPOPT from its default barrier, left for another local
+# optimum, answered "optimal" (K_E 2.033 where 1.028 exists; 1.0233 where 1.0104 does)
+BAND_REGRESSIONS = [
+    ((0.0672771, 0.0665717, 0.110554), (6.373252, 31.866261), 1.423584, 0.405460, 1.079),
+    ((0.0202022, 0.3710005, 1.329586), (7.454354, 37.271768), 1.237138, 0.515570, 1.0107),
+]
+
+
+@pytest.mark.parametrize(("drive", "band", "M_d", "eta", "grid"), BAND_REGRESSIONS)
+def test_band_exchange_keeps_to_the_optimum_nearby(
+    drive: tuple[float, float, float],
+    band: tuple[float, float],
+    M_d: float,
+    eta: float,
+    grid: float,
+) -> None:
+    tau, tau_m, r_over_s = drive
     req = request(
         system={"tau": tau, "tau_m": tau_m, "r_over_s": r_over_s, "tau_p": 0.002},
         objective={"name": "efficiency_band", "omega_lo": band[0], "omega_hi": band[1]},
@@ -137,8 +150,9 @@ def test_band_exchange_keeps_to_the_optimum_nearby() -> None:
     best, _ = ref.brute_force(
         tau, tau_m, 0.002, r_over_s, 0.0, M_d, eta, box["k"], box["k1"], n=60, band=band
     )
+    assert best == pytest.approx(grid, rel=2e-3)  # (the grid itself, as measured)
     assert result.objective is not None and result.objective.value is not None
-    assert result.objective.value <= best * (1 + 1e-3)  # (the grid: 1.079, the optimum 1.028)
+    assert result.objective.value <= best * (1 + 1e-3)
 
 
 def test_program_units() -> None:

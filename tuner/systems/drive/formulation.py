@@ -21,6 +21,7 @@ from tuner.criteria import (
     poly_shift,
 )
 from tuner.solver import (
+    RESOLVE_OPTIONS,
     NlpSpec,
     log_gain2,
     peak_rows,
@@ -133,7 +134,12 @@ class DriveFormulation:
         else:
             f = x[2]
         options = {} if self.max_iter is None else {"ipopt.max_iter": self.max_iter}
-        return NlpSpec(x, p, f, ca.vertcat(*g), np.array(lbg), np.array(ubg), options)
+        # the band's re-solves start IPOPT with a small barrier (solver.RESOLVE_OPTIONS): with
+        # its default start, a re-solve from beside the optimum, the frequency just added
+        # violated, left for another local optimum (a random band drive answered "optimal" at
+        # K_E 2.033 where 1.028 exists, every start alike; another 1.0233 where 1.0104 does)
+        resolve = RESOLVE_OPTIONS if self.kind == "efficiency_band" else {}
+        return NlpSpec(x, p, f, ca.vertcat(*g), np.array(lbg), np.array(ubg), options, resolve)
 
     def params(self, sets: tuple[list[float], ...]) -> np.ndarray:
         w_m, w_e, _ = sets
@@ -178,14 +184,7 @@ class DriveFormulation:
         return resonances(loop.num, loop.den, self.M_d, (grid[0], grid[-1]))
 
     def refresh(self, x: np.ndarray) -> np.ndarray:
-        """The band's epigraph variable raised to the worst log K_E over the band at x: a
-        re-solve from a point whose new frequency's row is violated sent IPOPT away from
-        the optimum nearby (Infeasible_Problem_Detected after 94 iterations, or a local
-        optimum twice as bad, every start's exchange alike)."""
-        if self.kind != "efficiency_band":
-            return x
-        worst = self.evaluate(x).objective
-        return np.array([x[0], x[1], max(float(x[2]), worst)]) if math.isfinite(worst) else x
+        return x
 
     def scan_starts(self, n: int, least_M: bool = False) -> tuple[list[ScanPoint], int]:
         """Start points from a scan of the whole box, best first, in distinct places, with

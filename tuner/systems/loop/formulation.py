@@ -332,7 +332,8 @@ class LoopFormulation:
                 "ipopt.max_iter": MAX_ITER,
                 "ipopt.max_wall_time": NO_CAP,
             },
-            # (the drive's solves took the same iterations with them; the unstable object's
+            # (the drive's point objective took the same iterations with them, and its band
+            # uses them: it kept to its optimum only with them; the unstable object's solves
             # moved, some to other optima: there they are not used)
             resolve_options=RESOLVE_OPTIONS,
         )
