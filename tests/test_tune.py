@@ -120,10 +120,11 @@ def test_band_optimum_against_brute_force() -> None:
     assert result.objective.value <= best * (1 + 1e-3)
 
 
-# Random band drives (seed 7 of a 150-drive stress; bench.drive_optimality --band --seed 77,
-# case 21): each start's first solves ended beside the optimum, and a re-solve with the
-# band's worst frequency added, IPOPT from its default barrier, left for another local
-# optimum, answered "optimal" (K_E 2.033 where 1.028 exists; 1.0233 where 1.0104 does)
+# Random band drives (one of a stress of 150 random drives, 2026-12-25; case 21 of
+# bench.drive_optimality --band --seed 77): each start's first solves ended beside the
+# optimum, and a re-solve with the band's worst frequency added, IPOPT from its default
+# barrier, left for another local optimum, answered "optimal" (K_E 2.033 where 1.028
+# exists; 1.0233 where 1.0104 does)
 BAND_REGRESSIONS = [
     ((0.0672771, 0.0665717, 0.110554), (6.373252, 31.866261), 1.423584, 0.405460, 1.079),
     ((0.0202022, 0.3710005, 1.329586), (7.454354, 37.271768), 1.237138, 0.515570, 1.0107),
