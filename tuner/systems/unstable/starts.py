@@ -166,8 +166,9 @@ def scanned_starts(
         return {n: float(grid[n][i]) for n in names}
 
     for i in candidates[np.argsort(ise[candidates])][:SCAN_EXACT]:
-        if limits.met_by(evaluate(obj, point(i), with_effort=effort)):
-            starts[f"a point of a scan of the gain box ({len(starts) + 1})"] = point(i)
+        gains = point(i)
+        if limits.met_by(evaluate(obj, gains, with_effort=effort)):
+            starts[f"a point of a scan of the gain box ({len(starts) + 1})"] = gains
             if len(starts) == SCAN_STARTS:
                 break
     least = None
